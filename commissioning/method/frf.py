@@ -9,6 +9,7 @@ from the continuous FRF by sinc^2(omega Ts / 2) in magnitude and not at all in p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -198,3 +199,68 @@ def estimate(records: Sequence[tuple[np.ndarray, np.ndarray]], omega_rad_s: np.n
     """All estimates at once on ``omega_rad_s`` from friction-compensated records."""
     s = spectral_sums(records, omega_rad_s, sample_time_s, noise_rms_rad_s)
     return FrequencyResponse(s.omega_rad_s, hv(s), h1(s), h2(s), coherence(s), snr(s), s.guu)
+
+
+def input_notches(input_power: np.ndarray, fraction: float = 1e-3, half_width: int = 3) -> np.ndarray:
+    """Grid points in a spectral zero of the excitation: Guu below ``fraction`` of its largest
+    value within ``half_width`` grid points (boolean mask).
+
+    Both levels of the three-traits law have their zeros at the same multiples of
+    2 pi / (t_tot - t_a) = 2 pi speed / travel (3.77 rad/s for Table 1's limits). A grid point
+    that falls on one sees, as input, only what the friction compensation left of the torque;
+    the records disagree there (coherence 0.6-0.9 where the neighbours have 0.99+) and the
+    ratio is off by up to 30 %.
+    """
+    g = np.asarray(input_power, float)
+    m = g.size
+    local = np.array([g[max(i - half_width, 0):i + half_width + 1].max() for i in range(m)])
+    return g < fraction * local
+
+
+
+@dataclass
+class RigidBodyReference:
+    """k and tp of 1/H = (1 + j omega tp)/k from the reliable points of a low band
+    (:func:`rigid_body_reference`), with their 1-sigma; nan when too few points."""
+
+    k: float
+    tp: float
+    sigma_k: float
+    sigma_tp: float
+    n_points: int  # reliable points used
+    n_band: int  # points of the band
+
+
+def rigid_body_reference(omega_rad_s: np.ndarray, h: np.ndarray, rel_sigma: np.ndarray,
+                         reliable: np.ndarray, omega_top_rad_s: float, min_points: int = 5,
+                         sigma_floor: float = 1e-3) -> RigidBodyReference:
+    """Weighted least squares of 1/H = (1 + j omega tp)/k over the ``reliable`` grid points up to
+    ``omega_top_rad_s``, each weighted by its own uncertainty (``rel_sigma``: relative 1-sigma
+    of H, in magnitude and phase alike, floored at ``sigma_floor``).
+
+    Re(1/H) = 1/k and Im(1/H) = omega tp/k are two independent weighted fits; the 1-sigma of k
+    and tp follows from theirs. Below an eighth of the first anti-resonance and of the -3 dB
+    point every plant of eqs. 14 and 18 is this rigid-body part within a few per cent, so a
+    fit of the method that disagrees with it rests on something the reliable data do not show.
+    """
+    w = np.asarray(omega_rad_s, float)
+    band = w <= omega_top_rad_s
+    sel = band & np.asarray(reliable, bool) & np.isfinite(np.asarray(h, complex))
+    n = int(np.count_nonzero(sel))
+    nan = math.nan
+    if n < min_points:
+        return RigidBodyReference(nan, nan, nan, nan, n, int(np.count_nonzero(band)))
+    g = 1.0 / np.asarray(h, complex)[sel]
+    ws = w[sel]
+    s = np.maximum(np.asarray(rel_sigma, float)[sel], sigma_floor) * np.abs(g)
+    wt = 1.0 / s**2
+    a = float(np.sum(wt * g.real) / np.sum(wt))
+    var_a = 1.0 / float(np.sum(wt))
+    b = float(np.sum(wt * ws * g.imag) / np.sum(wt * ws * ws))
+    var_b = 1.0 / float(np.sum(wt * ws * ws))
+    if not (a > 0 and b > 0):
+        return RigidBodyReference(nan, nan, nan, nan, n, int(np.count_nonzero(band)))
+    k, tp = 1.0 / a, b / a
+    rel_a2, rel_b2 = var_a / a**2, var_b / b**2
+    return RigidBodyReference(k, tp, k * math.sqrt(rel_a2), tp * math.sqrt(rel_a2 + rel_b2), n,
+                              int(np.count_nonzero(band)))

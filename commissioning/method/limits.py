@@ -96,7 +96,16 @@ class TuningOptions:
     max_rest_s : float
         Longest wait for rest after a move, s (then the experiment goes on with a warning).
     min_coherence : float
-        Smallest acceptable coherence at the frequencies the first-order fit uses.
+        A grid point counts as reliable when its coherence over the records is at least this
+        and it is not in a spectral zero of the excitation. The reliable points below half the
+        -3 dB point and an eighth of the first anti-resonance give the rigid-body
+        reference 1/H = (1 + j omega tp)/k that the model is checked against.
+    max_fit_uncertainty : float
+        Largest acceptable relative 1-sigma of that reference's k and tp (propagated from the
+        points' coherence over the records and their signal-to-noise ratio).
+    max_fit_deviation : float
+        Largest acceptable relative difference between the model's k and tp and the
+        reference's (k only in paper mode with a resonance: its tp is the -3 dB point).
     max_replay_error : float
         Largest acceptable RMS error, as a fraction of the RMS measured velocity, of the
         identified model (with its friction) replayed on the recorded excitation torque.
@@ -114,6 +123,13 @@ class TuningOptions:
     rest_window_s: float = 0.1
     max_rest_s: float = 3.0
     min_coherence: float = 0.9
+    # the benchmark's seven plants (preset noise, and 10x, 100x on rigid/elastic): tp below
+    # 0.4 % (1 sigma); a random torque disturbance of 0.05 Nm RMS below 5 rad/s: 4-6 %
+    max_fit_uncertainty: float = 0.03
+    # the same plants: k within 0.1 %, tp within 1-3.5 % of the reference (which has the te lag
+    # in it, +1.4 % on Table 1); the rigid-body fit that took the excitation-notch point at
+    # 3.77 rad/s at face value was 25-33 % off on the "flexible" plant
+    max_fit_deviation: float = 0.1
     # the preset plants replay within 6 % (rigid) and 28 % (elastic: the first-order model
     # ignores the two-mass transient); a model that is wrong by tens of percent replays > 100 %
     max_replay_error: float = 0.5
@@ -130,7 +146,7 @@ class TuningOptions:
         if self.n_grid < 10:
             raise UsageError(f"n_grid must be at least 10, got {self.n_grid}")
         for name in ("omega_min_rad_s", "noise_window_s", "rest_window_s", "max_rest_s",
-                     "max_replay_error"):
+                     "max_replay_error", "max_fit_uncertainty", "max_fit_deviation"):
             _positive(name, getattr(self, name))
         if self.omega_max_rad_s is not None:
             _positive("omega_max_rad_s", self.omega_max_rad_s)

@@ -57,6 +57,53 @@ def _plan_deviations(cols: dict[str, np.ndarray], blocks, limits: Limits, option
     return events
 
 
+def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma_db: np.ndarray,
+                 d: design.Design, options: TuningOptions) -> None:
+    """Refuse (IdentificationError) a first-order model the FRF does not support.
+
+    Not one coherence threshold for every point: a grid point on a spectral zero of the
+    excitation (both levels of the three-traits law have them at multiples of
+    2 pi speed/travel, 3.77 rad/s for Table 1's limits) sees as input only what the friction
+    compensation left, so its coherence over the four records is 0.65-0.95 while its
+    neighbours have 0.99+, on any plant. Instead: the rigid-body part 1/H = (1 + j omega tp)/k
+    is fitted on the reliable points below half the -3 dB point and an eighth of the first
+    anti-resonance (coherence at least ``min_coherence``, not in a notch, weighted by their own
+    uncertainty; the lag te adds te to its tp, at most 5 % of tp on the property's plants). That reference must be well determined (``max_fit_uncertainty``) and the
+    model must agree with it (``max_fit_deviation``; in paper mode with a resonance pair only k:
+    its tp is the -3 dB point, not the rigid-body one). A spoiled record leaves no reliable point.
+    """
+    reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
+    top = min([0.5 / d.tp_raw] + [p.omega_a / 8.0 for p in d.pairs])
+    ref = frf.rigid_body_reference(w, h, sigma_db * math.log(10.0) / 20.0, reliable, top)
+    low = w <= top
+    if not (ref.k > 0 and ref.tp > 0):
+        if ref.n_band < 5:
+            raise IdentificationError(
+                f"the FRF falls 3 dB below its low-frequency gain already near {1.0 / d.tp_raw:.3g} "
+                f"rad/s: only {ref.n_band} grid points below {top:.3g} rad/s for the rigid-body part, "
+                "the data do not give a trustworthy model")
+        coh = float(np.min(est.coherence[low]))
+        raise IdentificationError(
+            f"FRF coherence below {options.min_coherence:g} at {ref.n_band - ref.n_points} of the "
+            f"{ref.n_band} points up to {top:.4g} rad/s (lowest {coh:.3f}): too few reliable points "
+            "for a trustworthy model")
+    unc = max(ref.sigma_k / ref.k, ref.sigma_tp / ref.tp)
+    if not unc <= options.max_fit_uncertainty:
+        raise IdentificationError(
+            f"the FRF up to {top:.4g} rad/s is too uncertain (coherence, noise): k +-{ref.sigma_k / ref.k:.1%}, "
+            f"tp +-{ref.sigma_tp / ref.tp:.1%} (1 sigma), above {options.max_fit_uncertainty:.0%}: "
+            "the data do not give a trustworthy model")
+    # paper mode with a resonance: tp is the -3 dB point of the raw FRF by definition (the
+    # paper's elastic 0.0196 s, 13 % above the rigid-body part): only k is compared
+    rigid_body_tp = not (options.paper_mode and d.pairs)
+    dev = max(abs(d.k / ref.k - 1.0), abs(d.tp / ref.tp - 1.0) if rigid_body_tp else 0.0)
+    if not dev <= options.max_fit_deviation:
+        raise IdentificationError(
+            f"the model (k {d.k:.4g} rad/s/Nm, tp {d.tp:.4g} s) disagrees with the reliable FRF "
+            f"points up to {top:.4g} rad/s (k {ref.k:.4g}, tp {ref.tp:.4g}) by {dev:.0%}, above "
+            f"{options.max_fit_deviation:.0%}: the data do not give a trustworthy model")
+
+
 def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
             experiment_info: dict[str, Any] | None = None) -> Result:
     """Phases (i)-(iv) from a recorded trace and its phase labels.
@@ -169,10 +216,6 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     k, tp, wp = d.k, d.tp, d.omega_p
     band = w <= d.band_top_rad_s
     coh_min = float(np.min(est.coherence[band]))
-    if coh_min < options.min_coherence:
-        raise IdentificationError(
-            f"FRF coherence {coh_min:.3f} below {options.min_coherence:g} in the band of the fit "
-            f"(up to {d.band_top_rad_s:.4g} rad/s): the data do not give a trustworthy model")
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain
     replay = validation.replay_error(
         [(seg(label)["torque_nm"], seg(label)["velocity_rad_s"])
@@ -183,6 +226,9 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
             f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {kf:.4g} Nm) does not "
             f"explain the recorded motion: replay error {replay:.0%} above "
             f"{options.max_replay_error:.0%}")
+    # the FRF must support the model: a rigid-body reference from its reliable points (after the
+    # replay, so a model the motion refutes keeps that reason)
+    _check_model(w, h_cont, est, sigma, d, options)
     res.model = dict(k=k, tp=tp, omega_p_rad_s=wp, fitted_on=d.fitted_on, k_raw=d.k_raw,
                      tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
                      min_coherence=coh_min, replay_error=replay)
