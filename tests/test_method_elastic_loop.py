@@ -1,10 +1,22 @@
-"""The tuned velocity loop closed on the simulated elastic plant, with and without the filters.
+"""The tuned velocity loop closed on the simulated elastic plants, with and without the filters.
 
-The loop is the drive's own discrete loop (PI backward Euler, biquads DF2T, clip, anti-windup,
-one cycle of delay) around PlantSimulator (exact stick/slip physics, preset noise). The
-measure is the residual oscillation amplitude: the speed after the rise (t >= 60 ms), minus a
-quadratic (the slow settling), its largest Fourier component between 0.7 omega_a and
-1.5 omega_r, in rad/s.
+The loop is the drive's own discrete loop (PI backward Euler, biquads DF2T, clip, anti-windup)
+around PlantSimulator (exact stick/slip physics, preset noise), a 0 -> 200 rad/s set-point
+step from rest. The measure is the residual oscillation amplitude
+(:func:`commissioning.method.response.residual_oscillation`): the speed after the rise
+(t >= 60 ms) minus its best exponential settling, its largest Fourier component between
+0.7 omega_a and 1.5 omega_r, in rad/s. It is taken on the motor speed (what the drive
+measures) and on the load speed times the gear ratio (what the machine does).
+
+What the numbers show (seed 0, rad/s, motor / load):
+
+- `elastic` (the paper's plant): no filters 0.18 / 0.25, default filters 0.17 / 0.18, the
+  paper's eqs. 6-9 0.22 / 3.5. Without filters the loop hardly rings (0.1 % of the step):
+  its least damped closed-loop mode has a damping ratio of 0.41. The paper's anti-notch at
+  omega_a cancels the plant's anti-resonance, which is the load's own mode, and drives it.
+- `flexible` and `three-mass` (benchmarks/plants.py) ring without filters; the default
+  filters halve the load's ringing. They cannot remove it: a motor-side PI with biquads adds
+  little damping to the load's mode at the gain of eq. 13.
 """
 
 import functools
@@ -12,39 +24,62 @@ import functools
 import numpy as np
 import pytest
 
+from benchmarks.plants import by_name
 from commissioning.axis import SimulatedAxis
-from commissioning.method import Limits, run_procedure
-from commissioning.method import response
+from commissioning.method import Limits, TuningOptions, response, run_procedure
 from sim.physics import PlantSimulator
 from sim.plant import load_plant
 
-TS = 1e-3
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
 
 
+def plant_of(name):
+    if name == "elastic":
+        return load_plant("elastic"), 1e-3
+    bp = by_name(name)
+    return bp.plant, bp.sample_time_s
+
+
 @functools.lru_cache(maxsize=None)
-def tuned(seed):
-    return run_procedure(SimulatedAxis(load_plant("elastic"), TS, seed=seed), LIMITS)
+def tuned(name, seed, paper_mode=False):
+    plant, ts = plant_of(name)
+    return run_procedure(SimulatedAxis(plant, ts, seed=seed), LIMITS, TuningOptions(paper_mode=paper_mode))
 
 
-def closed_loop(result, with_filters: bool, seed: int, n: int = 500):
-    sim = PlantSimulator(load_plant("elastic"), TS, seed=seed)
+def closed_loop(name, result, with_filters: bool, seed: int, n: int = 600):
+    """``(time_s, motor speed, load speed x i, torque)`` of the loop on the simulated plant."""
+    plant, ts = plant_of(name)
+    sim = PlantSimulator(plant, ts, seed=seed)
+    load_index = 5 if plant.three_mass else 3  # the last mass
     coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in result.biquads] if with_filters else []
-    loop = response.DriveLoop(result.pi["kp"], result.pi["ti"], coef, LIMITS.torque_nm, TS)
-    return response.closed_loop_step(loop, lambda tau: sim.step(tau).velocity_rad_s,
-                                     LIMITS.max_step_rad_s, n)
+    loop = response.DriveLoop(result.pi["kp"], result.pi["ti"], coef, LIMITS.torque_nm, ts)
+    load = []
+
+    def step(tau):
+        m = sim.step(tau)
+        load.append(sim.state[load_index] * plant.i)
+        return m.velocity_rad_s
+
+    t, v, u = response.closed_loop_step(loop, step, LIMITS.max_step_rad_s, n)
+    return t, v, np.array(load), u
 
 
-def oscillation(result, t, v):
-    p = result.resonances[0]
-    return response.residual_oscillation(t, v, 0.06, 0.7 * p["omega_a"], 1.5 * p["omega_r"])
+def ringing(result, t, v):
+    lo = 0.7 * min(p["omega_a"] for p in result.resonances)
+    hi = 1.5 * max(p["omega_r"] for p in result.resonances)
+    return response.residual_oscillation(t, v, 0.06, lo, hi)
+
+
+def motor_and_load(name, result, with_filters, seed):
+    t, v, vl, _ = closed_loop(name, result, with_filters, seed)
+    return ringing(result, t, v), ringing(result, t, vl)
 
 
 @pytest.mark.parametrize("seed", range(3))
 def test_both_loops_track_and_respect_the_torque_limit(seed):
-    r = tuned(seed)
+    r = tuned("elastic", seed)
     for filt in (True, False):
-        t, v, u = closed_loop(r, filt, seed)
+        t, v, _, u = closed_loop("elastic", r, filt, seed)
         assert np.max(np.abs(u)) <= LIMITS.torque_nm
         assert np.mean(v[-100:]) == pytest.approx(LIMITS.max_step_rad_s, rel=0.01)
         tc, overshoot = response.step_metrics(t, v, LIMITS.max_step_rad_s)
@@ -52,40 +87,40 @@ def test_both_loops_track_and_respect_the_torque_limit(seed):
 
 
 def test_residual_oscillation_measure_sees_a_ringing_mode():
-    t = np.arange(1, 501) * TS
+    t = np.arange(1, 501) * 1e-3
     smooth = 200 * (1 - np.exp(-t / 0.02))
     ring = smooth + 3.0 * np.exp(-(t - 0.06).clip(0) / 1.0) * np.sin(190 * t)
     assert response.residual_oscillation(t, smooth, 0.06, 80, 300) < 0.05
     assert response.residual_oscillation(t, ring, 0.06, 80, 300) == pytest.approx(3.0 * 0.8, rel=0.2)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not met: on the preset elastic plant (C = 0.3 Nm s/rad, a 6.4 dB dip-to-peak rise) the "
-    "motor-side velocity loop does not ring without filters, and the eqs. 6-9 filters as printed "
-    "(F = |H(w_r)|/|H(w_a)| = 2.1, R = 2.27: notch -13.6 dB, anti-notch +13.6 dB against a plant "
-    "peak of +4.7 dB and dip of -5.3 dB from the rigid body) over-compensate and add residual "
-    "oscillation; see test_filters_effect_is_measured_and_reported"))
-def test_filters_remove_a_resonance_the_bare_loop_shows():
-    r = tuned(0)
-    t, v_f, _ = closed_loop(r, True, 0)
-    t, v_n, _ = closed_loop(r, False, 0)
-    assert oscillation(r, t, v_f) < 0.1 < oscillation(r, t, v_n)
+@pytest.mark.parametrize("seed", range(3))
+def test_default_filters_quiet_the_load_and_do_not_shake_the_motor(seed):
+    r = tuned("elastic", seed)
+    assert r.biquads  # chosen: the prediction promised less ringing
+    motor_f, load_f = motor_and_load("elastic", r, True, seed)
+    motor_n, load_n = motor_and_load("elastic", r, False, seed)
+    assert load_f < 0.85 * load_n
+    assert motor_f < 1.05 * motor_n
+    # the result's own prediction, on the fitted model, ranks them the same way
+    assert r.filters["with_filters_rad_s"] < r.filters["without_filters_rad_s"]
 
 
-def test_filters_effect_is_measured_and_reported(capsys):
-    rows = []
-    for seed in range(3):
-        r = tuned(seed)
-        t, v_f, u_f = closed_loop(r, True, seed)
-        _, v_n, u_n = closed_loop(r, False, seed)
-        rows.append((seed, oscillation(r, t, v_f), oscillation(r, t, v_n),
-                     r.margins["phase_margin_deg"], r.margins["without_filters"]["phase_margin_deg"]))
-    with capsys.disabled():
-        print("\nresidual oscillation amplitude (rad/s), elastic plant, 200 rad/s step:")
-        print(" seed  with filters  without   PM with (deg)  PM without (deg)")
-        for row in rows:
-            print(" %4d  %12.3f  %7.3f  %13.1f  %16.1f" % row)
-    for _, osc_f, osc_n, pm_f, pm_n in rows:
-        # both well damped: small against the 200 rad/s step, margins comfortable
-        assert osc_f < 0.02 * LIMITS.max_step_rad_s and osc_n < 0.02 * LIMITS.max_step_rad_s
-        assert pm_f > 45 and pm_n > 45
+def test_paper_filters_drive_the_load_at_its_anti_resonance():
+    """Eqs. 6-9 as printed (paper mode): the anti-notch's lightly damped poles at omega_a."""
+    r = tuned("elastic", 0, paper_mode=True)
+    assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
+    _, load_f = motor_and_load("elastic", r, True, 0)
+    _, load_n = motor_and_load("elastic", r, False, 0)
+    _, default_load = motor_and_load("elastic", tuned("elastic", 0), True, 0)
+    assert load_f > 5 * load_n and load_f > 5 * default_load
+
+
+@pytest.mark.parametrize("name", ["flexible", "three-mass"])
+def test_default_filters_halve_the_ringing_of_a_load_that_rings(name):
+    r = tuned(name, 1)
+    motor_f, load_f = motor_and_load(name, r, True, 1)
+    motor_n, load_n = motor_and_load(name, r, False, 1)
+    assert load_n > 0.02 * LIMITS.max_step_rad_s  # the bare loop rings: over 2 % of the step
+    assert load_f < 0.6 * load_n
+    assert motor_f < 1.1 * motor_n

@@ -55,22 +55,16 @@ def test_tuned_despite_the_excitation_notch(name, seed):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_flexible_tuned_or_refused_never_wrong(seed):
-    """The flexible plant's dip (53 rad/s) is next to its mechanical pole (57 rad/s): the model
-    comes from the rigid-body part. The least-squares fit of 1/H below 4.66 rad/s (design.py at
-    the commit before this test) takes the notch point at face value and gives tp 25-33 % high;
-    refused (the reliable points alone say +2 %). The two-mass rational fit,
-    weighted by each point's uncertainty, gets tp within 1 %."""
+def test_flexible_is_tuned_by_the_rational_fit(seed):
+    """The flexible plant's dip (53 rad/s) is next to its mechanical pole (57 rad/s). The
+    least-squares fit of 1/H below 4.66 rad/s (the default before the rational fit) took the
+    notch point at face value and gave tp 25-33 % high, which the gate refused (the reliable
+    points alone say +2 %). The two-mass rational fit, weighted by each point's uncertainty,
+    gets tp within 1 %."""
     bp = by_name("flexible")
-    try:
-        _, r = tune("flexible", seed)
-    except IdentificationError as exc:
-        # the replay check (52-53 %) or, were it looser, the gate (model 21-30 % off the
-        # reliable points' tp) refuses it
-        assert REFUSED.search(str(exc))
-        pytest.xfail("the rigid-body fit leans on the excitation-notch point at 3.77 rad/s "
-                     "(tp 25-33 % high): refused, not tuned")
+    _, r = tune("flexible", seed)
     assert_true_model(bp, r)
+    assert r.model["tp"] == pytest.approx(time_constant(bp.plant), rel=0.01)
 
 
 def spoiled(trace, label, seed):

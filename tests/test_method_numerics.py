@@ -216,12 +216,40 @@ def test_design_from_frf_on_the_true_models():
         h = true_frf(pl, w)
         d = design_from_frf(w, h, np.full(w.size, 0.01), TS, 10.0, 200.0,
                             evaluate=lambda om, pl=pl: true_frf(pl, om))
-        assert len(d.pairs) == n_pairs and len(d.biquads) == 2 * n_pairs
+        assert len(d.pairs) == n_pairs
         assert d.kp == pytest.approx(0.05) and d.ti == d.tp
-        # te adds Bm te / Bm to the rigid-body time constant: 1.4 % (elastic, low-frequency fit)
-        assert d.tp == pytest.approx(time_constant(pl), rel=0.005 if name == "rigid" else 0.02)
+        # the rigid-body time constant Jtot/Bm, the lag te fitted apart (was +1.4 % with it)
+        assert d.tp == pytest.approx(time_constant(pl), rel=0.005 if name == "rigid" else 0.001)
+        assert all(b.kind in ("notch", "pole-shift") for b in d.biquads) and len(d.biquads) <= n_pairs
         p = design_from_frf(w, h, np.full(w.size, 0.01), TS, 10.0, 200.0, paper_mode=True)
+        assert len(p.biquads) == 2 * n_pairs
         assert p.tp == pytest.approx(0.0175 if name == "rigid" else 0.0197, rel=0.01)
+
+
+def test_rational_fit_recovers_the_elastic_modes():
+    """On the true FRF the two-mass factor is exact: the fit returns the plant's own poles and
+    zeros (from the eigenvalues of its linear model), k = 1/Bm, Jtot/Bm and te."""
+    from sim.plant import linear_model, time_constant
+
+    pl = load_plant("elastic")
+    w = frf.frequency_grid(0.1, math.pi / 5e-3, 200)
+    h = true_frf(pl, w)
+    (wa, wr), = frf_extrema(pl)
+    fit = model.rational_fit(w, h, np.full(w.size, 0.01), [resonance.Pair(wa, wr, 1.0, 1.0, 0.0)],
+                             30.0, 0.02, TS)
+    a, _, _, _ = linear_model(pl)
+    pole = [x for x in np.linalg.eigvals(a) if x.imag > 1][0]
+    zero = [x for x in np.linalg.eigvals(a[2:4, 2:4]) if x.imag > 1][0]  # motor held still
+    m, = fit.modes
+    assert m.omega_pole == pytest.approx(abs(pole), rel=1e-4)
+    assert m.zeta_pole == pytest.approx(-pole.real / abs(pole), rel=1e-3)
+    assert m.omega_zero == pytest.approx(abs(zero), rel=1e-4)
+    assert m.zeta_zero == pytest.approx(-zero.real / abs(zero), rel=1e-3)
+    assert fit.k == pytest.approx(1 / pl.Bm, rel=1e-4)
+    assert fit.tp == pytest.approx(time_constant(pl), rel=1e-3)
+    assert fit.te == pytest.approx(pl.te, rel=1e-2)
+    assert fit.rms_error < 1e-3
+    assert np.allclose(fit.response(w), h, rtol=1e-3)
 
 
 def _two_mass_factor(s, wz, wp, zeta=0.05):
@@ -236,11 +264,32 @@ def test_more_pairs_up_to_the_four_biquad_slots():
     rigid = 31.25 / (0.0175 * s + 1)
     two = rigid * _two_mass_factor(s, 100.0, 160.0) * _two_mass_factor(s, 300.0, 420.0)
     d = design_from_frf(w, two, np.full(w.size, 0.01), TS, 10.0, 200.0)
-    assert len(d.pairs) == 2 and [b.kind for b in d.biquads] == ["notch", "peak"] * 2
+    assert len(d.pairs) == 2
     assert d.pairs[0].omega_a < d.pairs[0].omega_r < d.pairs[1].omega_a < d.pairs[1].omega_r
+    assert [round(m.omega_zero) for m in d.fit.modes] == [100, 300]
+    assert [round(m.omega_pole) for m in d.fit.modes] == [160, 420]
+    assert d.tp == pytest.approx(0.0175 + 2 * 0.05 * (1 / 160 - 1 / 100 + 1 / 420 - 1 / 300), rel=1e-3)
+    p = design_from_frf(w, two, np.full(w.size, 0.01), TS, 10.0, 200.0, paper_mode=True)
+    assert [b.kind for b in p.biquads] == ["notch", "peak"] * 2
     three = two * _two_mass_factor(s, 500.0, 560.0, zeta=0.1)
-    d3 = design_from_frf(w, three, np.full(w.size, 0.01), TS, 10.0, 200.0)
+    d3 = design_from_frf(w, three, np.full(w.size, 0.01), TS, 10.0, 200.0, paper_mode=True)
     assert len(d3.pairs) == 2 and len(d3.biquads) == 4  # the drive has four slots: the two most prominent
+
+
+def test_pole_shift_biquad_cancels_the_pole_and_keeps_the_static_gain():
+    wp, zp = 157.0, 0.43
+    for factor in (1.0, 1.4, 2.0):
+        bq = resonance.pole_replacement_biquad(wp, zp, factor, TS)
+        assert resonance.biquad_stable(bq)
+        assert abs(resonance.cascade_response([bq], np.array([1e-3]), TS)[0]) == pytest.approx(1.0, rel=1e-6)
+        z = np.roots([bq.b0, bq.b1, bq.b2])
+        assert np.allclose(sorted(np.abs(np.log(z) / TS)), [wp, wp], rtol=0.02)  # the zeros sit on the pole
+        p = np.log(np.roots([1.0, bq.a1, bq.a2])) / TS
+        assert np.allclose(-p.real / np.abs(p), 0.7, rtol=0.05)  # its own poles well damped
+    # a notch: unit gain far above too, and depth zeta_pole / 0.7 at the pole
+    notch = resonance.pole_replacement_biquad(wp, zp, 1.0, TS)
+    g = np.abs(resonance.cascade_response([notch], np.array([wp, 2500.0]), TS))
+    assert g[0] == pytest.approx(zp / 0.7, rel=0.01) and g[1] == pytest.approx(1.0, rel=0.1)
 
 
 def test_no_pair_in_a_notch_of_the_excitation():

@@ -10,7 +10,7 @@ import pytest
 from commissioning.axis import SimulatedAxis, Trace
 from commissioning.errors import IdentificationError, LimitTripError
 from commissioning.method import Limits, Result, TuningOptions, analyze, run_experiment, run_procedure
-from sim.plant import PRESETS, dc_gain, frf_extrema, load_plant, time_constant
+from sim.plant import PRESETS, dc_gain, frf_extrema, linear_model, load_plant, time_constant
 
 TS = 1e-3
 LIMITS = Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
@@ -59,15 +59,27 @@ def test_elastic_targets(seed):
     assert len(r.resonances) == 1
     assert r.resonances[0]["omega_a"] == pytest.approx(wa, rel=0.01)
     assert r.resonances[0]["omega_r"] == pytest.approx(wr, rel=0.01)
-    assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
-    assert r.model["k"] == pytest.approx(dc_gain(p), rel=0.02)
-    # rigid-body part of the FRF: Jtot/Bm plus te (the lag adds Bm te / Bm = 1.4 %, and the
-    # two-mass curvature 0.2 %: +1.6 % on the true FRF) plus what the friction removal cannot
-    # model: at rest the stuck motor holds a loaded spring, an unmodelled input over the long
-    # coasts (without friction the data give the true-FRF value to 0.02 %). Measured +2.5 ..
-    # +4.6 % over seeds: the issue's 2 % is not met.
-    assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.05)
+    # the compensated fit: the two-mass factor divided out, te fitted apart (measured +0.1 %
+    # on k, +0.2 .. +0.33 % on tp over these seeds; the issue asks 2 %)
+    assert r.model["k"] == pytest.approx(dc_gain(p), rel=0.01)
+    assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.01)
+    assert r.model["rational_fit"]["te"] == pytest.approx(p.te, rel=0.1)
+    # the modes themselves: the coupled pole (157 rad/s, zeta 0.43) lies well below the peak
+    a, _, _, _ = linear_model(p)
+    pole = [x for x in np.linalg.eigvals(a) if x.imag > 1][0]
+    assert r.resonances[0]["omega_pole"] == pytest.approx(abs(pole), rel=0.01)
+    assert r.resonances[0]["zeta_pole"] == pytest.approx(-pole.real / abs(pole), rel=0.05)
     assert r.model["tp_raw"] == pytest.approx(0.0196, rel=0.03)  # the paper's own elastic fit
+    # filters only when the predicted ringing of the loop drops by a fifth at least
+    f = r.filters
+    assert f["with_filters_rad_s"] <= 0.8 * f["without_filters_rad_s"]
+    assert [b["kind"] for b in r.biquads] in (["notch"], ["pole-shift"])
+
+
+def test_paper_mode_keeps_eqs_6_to_9():
+    r = tuned("elastic", 0, paper_mode=True)
+    assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
+    assert r.model["tp"] == r.model["tp_raw"] == pytest.approx(0.0196, rel=0.03)
 
 
 def test_friction_detection_ignores_a_single_spike():

@@ -13,7 +13,20 @@ from typing import Callable
 import numpy as np
 
 from ..errors import IdentificationError
-from . import model, pi, resonance
+from . import model, pi, resonance, response
+
+# the pole-shift factors tried for each resonance (1: a plain notch); at most 2 keeps the
+# filters' gain at high frequency within +12 dB, so the speed noise is not amplified much
+POLE_SHIFT_FACTORS = (1.0, 1.4, 2.0)
+# filters are kept only when the predicted ringing falls below this fraction of the bare loop's
+MIN_RINGING_GAIN = 0.8
+# nor when the loop without them rings less than this fraction of the step (nothing to cure)
+NEGLIGIBLE_RINGING = 1e-3
+# the step response the ringing is measured on (the residual oscillation is a mean amplitude
+# over the window after 60 ms, so the window is part of the measure)
+RINGING_WINDOW_S = 0.6
+# a rational fit worse than this RMS log error (about 5 % in magnitude) is not trusted
+MAX_FIT_ERROR = 0.05
 
 
 @dataclass
@@ -33,6 +46,89 @@ class Design:
     band_top_rad_s: float = math.nan  # upper end of the band the fit relies on
     kp: float = math.nan  # Nm/(rad/s)
     ti: float = math.nan  # s
+    fit: model.RationalFit | None = None  # default mode with resonances
+    filter_choice: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+
+def predicted_ringing(fit: model.RationalFit, kp: float, ti: float, biquads, torque_limit_nm: float,
+                      sample_time_s: float, step_rad_s: float) -> tuple[float, float]:
+    """``(motor, load)``: residual oscillation amplitudes, rad/s (motor side), of the drive's
+    loop with ``biquads`` closed on the fitted model, for a set-point step of ``step_rad_s``.
+
+    The load's speed is the motor's through each mode's Z(s) (:class:`model.Mode`): a loop
+    that only quiets the motor by cancelling the anti-resonance leaves the load swinging there,
+    and the load is what the machine builder sees. The measure is
+    :func:`response.residual_oscillation` over :data:`RINGING_WINDOW_S` from 60 ms on, between
+    0.7 x the lowest anti-resonance and 1.5 x the highest resonance pole.
+    """
+    from scipy import signal
+
+    num, den = fit.polynomials()
+    coef = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in biquads]
+    pred = response.predict_step_on_model(num, den, kp, ti, coef, torque_limit_nm, sample_time_s,
+                                          step_rad_s, RINGING_WINDOW_S)
+    lo = 0.7 * min(m.omega_zero for m in fit.modes)
+    hi = min(1.5 * max(m.omega_pole for m in fit.modes), 0.9 * math.pi / sample_time_s)
+
+    def ring(v):
+        return response.residual_oscillation(pred.time_s, v, 0.06, lo, hi, n_tau=30)
+
+    motor = ring(pred.velocity_rad_s)
+    load = 0.0
+    for m in fit.modes:
+        zb, za = signal.bilinear([2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2],
+                                 [1.0, 2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2],
+                                 1.0 / sample_time_s)
+        load = max(load, ring(signal.lfilter(zb, za, pred.velocity_rad_s)))
+    return motor, load
+
+
+def choose_filters(fit: model.RationalFit, kp: float, ti: float, torque_limit_nm: float,
+                   sample_time_s: float, step_rad_s: float) -> tuple[list, dict]:
+    """The default filters: for each fitted resonance, none or a pole-shift biquad
+    (:func:`resonance.pole_replacement_biquad`, factors :data:`POLE_SHIFT_FACTORS`), chosen
+    one resonance after the other by the predicted ringing of motor and load
+    (:func:`predicted_ringing`); kept only when the ringing falls below
+    :data:`MIN_RINGING_GAIN` of the loop without filters, and that loop's ringing is not
+    negligible (:data:`NEGLIGIBLE_RINGING` of the step).
+
+    Why not eqs. 6-9: their anti-notch at omega_a cancels the plant's anti-resonance, which is
+    the load's own mode; the motor then looks rigid while the filter's lightly damped poles
+    drive the load at that frequency (on the paper's elastic plant the load rings 15x more
+    than without filters). These filters never add a lightly damped pole.
+    """
+    def score(bqs):
+        return max(predicted_ringing(fit, kp, ti, bqs, torque_limit_nm, sample_time_s, step_rad_s))
+
+    bare = score([])
+    chosen: list = [None] * len(fit.modes)
+    factors: list = [None] * len(fit.modes)
+    best = bare
+    tried = []
+    for j, m in enumerate(fit.modes):
+        for factor in POLE_SHIFT_FACTORS:
+            try:
+                bq = resonance.pole_replacement_biquad(m.omega_pole, m.zeta_pole, factor, sample_time_s)
+            except ValueError:
+                continue  # the shifted pole beyond what the drive's sampling can place
+            if not resonance.biquad_stable(bq):
+                continue
+            trial = list(chosen)
+            trial[j] = bq
+            sc = score([b for b in trial if b is not None])
+            tried.append(dict(mode=j, factor=factor, ringing_rad_s=sc))
+            if sc < best:
+                best, chosen_j, factor_j = sc, bq, factor
+        if best < bare and factors[j] is None and any(t["mode"] == j and t["ringing_rad_s"] == best for t in tried):
+            chosen[j], factors[j] = chosen_j, factor_j
+    biquads = [b for b in chosen if b is not None]
+    if biquads and (best > MIN_RINGING_GAIN * bare or bare < NEGLIGIBLE_RINGING * abs(step_rad_s)):
+        biquads, factors, best = [], [None] * len(fit.modes), bare
+    report = dict(rule=("per resonance: none or a pole-shift biquad, chosen by the predicted "
+                        "ringing of motor and load (the larger)"),
+                  without_filters_rad_s=bare, with_filters_rad_s=best, factors=factors, tried=tried)
+    return biquads, report
 
 
 def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
@@ -40,7 +136,12 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
                     paper_mode: bool = False,
                     evaluate: Callable[[np.ndarray], np.ndarray] | None = None,
                     input_power: np.ndarray | None = None) -> Design:
-    """Biquads (eqs. 6-9), first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
+    """Filters, first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
+
+    Paper mode: the biquads of eqs. 6-9 and the -3 dB rule. Default, with resonance pairs:
+    :func:`model.rational_fit` (k, the rigid-body tp = Jtot/Bm and one two-mass factor per
+    pair), then :func:`choose_filters`; if the fit fails, the band below the first dip and
+    no filters (a warning says so).
 
     Parameters
     ----------
@@ -53,10 +154,9 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         The FRF at any frequencies (to refine dips and peaks between grid points); by default
         a linear interpolation of ``h``.
     paper_mode : bool
-        True: the first-order model by the paper's -3 dB rule on the FRF itself, even with a
-        resonance (the paper's elastic tp = 0.0196). False: with a resonance pair, the
-        rigid-body part below the first dip (:func:`model.low_frequency_fit` up to an eighth
-        of min(omega_a, omega_-3dB)); the -3 dB rule otherwise.
+        True: eqs. 6-9 and the first-order model by the paper's -3 dB rule on the FRF itself,
+        even with a resonance (the paper's elastic tp = 0.0196). False: as above; the -3 dB
+        rule when there is no pair.
     input_power : array, shape (m,), optional
         The input auto-spectrum, to skip extrema in notches of the excitation
         (:func:`resonance.find_pairs`).
@@ -64,7 +164,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     Raises
     ------
     IdentificationError
-        No -3 dB crossing on the grid, or a biquad unstable at Ts.
+        No -3 dB crossing on the grid, or (paper mode) a biquad unstable at Ts.
     """
     w = np.asarray(omega_rad_s, float)
     h = np.asarray(h, complex)
@@ -80,27 +180,52 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         if wr < wa * (w[1] / w[0]):
             continue  # dip and peak closer than a grid step: a wiggle the grid cannot resolve
         d.pairs.append(resonance.Pair(wa, wr, ma, mr, 20 * math.log10(mr / ma)))
-    for p in d.pairs:
-        d.biquads.extend(resonance.pair_biquads(p, sample_time_s))
-    for bq in d.biquads:
-        if not resonance.biquad_stable(bq):
-            raise IdentificationError(f"the {bq.kind} biquad at {bq.omega_rad_s:.4g} rad/s is unstable at Ts")
     d.k_raw, d.tp_raw, wp_raw = model.first_order_fit(w, h)
+    if paper_mode or not d.pairs:
+        for p in d.pairs:
+            d.biquads.extend(resonance.pair_biquads(p, sample_time_s))
+        for bq in d.biquads:
+            if not resonance.biquad_stable(bq):
+                raise IdentificationError(f"the {bq.kind} biquad at {bq.omega_rad_s:.4g} rad/s is unstable at Ts")
+        if d.biquads:
+            d.k_filtered, d.tp_filtered, _ = model.first_order_fit(
+                w, h * resonance.cascade_response(d.biquads, w, sample_time_s))
+        else:
+            d.k_filtered, d.tp_filtered = d.k_raw, d.tp_raw
+        d.k, d.tp, d.omega_p = d.k_raw, d.tp_raw, wp_raw
+        d.fitted_on = "FRF, -3 dB point"
+        d.band_top_rad_s = 2.0 * wp_raw
+        d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
+        return d
+    top = min(d.pairs[0].omega_a, wp_raw) / 8.0
+    k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top)[1]
+    tp_start = tp_low if tp_low > 0 and math.isfinite(tp_low) else d.tp_raw
+    try:
+        fit = model.rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        fit = None  # spoiled data: the gates downstream judge the fallback
+    if fit is not None and fit.rms_error <= MAX_FIT_ERROR and fit.tp > 0:
+        d.fit = fit
+        d.k, d.tp = fit.k, fit.tp
+        d.fitted_on = (f"rational fit up to {fit.band_top_rad_s:.4g} rad/s: k/(tp s + 1)/(te s + 1) "
+                       f"x one two-mass factor per pair; tp the rigid-body Jtot/Bm")
+        d.band_top_rad_s = fit.band_top_rad_s
+    else:
+        why = "it cannot be fitted" if fit is None else f"RMS error {fit.rms_error:.2g}"
+        d.warnings.append(f"the two-mass model does not fit the FRF ({why}): "
+                          "first-order model from the band below the first dip, no filters")
+        d.k, d.tp = k_low, tp_low
+        d.fitted_on = f"FRF below {top:.4g} rad/s (rigid-body part, 1/H = (1 + j omega tp)/k)"
+        d.band_top_rad_s = 2.0 * top
+    d.omega_p = 1.0 / d.tp
+    d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
+    d.biquads = []
+    if d.fit is not None:
+        d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
+                                                    sample_time_s, max_step_rad_s)
     if d.biquads:
         d.k_filtered, d.tp_filtered, _ = model.first_order_fit(
             w, h * resonance.cascade_response(d.biquads, w, sample_time_s))
     else:
         d.k_filtered, d.tp_filtered = d.k_raw, d.tp_raw
-    if paper_mode or not d.pairs:
-        d.k, d.tp, d.omega_p = d.k_raw, d.tp_raw, wp_raw
-        d.fitted_on = "FRF, -3 dB point"
-        d.band_top_rad_s = 2.0 * wp_raw
-    else:
-        top = min(d.pairs[0].omega_a, wp_raw) / 8.0
-        d.k = d.k_raw
-        _, d.tp = model.low_frequency_fit(w, h, top)
-        d.omega_p = 1.0 / d.tp
-        d.fitted_on = f"FRF below {top:.4g} rad/s (rigid-body part, 1/H = (1 + j omega tp)/k)"
-        d.band_top_rad_s = 2.0 * top
-    d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
     return d

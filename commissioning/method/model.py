@@ -10,6 +10,7 @@ point alone is up to a grid step (4.5 % with the paper's grid) off.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -67,3 +68,132 @@ def low_frequency_fit(omega_rad_s: np.ndarray, h: np.ndarray, omega_max_rad_s: f
     if inv_k <= 0:
         raise IdentificationError("the low-frequency FRF has a non-positive real part: no first-order model")
     return 1.0 / inv_k, slope / inv_k
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One dip/peak pair as a factor of the FRF with unit static gain (rad/s, dimensionless):
+
+    M(s) = (wp^2/wz^2) (s^2 + 2 zz wz s + wz^2) / (s^2 + 2 zp wp s + wp^2)
+
+    For a two-mass transmission wz, zz are the load's own mode with the motor held (the
+    anti-resonance) and wp, zp the coupled mode (the resonance pole; with heavy damping well
+    below the magnitude peak). The load's speed follows the motor's through
+    Z(s) = (2 zz wz s + wz^2) / (s^2 + 2 zz wz s + wz^2) (spring and damper in parallel).
+    """
+
+    omega_zero: float
+    zeta_zero: float
+    omega_pole: float
+    zeta_pole: float
+
+    def response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(omega_rad_s, float)
+        wz, zz, wp, zp = self.omega_zero, self.zeta_zero, self.omega_pole, self.zeta_pole
+        return (wp / wz) ** 2 * (s * s + 2 * zz * wz * s + wz * wz) / (s * s + 2 * zp * wp * s + wp * wp)
+
+    def load_response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(omega_rad_s, float)
+        wz, zz = self.omega_zero, self.zeta_zero
+        return (2 * zz * wz * s + wz * wz) / (s * s + 2 * zz * wz * s + wz * wz)
+
+    def to_dict(self) -> dict:
+        return dict(omega_zero=self.omega_zero, zeta_zero=self.zeta_zero,
+                    omega_pole=self.omega_pole, zeta_pole=self.zeta_pole)
+
+
+@dataclass(frozen=True)
+class RationalFit:
+    """H(s) = k / (tp_pole s + 1) / (te s + 1) * prod M_j(s), fitted to a measured FRF.
+
+    ``tp`` is the rigid-body time constant Jtot/Bm: the first-order Taylor coefficient of H at
+    s = 0 without the lag te (tp_pole + sum 2 zp/wp - 2 zz/wz), the same quantity the -3 dB
+    rule measures on a rigid plant. ``rms_error`` is the weighted RMS of the complex log error.
+    """
+
+    k: float
+    tp: float
+    tp_pole: float
+    te: float
+    modes: tuple
+    rms_error: float
+    band_top_rad_s: float
+
+    def response(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(omega_rad_s, float)
+        out = self.k / (self.tp_pole * s + 1.0) / (self.te * s + 1.0)
+        for m in self.modes:
+            out = out * m.response(omega_rad_s)
+        return out
+
+    def polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(num, den)`` of H(s), descending powers of s."""
+        num = np.array([self.k])
+        den = np.polymul([self.tp_pole, 1.0], [self.te, 1.0])
+        for m in self.modes:
+            g = (m.omega_pole / m.omega_zero) ** 2
+            num = np.polymul(num, g * np.array([1.0, 2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2]))
+            den = np.polymul(den, [1.0, 2 * m.zeta_pole * m.omega_pole, m.omega_pole ** 2])
+        return num, den
+
+    def to_dict(self) -> dict:
+        return dict(k=self.k, tp=self.tp, tp_pole=self.tp_pole, te=self.te,
+                    modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
+                    band_top_rad_s=self.band_top_rad_s)
+
+
+def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
+                 k0: float, tp0: float, sample_time_s: float) -> RationalFit:
+    """Fit :class:`RationalFit` (one :class:`Mode` per dip/peak pair) to ``h`` up to 2.5 times
+    the highest peak, by least squares on log(model/h) (magnitude and phase), each point
+    weighted by its uncertainty (``sigma_db``, floored at 0.03 dB).
+
+    ``pairs`` give the starting frequencies (``omega_a``, ``omega_r`` of each pair), ``k0``,
+    ``tp0`` the starting first-order model.
+    """
+    from scipy import optimize
+
+    w = np.asarray(omega_rad_s, float)
+    h = np.asarray(h, complex)
+    top = min(float(w[-1]), 2.5 * max(p.omega_r for p in pairs))
+    sel = w <= top
+    ws, hs = w[sel], h[sel]
+    weight = 1.0 / np.maximum(np.asarray(sigma_db, float)[sel] * math.log(10.0) / 20.0, 0.0035)
+    n = len(pairs)
+
+    def unpack(x):
+        e = np.exp(x)
+        modes = tuple(Mode(*e[3 + 4 * j:7 + 4 * j]) for j in range(n))
+        return e[0], e[1], e[2], modes
+
+    def model(x, om):
+        k, tpp, te, modes = unpack(x)
+        s = 1j * om
+        out = k / (tpp * s + 1.0) / (te * s + 1.0)
+        for m in modes:
+            out = out * m.response(om)
+        return out
+
+    def residual(x):
+        e = np.log(model(x, ws) / hs) * weight
+        return np.concatenate([e.real, e.imag])
+
+    best = None
+    # heavy transmission damping puts the pole well below the magnitude peak: two starts
+    for pole_factor, zeta_pole in ((1.0, 0.1), (0.8, 0.4)):
+        x0 = [math.log(k0), math.log(tp0), math.log(sample_time_s / 4)]
+        for p in pairs:
+            x0 += [math.log(p.omega_a), math.log(0.1), math.log(p.omega_r * pole_factor),
+                   math.log(zeta_pole)]
+        lo = [-np.inf, math.log(1e-5), math.log(1e-7)] + [math.log(w[0]), math.log(1e-3),
+                                                           math.log(w[0]), math.log(1e-3)] * n
+        hi = [np.inf, math.log(1e3), math.log(20 * sample_time_s)] + [math.log(w[-1]), 0.0,
+                                                                       math.log(w[-1]), 0.0] * n
+        x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+        r = optimize.least_squares(residual, x0, bounds=(lo, hi), x_scale=1.0, max_nfev=400)
+        if best is None or r.cost < best.cost:
+            best = r
+    k, tpp, te, modes = unpack(best.x)
+    tp = tpp + sum(2 * m.zeta_pole / m.omega_pole - 2 * m.zeta_zero / m.omega_zero for m in modes)
+    rms = float(np.sqrt(np.mean(np.abs(np.log(model(best.x, ws) / hs)) ** 2)))
+    return RationalFit(float(k), float(tp), float(tpp), float(te), modes, rms, top)

@@ -212,15 +212,26 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     pairs, biquads = d.pairs, d.biquads
     res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
                       for p in pairs]
+    if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
+        for entry, mode in zip(res.resonances, d.fit.modes):
+            entry.update(mode.to_dict())
+    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else "default")
+    warnings.extend(d.warnings)
     res.biquads = [bq.to_dict() for bq in biquads]
     k, tp, wp = d.k, d.tp, d.omega_p
     band = w <= d.band_top_rad_s
     coh_min = float(np.min(est.coherence[band]))
-    # the FRF and its fit can be wrong together (friction removal off): check in the time domain
+    # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
+    # The first-order model answers for the rigid-body motion only, below the first dip; where
+    # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
+    # how a friction-dominated plant's distorted FRF is caught
+    replay_lowpass = None
+    if pairs and (d.fit is not None or options.paper_mode):
+        replay_lowpass = 0.5 * min(p.omega_a for p in pairs)
     replay = validation.replay_error(
         [(seg(label)["torque_nm"], seg(label)["velocity_rad_s"])
          for label in excitation.EXCITATION_PHASES if label in blocks],
-        k, tp, kf, load, ts)
+        k, tp, kf, load, ts, lowpass_rad_s=replay_lowpass)
     if not replay <= options.max_replay_error:
         raise IdentificationError(
             f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {kf:.4g} Nm) does not "
@@ -231,7 +242,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     _check_model(w, h_cont, est, sigma, d, options)
     res.model = dict(k=k, tp=tp, omega_p_rad_s=wp, fitted_on=d.fitted_on, k_raw=d.k_raw,
                      tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
-                     min_coherence=coh_min, replay_error=replay)
+                     min_coherence=coh_min, replay_error=replay,
+                     rational_fit=None if d.fit is None else d.fit.to_dict())
     kp, ti = pi.pi_gains(tp, limits.torque_nm, limits.max_step_rad_s)
     b, a = pi.pi_discrete(kp, ti, ts)
     res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
@@ -251,8 +263,13 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
 
     # predicted step of the drive's discrete loop on the model
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
-    pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts, limits.max_step_rad_s,
-                                 fit_on_compensated=True)
+    if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
+        num, den = d.fit.polynomials()
+        pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
+                                              limits.max_step_rad_s)
+    else:
+        pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
+                                     limits.max_step_rad_s, fit_on_compensated=True)
     res.prediction = pred.to_dict()
 
     # supervisor and peaks

@@ -216,3 +216,22 @@ def cascade_response(biquads, omega_rad_s: np.ndarray, sample_time_s: float) -> 
     for bq in biquads:
         out *= (bq.b0 + bq.b1 * z1 + bq.b2 * z1 * z1) / (1.0 + bq.a1 * z1 + bq.a2 * z1 * z1)
     return out
+
+
+def pole_replacement_biquad(omega_pole: float, zeta_pole: float, factor: float,
+                            sample_time_s: float, zeta_new: float = 0.7) -> Biquad:
+    """A biquad whose zeros cancel a resonance pole (omega_pole, zeta_pole) of the plant and whose
+    poles sit at ``factor * omega_pole`` with damping ``zeta_new``; unit static gain, so the
+    gain at high frequency is ``factor**2``. ``factor = 1`` is a notch of depth
+    zeta_pole/zeta_new. The filter adds no lightly damped pole of its own, so a shift of the
+    plant's mode leaves a well-damped mismatch, not a new resonance.
+    """
+    wp, wn = omega_pole, factor * omega_pole
+    g = (wn / wp) ** 2
+    num = (g, g * 2.0 * zeta_pole * wp, g * wp * wp)
+    den = (1.0, 2.0 * zeta_new * wn, wn * wn)
+    w0 = min(wp, wn)
+    b, a = bilinear_prewarped(num, den, w0, sample_time_s)
+    return Biquad("notch" if factor == 1.0 else "pole-shift", w0, tuple(float(x) for x in num),
+                  tuple(float(x) for x in den), float(b[0]), float(b[1]), float(b[2]),
+                  float(a[1]), float(a[2]))

@@ -81,6 +81,24 @@ class FirstOrderPlant:
         return xf + (x0 - xf) * (self.tp / self.ts) * (1.0 - self.a)
 
 
+class StateSpacePlant:
+    """A continuous transfer function num/den (descending powers of s), torque Nm -> speed
+    rad/s, with the torque held over each cycle (exact zero-order-hold discretisation); the
+    output is the speed at the end of the cycle."""
+
+    def __init__(self, num_s: Sequence[float], den_s: Sequence[float], sample_time_s: float):
+        from scipy import signal
+
+        a, b, c, d = signal.tf2ss(num_s, den_s)
+        ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, d), sample_time_s, "zoh")
+        self.ad, self.bd, self.cd = ad, bd[:, 0], cd[0]
+        self.x = np.zeros(self.bd.size)
+
+    def step(self, tau: float) -> float:
+        self.x = self.ad @ self.x + self.bd * tau
+        return float(self.cd @ self.x)
+
+
 class InverseBiquads:
     """1/B(z) of biquads (b0, b1, b2, a1, a2) in series, direct form II transposed."""
 
@@ -168,15 +186,33 @@ def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequenc
     return StepPrediction(step_rad_s, t, v, u, tc, os_, float(np.max(np.abs(u))))
 
 
+def predict_step_on_model(num_s: Sequence[float], den_s: Sequence[float], kp: float, ti_s: float,
+                          biquads: Sequence[Sequence[float]], torque_limit_nm: float,
+                          sample_time_s: float, step_rad_s: float,
+                          duration_s: float | None = None) -> StepPrediction:
+    """Predicted response of the drive's loop, with its filters, on a fitted model num/den that
+    includes the resonances (:class:`StateSpacePlant`): what the drive will do, ringing
+    included, as far as the model is right."""
+    if duration_s is None:
+        duration_s = max(0.2, 10.0 * ti_s)
+    n = int(round(duration_s / sample_time_s))
+    loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s)
+    plant = StateSpacePlant(num_s, den_s, sample_time_s)
+    t, v, u = closed_loop_step(loop, plant.step, step_rad_s, n)
+    tc, os_ = step_metrics(t, v, step_rad_s)
+    return StepPrediction(step_rad_s, t, v, u, tc, os_, float(np.max(np.abs(u))))
+
+
 def residual_oscillation(time_s: np.ndarray, velocity_rad_s: np.ndarray, t_from_s: float,
-                         omega_lo_rad_s: float, omega_hi_rad_s: float, n_omega: int = 200) -> float:
+                         omega_lo_rad_s: float, omega_hi_rad_s: float, n_tau: int = 60) -> float:
     """Residual oscillation amplitude of a step response in a band, rad/s.
 
     The speed after ``t_from_s`` minus the best least-squares settling c0 + c1 exp(-t/tau)
     (tau searched from 2 ms to 0.5 s: the approach of a first-order loop to its set-point),
     then the amplitude 2 |X(omega)| / n of the largest Fourier component of the rest between
-    ``omega_lo_rad_s`` and ``omega_hi_rad_s``: what a ringing mode around the resonance pair
-    leaves, not the noise floor nor the slow approach.
+    ``omega_lo_rad_s`` and ``omega_hi_rad_s`` (a zero-padded FFT, finer than 1 rad/s): what a
+    ringing mode around the resonance pair leaves, not the noise floor nor the slow approach.
+    The amplitude is a mean over the window, so compare responses of the same length.
     """
     t = np.asarray(time_s, float)
     sel = t >= t_from_s
@@ -184,15 +220,23 @@ def residual_oscillation(time_s: np.ndarray, velocity_rad_s: np.ndarray, t_from_
         return math.nan
     tt = t[sel] - t[sel][0]
     v = np.asarray(velocity_rad_s, float)[sel]
-    best = None
-    for tau in np.geomspace(2e-3, 0.5, 60):
-        m = np.column_stack([np.ones_like(tt), np.exp(-tt / tau)])
-        c, *_ = np.linalg.lstsq(m, v, rcond=None)
-        r = v - m @ c
-        cost = float(r @ r)
-        if best is None or cost < best[0]:
-            best = (cost, r)
-    e = best[1]
-    w = np.linspace(omega_lo_rad_s, omega_hi_rad_s, n_omega)
-    x = np.exp(-1j * np.outer(w, tt)) @ e
-    return float(2.0 * np.max(np.abs(x)) / tt.size)
+    n = tt.size
+    # every tau at once: the 2x2 normal equations of [1, exp(-t/tau)]
+    taus = np.geomspace(2e-3, 0.5, n_tau)
+    e = np.exp(-tt[None, :] / taus[:, None])
+    se, see, sev, sv = e.sum(1), (e * e).sum(1), e @ v, v.sum()
+    det = n * see - se * se
+    ok = det > 1e-12 * n * n
+    c0 = np.where(ok, (see * sv - se * sev) / np.where(ok, det, 1.0), sv / n)
+    c1 = np.where(ok, (n * sev - se * sv) / np.where(ok, det, 1.0), 0.0)
+    cost = (v @ v) - 2 * c0 * sv - 2 * c1 * sev + n * c0 ** 2 + 2 * c0 * c1 * se + c1 ** 2 * see
+    j = int(np.argmin(cost))
+    resid = v - c0[j] - c1[j] * e[j]
+    dt = float(tt[1] - tt[0]) if n > 1 else 1.0
+    n_fft = 1 << max(13, int(math.ceil(math.log2(max(4 * n, 2 * math.pi / (dt * 1.0))))))
+    spec = np.fft.rfft(resid, n_fft)
+    omega = 2 * math.pi * np.fft.rfftfreq(n_fft, dt)
+    band = (omega >= omega_lo_rad_s) & (omega <= omega_hi_rad_s)
+    if not np.any(band):
+        return math.nan
+    return float(2.0 * np.max(np.abs(spec[band])) / n)

@@ -17,6 +17,7 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
+_OPTIONAL_KEYS = ("filters",)  # added after schema 1 was first written: absent in older files
 
 
 def _clean(x: Any) -> Any:
@@ -47,6 +48,7 @@ class Result:
     frf: dict = field(default_factory=dict)
     resonances: list = field(default_factory=list)
     biquads: list = field(default_factory=list)
+    filters: dict = field(default_factory=dict)  # how the filters were chosen (default mode)
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
@@ -68,7 +70,7 @@ class Result:
 
     def to_dict(self, include_trace: bool = False) -> dict[str, Any]:
         d: dict[str, Any] = {"schema": SCHEMA}
-        for k in _KEYS:
+        for k in _KEYS + _OPTIONAL_KEYS:
             v = getattr(self, k)
             if isinstance(v, (Limits, TuningOptions)):
                 v = v.to_dict()
@@ -88,6 +90,7 @@ class Result:
         if missing:
             raise UsageError(f"result: missing key {missing[0]!r}")
         kw = {k: copy.deepcopy(d[k]) for k in _KEYS}
+        kw.update({k: copy.deepcopy(d[k]) for k in _OPTIONAL_KEYS if k in d})
         kw["limits"] = Limits.from_dict(d["limits"])
         kw["options"] = TuningOptions.from_dict(d["options"])
         trace = None

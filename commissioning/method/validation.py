@@ -4,7 +4,9 @@ The FRF and its fit can be wrong together (for example when the friction removal
 friction-dominated axis, the FRF is distorted at exactly the frequencies the fit uses), so the
 check is made in the time domain on the raw records: the first-order model of eq. 10 with the
 identified stiction/Coulomb friction and load torque is driven by the recorded torque, and its
-velocity is compared with the measured one.
+velocity is compared with the measured one. With resonances the first-order model speaks only
+for the rigid-body motion, so the difference is low-passed below the first anti-resonance
+(zero-phase) before it is measured.
 """
 
 from __future__ import annotations
@@ -42,19 +44,32 @@ def replay_velocity(torque_nm: np.ndarray, k: float, tp: float, kf_nm: float, lo
 
 
 def replay_error(records: Iterable[tuple[np.ndarray, np.ndarray]], k: float, tp: float,
-                 kf_nm: float, load_nm: float, sample_time_s: float) -> float:
+                 kf_nm: float, load_nm: float, sample_time_s: float,
+                 lowpass_rad_s: float | None = None) -> float:
     """RMS of (replayed - measured velocity) over RMS of the measured velocity, all records.
 
     Parameters
     ----------
     records : iterable of (torque_nm, velocity_rad_s) arrays, shape (n,) each
         The raw excitation records (commanded torque, measured velocity), each starting at rest.
+    lowpass_rad_s : float, optional
+        Corner of a second-order Butterworth low-pass applied forwards and backwards to the
+        difference (half the first anti-resonance: the elastic modes are not the first-order
+        model's to explain).
     """
+    from scipy import signal
+
+    sos = None
+    if lowpass_rad_s is not None and lowpass_rad_s < math.pi / sample_time_s:
+        sos = signal.butter(2, lowpass_rad_s, fs=2 * math.pi / sample_time_s, output="sos")
     err = 0.0
     ref = 0.0
     for torque, velocity in records:
         model = replay_velocity(np.asarray(torque, float), k, tp, kf_nm, load_nm, sample_time_s,
                                 float(velocity[0]) if abs(velocity[0]) > 0 else 0.0)
-        err += float(np.sum((model - velocity) ** 2))
+        diff = model - velocity
+        if sos is not None and diff.size > 12:
+            diff = signal.sosfiltfilt(sos, diff)
+        err += float(np.sum(diff ** 2))
         ref += float(np.sum(np.asarray(velocity, float) ** 2))
     return math.sqrt(err / ref) if ref > 0 else math.inf
