@@ -8,15 +8,16 @@ step from rest. The measure is the residual oscillation amplitude
 0.7 omega_a and 1.5 omega_r, in rad/s. It is taken on the motor speed (what the drive
 measures) and on the load speed times the gear ratio (what the machine does).
 
-What the numbers show (seed 0, rad/s, motor / load):
+What the numbers show (rad/s, motor / load):
 
-- `elastic` (the paper's plant): no filters 0.18 / 0.25, default filters 0.17 / 0.18, the
-  paper's eqs. 6-9 0.22 / 3.5. Without filters the loop hardly rings (0.1 % of the step):
-  its least damped closed-loop mode has a damping ratio of 0.41. The paper's anti-notch at
-  omega_a cancels the plant's anti-resonance, which is the load's own mode, and drives it.
-- `flexible` and `three-mass` (benchmarks/plants.py) ring without filters; the default
-  filters halve the load's ringing. They cannot remove it: a motor-side PI with biquads adds
-  little damping to the load's mode at the gain of eq. 13.
+- `elastic` (the paper's plant): no filters 0.18 / 0.25, the paper's eqs. 6-9 0.22 / 3.5.
+  Without filters the loop hardly rings (0.1 % of the step): its least damped closed-loop
+  mode has a damping ratio of 0.41. The paper's anti-notch at omega_a cancels the plant's
+  anti-resonance, which is the load's own mode, and drives it. The default writes no filter
+  here: the best one within the margins would take 7 % off the ringing.
+- `heavy`, `flexible` and `three-mass` (benchmarks/plants.py) ring more without filters; the
+  default filters cut the load's ringing by a third to a half. They cannot remove it: a
+  motor-side PI with biquads adds little damping to the load's own mode at the gain of eq. 13.
 """
 
 import functools
@@ -95,15 +96,15 @@ def test_residual_oscillation_measure_sees_a_ringing_mode():
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_default_filters_quiet_the_load_and_do_not_shake_the_motor(seed):
+def test_the_paper_plant_gets_no_filter_and_rings_little(seed):
+    """The default writes no filter on the paper's elastic plant: the loop without one rings
+    0.1 % of the step, and the best candidate within the margins would take 7 % off that."""
     r = tuned("elastic", seed)
-    assert r.biquads  # chosen: the prediction promised less ringing
-    motor_f, load_f = motor_and_load("elastic", r, True, seed)
-    motor_n, load_n = motor_and_load("elastic", r, False, seed)
-    assert load_f < 0.85 * load_n
-    assert motor_f < 1.05 * motor_n
-    # the result's own prediction, on the fitted model, ranks them the same way
-    assert r.filters["with_filters_rad_s"] < r.filters["without_filters_rad_s"]
+    assert r.biquads == []
+    motor, load = motor_and_load("elastic", r, False, seed)
+    assert motor < 0.002 * LIMITS.max_step_rad_s and load < 0.002 * LIMITS.max_step_rad_s
+    # the prediction on the fitted model agrees with the simulated plant within 20 %
+    assert r.filters["without_filters_rad_s"] == pytest.approx(max(motor, load), rel=0.2)
 
 
 def test_paper_filters_drive_the_load_at_its_anti_resonance():
@@ -112,15 +113,23 @@ def test_paper_filters_drive_the_load_at_its_anti_resonance():
     assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
     _, load_f = motor_and_load("elastic", r, True, 0)
     _, load_n = motor_and_load("elastic", r, False, 0)
-    _, default_load = motor_and_load("elastic", tuned("elastic", 0), True, 0)
-    assert load_f > 5 * load_n and load_f > 5 * default_load
+    assert load_f > 5 * load_n
 
 
-@pytest.mark.parametrize("name", ["flexible", "three-mass"])
-def test_default_filters_halve_the_ringing_of_a_load_that_rings(name):
+@pytest.mark.parametrize("name", ["heavy", "flexible", "three-mass"])
+def test_default_filters_cut_the_ringing_of_a_load_that_rings(name):
+    """Measured at seed 1 (motor / load, rad/s): heavy 0.85 / 1.49 without, 0.64 / 1.02 with;
+    flexible 3.8 / 21.9 and 4.4 / 11.6; three-mass 2.2 / 9.5 and 2.2 / 4.5. The motor's own
+    ringing may grow a little: the load's is what the filters are chosen for."""
     r = tuned(name, 1)
-    motor_f, load_f = motor_and_load(name, r, True, 1)
-    motor_n, load_n = motor_and_load(name, r, False, 1)
-    assert load_n > 0.02 * LIMITS.max_step_rad_s  # the bare loop rings: over 2 % of the step
-    assert load_f < 0.6 * load_n
-    assert motor_f < 1.1 * motor_n
+    assert r.biquads and all(b["kind"] in ("notch", "pole-shift") for b in r.biquads)
+    t, v_f, vl_f, u_f = closed_loop(name, r, True, 1)
+    _, v_n, vl_n, _ = closed_loop(name, r, False, 1)
+    load_f, load_n = ringing(r, t, vl_f), ringing(r, t, vl_n)
+    assert load_f < 0.75 * load_n
+    assert ringing(r, t, v_f) < 1.25 * ringing(r, t, v_n)
+    # within the margins and the overshoot the choice allows, measured on the plant
+    assert r.margins["gain_margin_db"] >= 12 and r.margins["phase_margin_deg"] >= 45
+    assert response.step_metrics(t, v_f, LIMITS.max_step_rad_s)[1] <= \
+        response.step_metrics(t, v_n, LIMITS.max_step_rad_s)[1] + 0.1
+    assert np.max(np.abs(u_f)) <= LIMITS.torque_nm

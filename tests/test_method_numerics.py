@@ -306,3 +306,20 @@ def test_no_pair_in_a_notch_of_the_excitation():
     assert resonance.find_pairs(w, h, sigma) != []  # without the input power it would fire
     power[i] = 1e-6
     assert resonance.find_pairs(w, h, sigma, input_power=power) == []
+
+
+def test_no_filter_where_the_bare_loop_does_not_ring():
+    """The benchmark's stiff plant (peak 549 rad/s, far above the loop's crossover): a pair is
+    found and fitted, but the loop without filters rings less than 0.1 % of the step, so none
+    is written; the report says what was predicted."""
+    from benchmarks.plants import by_name
+    from commissioning.method.design import NEGLIGIBLE_RINGING, design_from_frf
+
+    bp = by_name("stiff")
+    w = frf.frequency_grid(0.1, math.pi / (5 * bp.sample_time_s), 200)
+    h = true_frf(bp.plant, w)
+    d = design_from_frf(w, h, np.full(w.size, 0.01), bp.sample_time_s, 10.0, 200.0,
+                        evaluate=lambda om: true_frf(bp.plant, om))
+    assert len(d.pairs) == 1 and d.fit is not None and d.biquads == []
+    assert d.filter_choice["without_filters_rad_s"] < NEGLIGIBLE_RINGING * 200.0
+    assert d.filter_choice["tried"]  # the candidates were evaluated, not skipped

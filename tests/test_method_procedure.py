@@ -70,10 +70,12 @@ def test_elastic_targets(seed):
     assert r.resonances[0]["omega_pole"] == pytest.approx(abs(pole), rel=0.01)
     assert r.resonances[0]["zeta_pole"] == pytest.approx(-pole.real / abs(pole), rel=0.05)
     assert r.model["tp_raw"] == pytest.approx(0.0196, rel=0.03)  # the paper's own elastic fit
-    # filters only when the predicted ringing of the loop drops by a fifth at least
+    # filters only when the predicted ringing drops by a fifth at the margins allowed: on this
+    # plant the best such candidate (a pole shift of 1.4) rings 7 % less, so none is written
     f = r.filters
-    assert f["with_filters_rad_s"] <= 0.8 * f["without_filters_rad_s"]
-    assert [b["kind"] for b in r.biquads] in (["notch"], ["pole-shift"])
+    assert r.biquads == [] and f["factors"] == [None]
+    best = min(t["ringing_rad_s"] for t in f["tried"] if t["acceptable"])
+    assert 0.8 * f["without_filters_rad_s"] < best < f["without_filters_rad_s"]
 
 
 def test_paper_mode_keeps_eqs_6_to_9():
@@ -154,12 +156,12 @@ def test_experiment_labels_and_reanalysis_from_trace_alone():
 
 
 def test_result_json_round_trip():
-    r = tuned("elastic", 0)
+    r = tuned("elastic", 0, paper_mode=True)  # with biquads
     text = r.to_json()
     d = json.loads(text)
     for key in ("schema", "sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
-                "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
-                "verification", "warnings"):
+                "resonances", "biquads", "filters", "model", "pi", "margins", "prediction", "supervisor",
+                "peaks", "verification", "warnings"):
         assert key in d
     assert d["schema"] == 1 and d["verification"] is None
     assert set(d["friction"]) >= {"kf", "kf_paper", "kf_positive", "kf_negative", "load_torque_nm", "method"}
@@ -170,6 +172,9 @@ def test_result_json_round_trip():
                                     "time_constant_s", "overshoot", "peak_torque_nm"}
     back = Result.from_json(text)
     assert back.to_dict() == d
+    default = tuned("elastic", 0)  # the rational fit and the filter choice survive too
+    assert Result.from_json(default.to_json()).to_dict() == json.loads(default.to_json())
+    assert set(default.to_dict()["model"]["rational_fit"]) >= {"k", "tp", "te", "modes", "rms_error"}
     with_trace = Result.from_json(r.to_json(include_trace=True))
     assert len(with_trace.trace) == len(r.trace)
 

@@ -13,13 +13,20 @@ from typing import Callable
 import numpy as np
 
 from ..errors import IdentificationError
-from . import model, pi, resonance, response
+from . import margins, model, pi, resonance, response
 
-# the pole-shift factors tried for each resonance (1: a plain notch); at most 2 keeps the
-# filters' gain at high frequency within +12 dB, so the speed noise is not amplified much
-POLE_SHIFT_FACTORS = (1.0, 1.4, 2.0)
+# the pole-shift factors tried for each resonance (1: a plain notch). A factor f raises the
+# gain at high frequency by f^2, which costs gain margin and multiplies the torque noise from
+# the speed measurement: at most 1.4 (+6 dB). Measured on the benchmark's plants, 2.0 cut the
+# gain margin from 19 to 8 dB and quadrupled the torque ripple for a few per cent less ringing.
+POLE_SHIFT_FACTORS = (1.0, 1.2, 1.4)
 # filters are kept only when the predicted ringing falls below this fraction of the bare loop's
 MIN_RINGING_GAIN = 0.8
+# ... and the loop with them keeps these margins (on the measured FRF, one cycle of delay) ...
+MIN_GAIN_MARGIN_DB = 12.0
+MIN_PHASE_MARGIN_DEG = 45.0
+# ... and overshoots the step by at most this much more than the loop without them
+MAX_EXTRA_OVERSHOOT = 0.10
 # nor when the loop without them rings less than this fraction of the step (nothing to cure)
 NEGLIGIBLE_RINGING = 1e-3
 # the step response the ringing is measured on (the residual oscillation is a mean amplitude
@@ -51,14 +58,37 @@ class Design:
     warnings: list = field(default_factory=list)
 
 
-def predicted_ringing(fit: model.RationalFit, kp: float, ti: float, biquads, torque_limit_nm: float,
-                      sample_time_s: float, step_rad_s: float) -> tuple[float, float]:
-    """``(motor, load)``: residual oscillation amplitudes, rad/s (motor side), of the drive's
-    loop with ``biquads`` closed on the fitted model, for a set-point step of ``step_rad_s``.
+@dataclass(frozen=True)
+class Candidate:
+    """The predicted step of the loop with one set of filters (rad/s, fraction of the step, dB,
+    deg)."""
+
+    ringing_motor_rad_s: float
+    ringing_load_rad_s: float
+    overshoot: float
+    gain_margin_db: float
+    phase_margin_deg: float
+
+    @property
+    def ringing_rad_s(self) -> float:
+        return max(self.ringing_motor_rad_s, self.ringing_load_rad_s)
+
+    def to_dict(self) -> dict:
+        return dict(ringing_rad_s=self.ringing_rad_s, ringing_motor_rad_s=self.ringing_motor_rad_s,
+                    ringing_load_rad_s=self.ringing_load_rad_s, overshoot=self.overshoot,
+                    gain_margin_db=self.gain_margin_db, phase_margin_deg=self.phase_margin_deg)
+
+
+def evaluate_candidate(fit: model.RationalFit, kp: float, ti: float, biquads, torque_limit_nm: float,
+                       sample_time_s: float, step_rad_s: float, omega_rad_s: np.ndarray,
+                       h: np.ndarray) -> Candidate:
+    """The drive's loop with ``biquads`` closed on the fitted model, for a set-point step of
+    ``step_rad_s``: residual oscillation of motor and load, overshoot; and its margins on the
+    FRF ``h`` (continuous, on ``omega_rad_s``; the fit above the grid).
 
     The load's speed is the motor's through each mode's Z(s) (:class:`model.Mode`): a loop
     that only quiets the motor by cancelling the anti-resonance leaves the load swinging there,
-    and the load is what the machine builder sees. The measure is
+    and the load is what the machine builder sees. The ringing is
     :func:`response.residual_oscillation` over :data:`RINGING_WINDOW_S` from 60 ms on, between
     0.7 x the lowest anti-resonance and 1.5 x the highest resonance pole.
     """
@@ -81,53 +111,80 @@ def predicted_ringing(fit: model.RationalFit, kp: float, ti: float, biquads, tor
                                  [1.0, 2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2],
                                  1.0 / sample_time_s)
         load = max(load, ring(signal.lfilter(zb, za, pred.velocity_rad_s)))
-    return motor, load
+    # margins: the measured FRF on its grid, the fit from there to Nyquist, as the drive sees
+    # it (zero-order hold and cycle-mean speed: sinc^2)
+    w = np.asarray(omega_rad_s, float)
+    step = math.log10(w[1] / w[0])
+    ext = 10 ** np.arange(math.log10(w[-1]) + step, math.log10(0.98 * math.pi / sample_time_s), step)
+    wm = np.concatenate([w, ext])
+    hm = np.concatenate([np.asarray(h, complex), fit.response(ext)])
+    hm = hm * np.sinc(wm * sample_time_s / (2 * math.pi)) ** 2
+    loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, sample_time_s),
+                             resonance.cascade_response(biquads, wm, sample_time_s), sample_time_s)
+    mg = margins.margins(wm, loop, sample_time_s)
+    return Candidate(motor, load, pred.overshoot, mg.gain_margin_db, mg.phase_margin_deg)
 
 
 def choose_filters(fit: model.RationalFit, kp: float, ti: float, torque_limit_nm: float,
-                   sample_time_s: float, step_rad_s: float) -> tuple[list, dict]:
+                   sample_time_s: float, step_rad_s: float, omega_rad_s: np.ndarray,
+                   h: np.ndarray) -> tuple[list, dict]:
     """The default filters: for each fitted resonance, none or a pole-shift biquad
-    (:func:`resonance.pole_replacement_biquad`, factors :data:`POLE_SHIFT_FACTORS`), chosen
-    one resonance after the other by the predicted ringing of motor and load
-    (:func:`predicted_ringing`); kept only when the ringing falls below
+    (:func:`resonance.pole_replacement_biquad`, factors :data:`POLE_SHIFT_FACTORS`), chosen one
+    resonance after the other by the predicted ringing of motor and load
+    (:func:`evaluate_candidate`) among the candidates that keep the margins
+    (:data:`MIN_GAIN_MARGIN_DB`, :data:`MIN_PHASE_MARGIN_DEG`) and the overshoot
+    (:data:`MAX_EXTRA_OVERSHOOT`). Kept only when the ringing falls below
     :data:`MIN_RINGING_GAIN` of the loop without filters, and that loop's ringing is not
     negligible (:data:`NEGLIGIBLE_RINGING` of the step).
 
     Why not eqs. 6-9: their anti-notch at omega_a cancels the plant's anti-resonance, which is
     the load's own mode; the motor then looks rigid while the filter's lightly damped poles
-    drive the load at that frequency (on the paper's elastic plant the load rings 15x more
-    than without filters). These filters never add a lightly damped pole.
+    drive the load at that frequency (on the paper's elastic plant the load rings 14 times
+    more than without filters). These filters never add a lightly damped pole.
     """
-    def score(bqs):
-        return max(predicted_ringing(fit, kp, ti, bqs, torque_limit_nm, sample_time_s, step_rad_s))
+    def evaluate(bqs):
+        return evaluate_candidate(fit, kp, ti, bqs, torque_limit_nm, sample_time_s, step_rad_s,
+                                  omega_rad_s, h)
 
-    bare = score([])
+    bare = evaluate([])
+
+    def acceptable(c: Candidate) -> bool:
+        return (c.gain_margin_db >= MIN_GAIN_MARGIN_DB and c.phase_margin_deg >= MIN_PHASE_MARGIN_DEG
+                and c.overshoot <= bare.overshoot + MAX_EXTRA_OVERSHOOT)
+
     chosen: list = [None] * len(fit.modes)
     factors: list = [None] * len(fit.modes)
     best = bare
     tried = []
     for j, m in enumerate(fit.modes):
+        improvement = None  # (biquad, factor) lowering the ringing found so far
         for factor in POLE_SHIFT_FACTORS:
             try:
                 bq = resonance.pole_replacement_biquad(m.omega_pole, m.zeta_pole, factor, sample_time_s)
             except ValueError:
-                continue  # the shifted pole beyond what the drive's sampling can place
+                continue  # a pole beyond what the bilinear transform can pre-warp at Ts
             if not resonance.biquad_stable(bq):
                 continue
             trial = list(chosen)
             trial[j] = bq
-            sc = score([b for b in trial if b is not None])
-            tried.append(dict(mode=j, factor=factor, ringing_rad_s=sc))
-            if sc < best:
-                best, chosen_j, factor_j = sc, bq, factor
-        if best < bare and factors[j] is None and any(t["mode"] == j and t["ringing_rad_s"] == best for t in tried):
-            chosen[j], factors[j] = chosen_j, factor_j
+            c = evaluate([b for b in trial if b is not None])
+            tried.append(dict(mode=j, factor=factor, acceptable=acceptable(c), **c.to_dict()))
+            if acceptable(c) and c.ringing_rad_s < best.ringing_rad_s:
+                best, improvement = c, (bq, factor)
+        if improvement is not None:
+            chosen[j], factors[j] = improvement
     biquads = [b for b in chosen if b is not None]
-    if biquads and (best > MIN_RINGING_GAIN * bare or bare < NEGLIGIBLE_RINGING * abs(step_rad_s)):
+    if biquads and (best.ringing_rad_s > MIN_RINGING_GAIN * bare.ringing_rad_s
+                    or bare.ringing_rad_s < NEGLIGIBLE_RINGING * abs(step_rad_s)):
         biquads, factors, best = [], [None] * len(fit.modes), bare
-    report = dict(rule=("per resonance: none or a pole-shift biquad, chosen by the predicted "
-                        "ringing of motor and load (the larger)"),
-                  without_filters_rad_s=bare, with_filters_rad_s=best, factors=factors, tried=tried)
+    report = dict(rule=("per resonance: none, a notch or a pole-shift biquad; the least predicted "
+                        "ringing of motor and load (the larger) among those keeping the margins "
+                        f"(GM {MIN_GAIN_MARGIN_DB:g} dB, PM {MIN_PHASE_MARGIN_DEG:g} deg) and the "
+                        f"overshoot (+{MAX_EXTRA_OVERSHOOT:.0%}); kept if it rings "
+                        f"{1 - MIN_RINGING_GAIN:.0%} less"),
+                  without_filters_rad_s=bare.ringing_rad_s, with_filters_rad_s=best.ringing_rad_s,
+                  without_filters=bare.to_dict(), with_filters=best.to_dict(), factors=factors,
+                  tried=tried)
     return biquads, report
 
 
@@ -222,7 +279,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d.biquads = []
     if d.fit is not None:
         d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
-                                                    sample_time_s, max_step_rad_s)
+                                                    sample_time_s, max_step_rad_s, w, h)
     if d.biquads:
         d.k_filtered, d.tp_filtered, _ = model.first_order_fit(
             w, h * resonance.cascade_response(d.biquads, w, sample_time_s))
