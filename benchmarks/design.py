@@ -1,4 +1,4 @@
-"""The design step every FRF-based method shares: biquads (eqs. 6-9), first-order fit and PI.
+"""The design step every FRF-based method shares: filters, first-order fit and PI.
 
 The one place where the benchmark calls the method's design, so that PRBS/Welch, the chirp and
 the ideal (the true model) get exactly the rules our tool applies: it is
@@ -50,16 +50,14 @@ def design(omega_rad_s: np.ndarray, frf: np.ndarray, sample_time_s: float,
         FRF at any frequencies, to refine the dip and the peak between points (the method's
         default, a linear interpolation of ``frf``, if not given).
     filters : bool
-        False: an infinite uncertainty, so no dip/peak is significant and no biquad is placed:
-        the same rules on the FRF without filters (a reference of what the filters do).
+        False: the same design (model and PI), with its biquads left out: a reference of what
+        the filters add or cost.
     """
     w = np.asarray(omega_rad_s, float)
-    if not filters:
-        sig = np.full(w.shape, np.inf)
-    else:
-        sig = np.zeros(w.shape) if sigma_db is None else np.asarray(sigma_db, float)
+    sig = np.zeros(w.shape) if sigma_db is None else np.asarray(sigma_db, float)
     d = design_from_frf(w, np.asarray(frf, complex), sig, sample_time_s, limits.torque_nm,
                         limits.max_step_rad_s, evaluate=evaluate)
-    return Tuning(kp=d.kp, ti_s=d.ti, biquads=[(q.b0, q.b1, q.b2, q.a1, q.a2) for q in d.biquads],
+    biquads = [(q.b0, q.b1, q.b2, q.a1, q.a2) for q in d.biquads] if filters else []
+    return Tuning(kp=d.kp, ti_s=d.ti, biquads=biquads,
                   k=d.k, tp_s=d.tp, resonances=[(p.omega_a, p.omega_r) for p in d.pairs],
                   looked_for_pairs=filters)

@@ -154,6 +154,18 @@ def model_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray:
     return k / (1j * omega * tp + 1)
 
 
+def rational_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray | None:
+    """The fitted model with its resonances (``model.rational_fit``) at ``omega``, or None."""
+    from .method.model import Mode, RationalFit
+
+    f = (result.get("model") or {}).get("rational_fit")
+    if not f:
+        return None
+    modes = tuple(Mode(**m) for m in f["modes"])
+    return RationalFit(f["k"], f["tp"], f["tp_pole"], f["te"], modes, f["rms_error"],
+                       f["band_top_rad_s"]).response(omega)
+
+
 def filters_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray:
     """The drive's discrete biquads in series at ``omega`` rad/s (z = exp(j omega Ts))."""
     ts = float(result["sample_time_s"])
@@ -223,6 +235,9 @@ def plot_bode(path: Path, result: Mapping[str, Any]) -> None:
         ax_m.semilogx(omega, _db(filt), "--", color="C2", label="filters (biquads)")
     ax_m.semilogx(omega, _db(fit), "k:", label=f"fit k/(tp s+1), k={result['model']['k']:.4g}, "
                                                   f"tp={result['model']['tp']:.4g} s")
+    full = rational_response(result, omega)
+    if full is not None:
+        ax_m.semilogx(omega, _db(full), "--", color="C3", lw=1.0, label="fit with the resonances")
     for r in result.get("resonances") or []:
         ax_m.axvline(r["omega_a"], color="tab:green", lw=0.8, ls="-.")
         ax_m.axvline(r["omega_r"], color="tab:red", lw=0.8, ls="-.")
@@ -235,6 +250,9 @@ def plot_bode(path: Path, result: Mapping[str, Any]) -> None:
                       label="measured x filters")
         ax_p.semilogx(omega, np.degrees(np.angle(filt)), "--", color="C2", label="filters")
     ax_p.semilogx(omega, np.degrees(np.angle(fit)), "k:", label="fit")
+    if full is not None:
+        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(full))), "--", color="C3", lw=1.0,
+                      label="fit with the resonances")
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("angular frequency (rad/s)")
     ax_p.grid(True, which="both", alpha=0.3)

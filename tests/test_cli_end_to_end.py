@@ -152,7 +152,10 @@ def test_elastic_end_to_end(elastic_run):
     assert OUTPUT_FILES <= {p.name for p in out.iterdir()}
     _assert_written(result, tuning)
     _assert_safe(tuning)
-    assert len(result["biquads"]) >= 2  # notch and peak for the resonance
+    # the default leaves this plant without filters (they would lower its ringing by less than
+    # a fifth at the margins allowed) and says so; pass-through biquads written and read back
+    assert result["biquads"] == [] and result["filters"]["without_filters_rad_s"] > 0
+    assert "Filters         none: predicted ringing" in r.stdout
     assert result["verification"]["passed"] is True
     for key in ("kf",):
         assert math.isfinite(result["friction"][key])
@@ -161,6 +164,20 @@ def test_elastic_end_to_end(elastic_run):
     assert result["resonances"][0]["omega_a"] < result["resonances"][0]["omega_r"]
     _assert_within_limits(out, result)
     assert "Verification    PASSED" in r.stdout
+
+
+def test_paper_mode_writes_the_eqs_6_to_9_biquads(tmp_path):
+    channel = _channel("paper")
+    out = tmp_path / "out"
+    with _drive(channel, "elastic"):
+        r = _commission(_bus_args(channel) + ["--paper-mode", "--yes", "--out", out])
+        tuning = _read_drive(channel)
+    assert r.exit_code == 0, r.output
+    result = json.loads((out / "result.json").read_text())
+    assert [b["kind"] for b in result["biquads"]] == ["notch", "peak"]
+    _assert_written(result, tuning)  # the coefficients, read back by a separate SDO client
+    _assert_safe(tuning)
+    assert result["verification"]["passed"] is True
 
 
 def test_rigid_end_to_end_with_a_separate_sdo_client(tmp_path):

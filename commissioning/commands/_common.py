@@ -201,14 +201,25 @@ def show_result(console: Console, r: Mapping[str, Any]) -> None:
     for x in res:
         console.say(f"Resonance       anti-resonance {x['omega_a']:.5g} rad/s, resonance {x['omega_r']:.5g} "
                     f"rad/s, R {x['R']:.4g}, F {x['F']:.4g}")
+        if "omega_pole" in x:
+            console.say(f"  fitted modes  load (zero) {x['omega_zero']:.5g} rad/s, damping {x['zeta_zero']:.3g}; "
+                        f"coupled (pole) {x['omega_pole']:.5g} rad/s, damping {x['zeta_pole']:.3g}")
     quads = r.get("biquads") or []
+    choice = r.get("filters") or {}
+    bare, filtered = choice.get("without_filters_rad_s"), choice.get("with_filters_rad_s")
     if quads:
-        console.say("Filters")
+        console.say("Filters" + (f"         predicted ringing of motor and load {bare:.3g} rad/s without, "
+                                 f"{filtered:.3g} with" if bare is not None else ""))
         for b in quads:
-            console.say(f"  {b['kind']:<6} {b['omega_rad_s']:.5g} rad/s: b {b['b0']:.6g} {b['b1']:.6g} "
+            console.say(f"  {b['kind']:<10} {b['omega_rad_s']:.5g} rad/s: b {b['b0']:.6g} {b['b1']:.6g} "
                         f"{b['b2']:.6g}, a 1 {b['a1']:.6g} {b['a2']:.6g}")
     elif res == [] and m:
         console.say("Filters         none (no resonance found)")
+    elif res and bare is not None:
+        console.say(f"Filters         none: predicted ringing of motor and load {bare:.3g} rad/s, "
+                    "and no filter within the margins lowers it by a fifth")
+    elif res:
+        console.say("Filters         none (the two-mass model did not fit: see the warnings)")
     pi = r.get("pi") or {}
     if pi:
         console.say(f"Gains           Kp {pi['kp']:.6g} Nm/(rad/s), Ti {pi['ti']:.6g} s")
