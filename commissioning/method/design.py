@@ -107,15 +107,12 @@ def evaluate_candidate(fit: model.RationalFit, kp: float, ti: float, biquads, to
     motor = ring(pred.velocity_rad_s)
     load = 0.0
     for m in fit.modes:
-        zb, za = signal.bilinear([2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2],
-                                 [1.0, 2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2],
-                                 1.0 / sample_time_s)
+        zb, za = signal.bilinear(*m.load_polynomials(), 1.0 / sample_time_s)
         load = max(load, ring(signal.lfilter(zb, za, pred.velocity_rad_s)))
     # margins: the measured FRF on its grid, the fit from there to Nyquist, as the drive sees
     # it (zero-order hold and cycle-mean speed: sinc^2)
     w = np.asarray(omega_rad_s, float)
-    step = math.log10(w[1] / w[0])
-    ext = 10 ** np.arange(math.log10(w[-1]) + step, math.log10(0.98 * math.pi / sample_time_s), step)
+    ext = margins.extension_grid(w, sample_time_s)
     wm = np.concatenate([w, ext])
     hm = np.concatenate([np.asarray(h, complex), fit.response(ext)])
     hm = hm * np.sinc(wm * sample_time_s / (2 * math.pi)) ** 2

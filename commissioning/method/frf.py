@@ -217,7 +217,6 @@ def input_notches(input_power: np.ndarray, fraction: float = 1e-3, half_width: i
     return g < fraction * local
 
 
-
 @dataclass
 class RigidBodyReference:
     """k and tp of 1/H = (1 + j omega tp)/k from the reliable points of a low band

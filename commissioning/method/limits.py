@@ -130,8 +130,9 @@ class TuningOptions:
     # in it, +1.4 % on Table 1); the rigid-body fit that took the excitation-notch point at
     # 3.77 rad/s at face value was 25-33 % off on the "flexible" plant
     max_fit_deviation: float = 0.1
-    # the preset plants replay within 6 % (rigid) and 28 % (elastic: the first-order model
-    # ignores the two-mass transient); a model that is wrong by tens of percent replays > 100 %
+    # the preset plants replay within 6 % (rigid) and 9 % (elastic, below half the first dip;
+    # 28 % over the whole band, where the first-order model ignores the two-mass transient);
+    # a model that is wrong by tens of percent replays > 100 %
     max_replay_error: float = 0.5
     speed_margin: float = 0.9
     travel_margin: float = 0.95

@@ -30,6 +30,14 @@ class Margins:
                     phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s)
 
 
+def extension_grid(omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
+    """Frequencies above a log grid, at its spacing, up to 0.98 of Nyquist: the margins need the
+    loop up to where the phase crosses -180 deg, often above the identification grid."""
+    w = np.asarray(omega_rad_s, float)
+    step = math.log10(w[1] / w[0])
+    return 10 ** np.arange(math.log10(w[-1]) + step, math.log10(0.98 * math.pi / sample_time_s), step)
+
+
 def loop_gain(omega_rad_s: np.ndarray, h: np.ndarray, controller: np.ndarray, filters: np.ndarray,
               delay_s: float) -> np.ndarray:
     """L = C B H e^{-j omega d} at each omega."""

@@ -92,10 +92,10 @@ class Mode:
         wz, zz, wp, zp = self.omega_zero, self.zeta_zero, self.omega_pole, self.zeta_pole
         return (wp / wz) ** 2 * (s * s + 2 * zz * wz * s + wz * wz) / (s * s + 2 * zp * wp * s + wp * wp)
 
-    def load_response(self, omega_rad_s: np.ndarray) -> np.ndarray:
-        s = 1j * np.asarray(omega_rad_s, float)
+    def load_polynomials(self) -> tuple[list[float], list[float]]:
+        """``(num, den)`` of Z(s), descending powers of s."""
         wz, zz = self.omega_zero, self.zeta_zero
-        return (2 * zz * wz * s + wz * wz) / (s * s + 2 * zz * wz * s + wz * wz)
+        return [2 * zz * wz, wz * wz], [1.0, 2 * zz * wz, wz * wz]
 
     def to_dict(self) -> dict:
         return dict(omega_zero=self.omega_zero, zeta_zero=self.zeta_zero,
@@ -168,11 +168,7 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
 
     def model(x, om):
         k, tpp, te, modes = unpack(x)
-        s = 1j * om
-        out = k / (tpp * s + 1.0) / (te * s + 1.0)
-        for m in modes:
-            out = out * m.response(om)
-        return out
+        return RationalFit(k, math.nan, tpp, te, modes, math.nan, top).response(om)
 
     def residual(x):
         e = np.log(model(x, ws) / hs) * weight

@@ -68,8 +68,9 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
     neighbours have 0.99+, on any plant. Instead: the rigid-body part 1/H = (1 + j omega tp)/k
     is fitted on the reliable points below half the -3 dB point and an eighth of the first
     anti-resonance (coherence at least ``min_coherence``, not in a notch, weighted by their own
-    uncertainty; the lag te adds te to its tp, at most 5 % of tp on the property's plants). That reference must be well determined (``max_fit_uncertainty``) and the
-    model must agree with it (``max_fit_deviation``; in paper mode with a resonance pair only k:
+    uncertainty; the lag te adds te to its tp, at most 5 % of tp on the property's plants).
+    That reference must be well determined (``max_fit_uncertainty``) and the model must agree
+    with it (``max_fit_deviation``; in paper mode with a resonance pair only k:
     its tp is the -3 dB point, not the rigid-body one). A spoiled record leaves no reliable point.
     """
     reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
@@ -249,9 +250,7 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
 
     # margins from the measured FRF, the filters, the PI and the delay of one cycle
-    nyq = math.pi / ts
-    step = math.log10(w[1] / w[0])
-    ext = 10 ** np.arange(math.log10(w[-1]) + step, math.log10(0.98 * nyq), step)
+    ext = margins.extension_grid(w, ts)
     wm = np.concatenate([w, ext])
     hm = np.concatenate([est.hv, evaluate(ext)]) if ext.size else est.hv
     loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts),
