@@ -14,7 +14,7 @@ What the numbers show (rad/s, motor / load):
   Without filters the loop hardly rings (0.1 % of the step): its least damped closed-loop
   mode has a damping ratio of 0.41. The paper's anti-notch at omega_a cancels the plant's
   anti-resonance, which is the load's own mode, and drives it. The default writes no filter
-  here: the best one within the margins would take 7 % off the ringing.
+  here: every candidate within the margins rings more than none.
 - `heavy`, `flexible` and `three-mass` (benchmarks/plants.py) ring more without filters; the
   default filters cut the load's ringing by a third to a half. They cannot remove it: a
   motor-side PI with biquads adds little damping to the load's own mode at the gain of eq. 13.
@@ -98,7 +98,7 @@ def test_residual_oscillation_measure_sees_a_ringing_mode():
 @pytest.mark.parametrize("seed", range(3))
 def test_the_paper_plant_gets_no_filter_and_rings_little(seed):
     """The default writes no filter on the paper's elastic plant: the loop without one rings
-    0.1 % of the step, and the best candidate within the margins would take 7 % off that."""
+    0.1 % of the step, and every candidate within the margins rings more."""
     r = tuned("elastic", seed)
     assert r.biquads == []
     motor, load = motor_and_load("elastic", r, False, seed)

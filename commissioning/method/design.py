@@ -86,14 +86,13 @@ def evaluate_candidate(fit: model.RationalFit, kp: float, ti: float, biquads, to
     ``step_rad_s``: residual oscillation of motor and load, overshoot; and its margins on the
     FRF ``h`` (continuous, on ``omega_rad_s``; the fit above the grid).
 
-    The load's speed is the motor's through each mode's Z(s) (:class:`model.Mode`): a loop
-    that only quiets the motor by cancelling the anti-resonance leaves the load swinging there,
-    and the load is what the machine builder sees. The ringing is
+    The load's speed is the predicted torque through :meth:`model.RationalFit.load_polynomials`
+    (the motor's speed through each mode's Z(s)): a loop that only quiets the motor by
+    cancelling the anti-resonance leaves the load swinging there, and the load is what the
+    machine builder sees. The ringing is
     :func:`response.residual_oscillation` over :data:`RINGING_WINDOW_S` from 60 ms on, between
     0.7 x the lowest anti-resonance and 1.5 x the highest resonance pole.
     """
-    from scipy import signal
-
     num, den = fit.polynomials()
     coef = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in biquads]
     pred = response.predict_step_on_model(num, den, kp, ti, coef, torque_limit_nm, sample_time_s,
@@ -106,9 +105,9 @@ def evaluate_candidate(fit: model.RationalFit, kp: float, ti: float, biquads, to
 
     motor = ring(pred.velocity_rad_s)
     load = 0.0
-    for m in fit.modes:
-        zb, za = signal.bilinear(*m.load_polynomials(), 1.0 / sample_time_s)
-        load = max(load, ring(signal.lfilter(zb, za, pred.velocity_rad_s)))
+    for j in range(len(fit.modes)):  # each load driven by the predicted torque
+        plant = response.StateSpacePlant(*fit.load_polynomials(j), sample_time_s)
+        load = max(load, ring(plant.run(pred.torque_nm)))
     # margins: the measured FRF on its grid, the fit from there to Nyquist, as the drive sees
     # it (zero-order hold and cycle-mean speed: sinc^2)
     w = np.asarray(omega_rad_s, float)
@@ -189,7 +188,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
                     sample_time_s: float, torque_limit_nm: float, max_step_rad_s: float,
                     paper_mode: bool = False,
                     evaluate: Callable[[np.ndarray], np.ndarray] | None = None,
-                    input_power: np.ndarray | None = None) -> Design:
+                    input_power: np.ndarray | None = None,
+                    unreliable: np.ndarray | None = None) -> Design:
     """Filters, first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
 
     Paper mode: the biquads of eqs. 6-9 and the -3 dB rule. Default, with resonance pairs:
@@ -214,6 +214,9 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     input_power : array, shape (m,), optional
         The input auto-spectrum, to skip extrema in notches of the excitation
         (:func:`resonance.find_pairs`).
+    unreliable : bool array, shape (m,), optional
+        Grid points the model fits leave out (:func:`frf.input_notches`: a point on a spectral
+        zero of the excitation sees only what the friction compensation left, up to 30 % off).
 
     Raises
     ------
@@ -252,10 +255,11 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
         return d
     top = min(d.pairs[0].omega_a, wp_raw) / 8.0
-    k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top)[1]
+    k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
     tp_start = tp_low if tp_low > 0 and math.isfinite(tp_low) else d.tp_raw
     try:
-        fit = model.rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s)
+        fit = model.rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s,
+                                 skip=unreliable)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
         fit = None  # spoiled data: the gates downstream judge the fallback
     if fit is not None and fit.rms_error <= MAX_FIT_ERROR and fit.tp > 0:

@@ -45,7 +45,7 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3
 
 
 def low_frequency_fit(omega_rad_s: np.ndarray, h: np.ndarray, omega_max_rad_s: float,
-                      n_low: int = 3) -> tuple[float, float]:
+                      n_low: int = 3, skip: np.ndarray | None = None) -> tuple[float, float]:
     """First-order model from the band below ``omega_max_rad_s``: ``(k, tp)``.
 
     Least squares of 1/H(j omega) = (1 + j omega tp) / k over the grid points up to
@@ -57,6 +57,8 @@ def low_frequency_fit(omega_rad_s: np.ndarray, h: np.ndarray, omega_max_rad_s: f
     """
     w = np.asarray(omega_rad_s, float)
     sel = w <= omega_max_rad_s
+    if skip is not None:  # points not to trust (the excitation's spectral zeros)
+        sel &= ~np.asarray(skip, bool)
     if np.count_nonzero(sel) < n_low + 2:
         sel = np.zeros(w.size, bool)
         sel[:n_low + 2] = True
@@ -136,6 +138,23 @@ class RationalFit:
             den = np.polymul(den, [1.0, 2 * m.zeta_pole * m.omega_pole, m.omega_pole ** 2])
         return num, den
 
+    def load_polynomials(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(num, den)`` of torque -> speed of the load behind mode ``j`` (times the gear
+        ratio, so in motor-side rad/s): H(s) Z_j(s), where the mode's zeros (the load's own
+        mode with the motor held) cancel. Predicting the load from the torque through this,
+        not from the motor's speed through Z_j, keeps a small error of the motor's speed at
+        the anti-resonance from being multiplied by the mode's quality factor."""
+        num = np.array([self.k])
+        den = np.polymul([self.tp_pole, 1.0], [self.te, 1.0])
+        for i, m in enumerate(self.modes):
+            g = (m.omega_pole / m.omega_zero) ** 2
+            if i == j:
+                num = np.polymul(num, g * np.array(m.load_polynomials()[0]))
+            else:
+                num = np.polymul(num, g * np.array([1.0, 2 * m.zeta_zero * m.omega_zero, m.omega_zero ** 2]))
+            den = np.polymul(den, [1.0, 2 * m.zeta_pole * m.omega_pole, m.omega_pole ** 2])
+        return num, den
+
     def to_dict(self) -> dict:
         return dict(k=self.k, tp=self.tp, tp_pole=self.tp_pole, te=self.te,
                     modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
@@ -143,13 +162,17 @@ class RationalFit:
 
 
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
-                 k0: float, tp0: float, sample_time_s: float) -> RationalFit:
+                 k0: float, tp0: float, sample_time_s: float,
+                 skip: np.ndarray | None = None) -> RationalFit:
     """Fit :class:`RationalFit` (one :class:`Mode` per dip/peak pair) to ``h`` up to 2.5 times
     the highest peak, by least squares on log(model/h) (magnitude and phase), each point
     weighted by its uncertainty (``sigma_db``, floored at 0.03 dB).
 
     ``pairs`` give the starting frequencies (``omega_a``, ``omega_r`` of each pair), ``k0``,
-    ``tp0`` the starting first-order model.
+    ``tp0`` the starting first-order model; grid points in ``skip`` are left out (the
+    excitation's spectral zeros). Several starts: with a heavily damped transmission or a large
+    viscous friction the coupled pole lies far below the magnitude peak and mixes with the
+    rigid-body pole, and one start finds a local minimum.
     """
     from scipy import optimize
 
@@ -157,6 +180,8 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
     h = np.asarray(h, complex)
     top = min(float(w[-1]), 2.5 * max(p.omega_r for p in pairs))
     sel = w <= top
+    if skip is not None:
+        sel &= ~np.asarray(skip, bool)
     ws, hs = w[sel], h[sel]
     weight = 1.0 / np.maximum(np.asarray(sigma_db, float)[sel] * math.log(10.0) / 20.0, 0.0035)
     n = len(pairs)
@@ -174,17 +199,17 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
         e = np.log(model(x, ws) / hs) * weight
         return np.concatenate([e.real, e.imag])
 
+    # bounds: damping ratios up to 2 (an over-damped pair is two real poles)
+    lo = [-np.inf, math.log(1e-5), math.log(1e-7)] + [math.log(w[0]), math.log(1e-3),
+                                                       math.log(w[0]), math.log(1e-3)] * n
+    hi = [np.inf, math.log(1e3), math.log(20 * sample_time_s)] + [math.log(w[-1]), math.log(2.0),
+                                                                   math.log(w[-1]), math.log(2.0)] * n
     best = None
-    # heavy transmission damping puts the pole well below the magnitude peak: two starts
-    for pole_factor, zeta_pole in ((1.0, 0.1), (0.8, 0.4)):
-        x0 = [math.log(k0), math.log(tp0), math.log(sample_time_s / 4)]
+    for pole_factor, zeta_pole, tp_factor in ((1.0, 0.1, 1.0), (0.8, 0.4, 1.0), (0.6, 0.8, 0.5)):
+        x0 = [math.log(k0), math.log(tp0 * tp_factor), math.log(sample_time_s / 4)]
         for p in pairs:
             x0 += [math.log(p.omega_a), math.log(0.1), math.log(p.omega_r * pole_factor),
                    math.log(zeta_pole)]
-        lo = [-np.inf, math.log(1e-5), math.log(1e-7)] + [math.log(w[0]), math.log(1e-3),
-                                                           math.log(w[0]), math.log(1e-3)] * n
-        hi = [np.inf, math.log(1e3), math.log(20 * sample_time_s)] + [math.log(w[-1]), 0.0,
-                                                                       math.log(w[-1]), 0.0] * n
         x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         r = optimize.least_squares(residual, x0, bounds=(lo, hi), x_scale=1.0, max_nfev=400)
         if best is None or r.cost < best.cost:

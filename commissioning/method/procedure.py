@@ -209,7 +209,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
     d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
-                               options.paper_mode, evaluate_cont)
+                               options.paper_mode, evaluate_cont,
+                               unreliable=frf.input_notches(est.input_power))
     pairs, biquads = d.pairs, d.biquads
     res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
                       for p in pairs]

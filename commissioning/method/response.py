@@ -82,21 +82,35 @@ class FirstOrderPlant:
 
 
 class StateSpacePlant:
-    """A continuous transfer function num/den (descending powers of s), torque Nm -> speed
-    rad/s, with the torque held over each cycle (exact zero-order-hold discretisation); the
-    output is the speed at the end of the cycle."""
+    """A strictly proper continuous transfer function num/den (descending powers of s), torque
+    Nm -> speed rad/s, with the torque held over each cycle (exact zero-order-hold
+    discretisation); the output is the mean speed over the cycle, as the drive measures it
+    (the angle's change over the cycle divided by Ts)."""
 
     def __init__(self, num_s: Sequence[float], den_s: Sequence[float], sample_time_s: float):
         from scipy import signal
 
-        a, b, c, d = signal.tf2ss(num_s, den_s)
-        ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, d), sample_time_s, "zoh")
-        self.ad, self.bd, self.cd = ad, bd[:, 0], cd[0]
-        self.x = np.zeros(self.bd.size)
+        a, b, c, _ = signal.tf2ss(num_s, den_s)
+        n = a.shape[0]
+        # the angle as one more state: its change over a cycle is the integral of the speed
+        aa = np.zeros((n + 1, n + 1))
+        aa[:n, :n] = a
+        aa[n, :n] = c[0]
+        ba = np.concatenate([b[:, 0], [0.0]])
+        ad, bd, _, _, _ = signal.cont2discrete((aa, ba[:, None], np.eye(n + 1), np.zeros((n + 1, 1))),
+                                               sample_time_s, "zoh")
+        self.ad, self.bd, self.ts, self.n = ad, bd[:, 0], float(sample_time_s), n
+        self.x = np.zeros(n + 1)
 
     def step(self, tau: float) -> float:
+        angle0 = self.x[self.n]
         self.x = self.ad @ self.x + self.bd * tau
-        return float(self.cd @ self.x)
+        return float((self.x[self.n] - angle0) / self.ts)
+
+    def run(self, torque_nm: Sequence[float]) -> np.ndarray:
+        """The speeds for a whole torque sequence, from rest."""
+        self.x = np.zeros(self.n + 1)
+        return np.array([self.step(float(t)) for t in torque_nm])
 
 
 class InverseBiquads:
