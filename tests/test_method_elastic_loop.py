@@ -133,3 +133,45 @@ def test_default_filters_cut_the_ringing_of_a_load_that_rings(name):
     assert response.step_metrics(t, v_f, LIMITS.max_step_rad_s)[1] <= \
         response.step_metrics(t, v_n, LIMITS.max_step_rad_s)[1] + 0.1
     assert np.max(np.abs(u_f)) <= LIMITS.torque_nm
+
+
+#: Random plants (tests/test_property_plants.py's class) that once went wrong in the default
+#: mode: a notch chosen from a misprediction that made the load ring 6x more (the load was
+#: predicted from the motor's speed through Z(s), which multiplied small errors by the mode's
+#: quality factor), and a rational fit in a local minimum (tp 17 % high; its coupled pole,
+#: damping 0.79, sits next to the rigid-body pole).
+ONCE_WRONG = [
+    (dict(Jm=0.00041244610756786, JL=0.02639655088434304, Kf=0.036598815021798535,
+          Bm=0.04958469677493746, i=8.0, te=0.0001051662546938351, K=2384.449370862808,
+          C=0.3173420593595998, noise=0.0), 65535),
+    (dict(Jm=0.0003799669841243825, JL=0.21222994240720527, Kf=0.2, Bm=0.25022664081964346,
+          i=10.0, te=0.0004605157848306405, K=6525.953873606446, C=1.488625037944787,
+          noise=5.960464477539063e-08), 414),
+]
+
+
+@pytest.mark.parametrize("params,seed", ONCE_WRONG, ids=["misprediction", "local-minimum"])
+def test_random_plants_once_wrong(params, seed):
+    from sim.plant import PlantParameters, time_constant
+
+    plant = PlantParameters(**params)
+    limits = Limits(10.0, 300.0, 500.0, 200.0, plant.Jm)
+    r = run_procedure(SimulatedAxis(plant, 1e-3, seed=seed), limits)
+    assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.02)
+    sim_ring = {}
+    for filt in (True, False):
+        sim = PlantSimulator(plant, 1e-3, seed=0)
+        coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r.biquads] if filt else []
+        loop = response.DriveLoop(r.pi["kp"], r.pi["ti"], coef, limits.torque_nm, 1e-3)
+        load = []
+
+        def step(tau):
+            m = sim.step(tau)
+            load.append(sim.state[3] * plant.i)
+            return m.velocity_rad_s
+
+        t, v, _ = response.closed_loop_step(loop, step, limits.max_step_rad_s, 600)
+        sim_ring[filt] = max(ringing(r, t, v), ringing(r, t, np.array(load)))
+    assert sim_ring[True] <= 1.05 * sim_ring[False] + 1e-3  # never worse with the filters
+    # the prediction the choice rests on matches the plant
+    assert r.filters["without_filters_rad_s"] == pytest.approx(sim_ring[False], rel=0.35, abs=0.005)
