@@ -1,8 +1,9 @@
 """The drive's discrete velocity loop (docs/drive-interface.md): PI, four biquads, clip, anti-windup.
 
 This is what ``commissioning`` designs for: the PI of eq. 11 discretised with a backward-Euler
-integral, followed by the notch/peak filters of eqs. 6 and 9 as discrete biquads in direct
-form II transposed, at the cycle time Ts.
+integral, followed by up to four filters (the tool's notch or pole-shift biquads, or the
+notch/peak of eqs. 6 and 9 in paper mode) as discrete biquads in direct form II transposed, at
+the cycle time Ts.
 """
 
 from __future__ import annotations
