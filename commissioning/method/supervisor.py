@@ -9,6 +9,16 @@ measurement:
   J_inst the inertia the last cycle showed (last torque over the last speed change, never
   below the nameplate Jm): a delayed proportional approach, without overshoot when J_inst is
   the true inertia (4 cycles); a torque that brakes is never reduced;
+- speed, whatever else drives it: the acceleration the last cycle measured beyond what the
+  torque of the last two cycles can give the motor alone (tau / Jm, the most it can; a rigid
+  axis without load never shows more) is driven by something else; when the speed,
+  extrapolated ``latency_cycles`` ahead at that acceleration, would pass
+  ``speed_margin * speed_limit``, it brakes with the full torque (a ``speed-brake`` event).
+  On a two-mass axis the motor speed is not the speed of the whole: after the torque is cut
+  the spring gives back to the motor the energy it stored, and the motor speed goes on rising
+  at zero torque (JL = Jm = 2e-4 kg m^2, K = 12 Nm/rad, dip 243 rad/s: the plan cut the torque
+  at 222 rad/s, a rigid-body speed of 295 rad/s, and the motor reached 304 rad/s 12 cycles
+  later, +24 rad/s a cycle at zero torque). The limit on the torque cannot see that;
 - travel: when the distance to the travel limit (``travel_margin * position_limit`` from the
   start point) is within the braking distance v^2 / (2 a_b) + |v| t_latency, with
   a_b = (tau_bar - |L|) / J_brake and J_brake the inertia measured on this move (impulse over
@@ -71,6 +81,7 @@ class Supervisor:
         self._v0: float | None = None
         self._direction = 0.0
         self._v_prev: float | None = None
+        self._tau_prev = 0.0  # torque of the cycle before the last measured one
         self._acted_in_move = set()
 
     @property
@@ -102,8 +113,10 @@ class Supervisor:
             self.j_brake = max(lim.motor_inertia_kg_m2, abs(self._impulse / dv))
         jm = lim.motor_inertia_kg_m2
         j_inst = jm
+        accel_measured = None if self._v_prev is None else (v - self._v_prev) / ts
+        tau_before, self._tau_prev = self._tau_prev, last_torque_nm
         if self._v_prev is not None and abs(last_torque_nm) > 0.05 * lim.torque_nm:
-            accel = (v - self._v_prev) / ts
+            accel = accel_measured
             if accel * last_torque_nm > 0:
                 j_inst = min(max(jm, abs(last_torque_nm / accel)), 10.0 * jm)
         self._v_prev = v
@@ -113,6 +126,19 @@ class Supervisor:
                 self.hold_zero = True
             else:
                 return -self.braking * lim.torque_nm
+        # speed, whatever else drives it (the spring of a two-mass axis giving back its energy,
+        # a load): the measured acceleration beyond the most the torque of the last two cycles
+        # (cycle means, the torque's lag) gives the motor alone, extrapolated over the latency
+        if accel_measured is not None and v != 0.0:
+            s = math.copysign(1.0, v)
+            pushed = max(0.0, s * last_torque_nm, s * tau_before) / jm
+            rising = accel_measured * s - pushed
+            vmax = self.speed_margin * lim.speed_rad_s
+            ahead = abs(v) + rising * self.latency_cycles * ts
+            if rising > 0.0 and ahead > vmax:
+                self._event("speed-brake", time_s, velocity_rad_s=v, planned_nm=planned_nm,
+                            commanded_nm=-s * lim.torque_nm, predicted_rad_s=ahead)
+                return -s * lim.torque_nm
         if self.hold_zero:
             return 0.0
         # travel: brake when the braking distance reaches the margin
