@@ -50,10 +50,15 @@ def tuned(name, seed, paper_mode=False):
 def closed_loop(name, result, with_filters: bool, seed: int, n: int = 600):
     """``(time_s, motor speed, load speed x i, torque)`` of the loop on the simulated plant."""
     plant, ts = plant_of(name)
+    return closed_loop_on(plant, ts, result, with_filters, seed, LIMITS, n)
+
+
+def closed_loop_on(plant, ts, result, with_filters: bool, seed: int, limits: Limits, n: int = 600):
+    """:func:`closed_loop` on any plant, with the operator's ``limits``."""
     sim = PlantSimulator(plant, ts, seed=seed)
     load_index = 5 if plant.three_mass else 3  # the last mass
     coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in result.biquads] if with_filters else []
-    loop = response.DriveLoop(result.pi["kp"], result.pi["ti"], coef, LIMITS.torque_nm, ts)
+    loop = response.DriveLoop(result.pi["kp"], result.pi["ti"], coef, limits.torque_nm, ts)
     load = []
 
     def step(tau):
@@ -61,7 +66,7 @@ def closed_loop(name, result, with_filters: bool, seed: int, n: int = 600):
         load.append(sim.state[load_index] * plant.i)
         return m.velocity_rad_s
 
-    t, v, u = response.closed_loop_step(loop, step, LIMITS.max_step_rad_s, n)
+    t, v, u = response.closed_loop_step(loop, step, limits.max_step_rad_s, n)
     return t, v, np.array(load), u
 
 
@@ -160,18 +165,8 @@ def test_random_plants_once_wrong(params, seed):
     assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.02)
     sim_ring = {}
     for filt in (True, False):
-        sim = PlantSimulator(plant, 1e-3, seed=0)
-        coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r.biquads] if filt else []
-        loop = response.DriveLoop(r.pi["kp"], r.pi["ti"], coef, limits.torque_nm, 1e-3)
-        load = []
-
-        def step(tau):
-            m = sim.step(tau)
-            load.append(sim.state[3] * plant.i)
-            return m.velocity_rad_s
-
-        t, v, _ = response.closed_loop_step(loop, step, limits.max_step_rad_s, 600)
-        sim_ring[filt] = max(ringing(r, t, v), ringing(r, t, np.array(load)))
+        t, v, load, _ = closed_loop_on(plant, 1e-3, r, filt, 0, limits)
+        sim_ring[filt] = max(ringing(r, t, v), ringing(r, t, load))
     assert sim_ring[True] <= 1.05 * sim_ring[False] + 1e-3  # never worse with the filters
     # the prediction the choice rests on matches the plant
     assert r.filters["without_filters_rad_s"] == pytest.approx(sim_ring[False], rel=0.35, abs=0.005)
