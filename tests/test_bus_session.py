@@ -364,7 +364,7 @@ def test_bus_log_decodes_with_cantools(bus, tmp_path):
     text = log.read_text().splitlines()
     assert any(line.endswith(" T") for line in text) and any(line.endswith(" R") for line in text)
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
-                             stdin=log.open(), capture_output=True, text=True, timeout=120)
+                             stdin=log.open(), capture_output=True, text=True, timeout=120, check=False)
     assert decoded.returncode == 0, decoded.stderr
     seen = set(re.findall(r"^(\w+)\($", decoded.stdout, re.MULTILINE))  # cantools: "<frame> ::\nNAME("
     assert {"SYNC", "RPDO1", "RPDO2", "TPDO1", "TPDO2", "Heartbeat"} <= seen

@@ -236,7 +236,7 @@ def test_bus_log_decodes_with_our_dbc(elastic_run):
 
     with open(log) as fh:
         decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
-                                 stdin=fh, capture_output=True, text=True, timeout=300)
+                                 stdin=fh, capture_output=True, text=True, timeout=300, check=False)
     assert decoded.returncode == 0, decoded.stderr
     assert "SYNC" in decoded.stdout.upper()
 

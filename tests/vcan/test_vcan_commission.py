@@ -76,13 +76,13 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, sample_time_s):
             + (["--tpdo-timeout", "0.5"] if pacing == "realtime" else [])
             # the default leaves this plant without filters: eqs. 6-9 put real ones on the bus
             + (["--paper-mode"] if plant == "elastic" else []),
-            capture_output=True, text=True, timeout=600)
+            capture_output=True, text=True, timeout=600, check=False)
         (run_dir / "commission.txt").write_text(done.stdout + done.stderr)
         assert done.returncode == 0, done.stdout + done.stderr
         result = json.loads((out / "result.json").read_text())
 
         read = subprocess.run([sys.executable, str(HERE / "read_tuning.py"), "--channel", VCAN_CHANNEL],
-                              capture_output=True, text=True, timeout=120)
+                              capture_output=True, text=True, timeout=120, check=False)
         assert read.returncode == 0, read.stderr
         tuning = json.loads(read.stdout)
         assert tuning["kp"] == result["pi"]["kp"]
@@ -106,7 +106,7 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, sample_time_s):
     assert logs, "candump -l wrote no log"
     _keep(logs[0])
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
-                             stdin=logs[0].open(), capture_output=True, text=True, timeout=300)
+                             stdin=logs[0].open(), capture_output=True, text=True, timeout=300, check=False)
     assert decoded.returncode == 0, decoded.stderr
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
     names = {m.name for m in db.messages}

@@ -38,7 +38,7 @@ def test_python_can_two_buses_roundtrip(requires_vcan):
 def test_smoke_script_with_candump(requires_vcan, tmp_path):
     proc = subprocess.run(
         [sys.executable, os.path.join(HERE, "smoke.py"), "--channel", requires_vcan, "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=120, check=False,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     result = json.loads((tmp_path / "smoke-result.json").read_text())
@@ -50,7 +50,7 @@ def test_smoke_script_with_candump(requires_vcan, tmp_path):
 def test_run_in_vm_usage():
     """Host-side: the script parses its arguments without booting anything."""
     assert os.access(RUN_IN_VM, os.X_OK)
-    ok = subprocess.run([RUN_IN_VM, "--help"], capture_output=True, text=True, timeout=30)
+    ok = subprocess.run([RUN_IN_VM, "--help"], capture_output=True, text=True, timeout=30, check=False)
     assert ok.returncode == 0 and "--share DIR" in ok.stdout
-    bad = subprocess.run([RUN_IN_VM, "--timeout", "5"], capture_output=True, text=True, timeout=30)
+    bad = subprocess.run([RUN_IN_VM, "--timeout", "5"], capture_output=True, text=True, timeout=30, check=False)
     assert bad.returncode == 125 and "no command given" in bad.stderr
