@@ -14,9 +14,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from commissioning.axis import SimulatedAxis, Trace  # noqa: E402
-from commissioning.method import Limits, TuningOptions, analyze, run_experiment  # noqa: E402
-from sim.plant import load_plant  # noqa: E402
+from commissioning.axis import SimulatedAxis, Trace
+from commissioning.method import Limits, TuningOptions, analyze, run_experiment
+from sim.plant import load_plant
 
 TS = 1e-3
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)

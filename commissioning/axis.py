@@ -105,7 +105,9 @@ class SimulatedAxis(Axis):
 
     def __init__(self, plant, sample_time_s: float = 1e-3, seed: int | None = None):
         super().__init__(sample_time_s)
-        from sim.physics import PlantSimulator  # the simulated axis is the only user of sim here
+        from sim.physics import (
+            PlantSimulator,  # the simulated axis is the only user of sim here
+        )
 
         self.simulator = PlantSimulator(plant, sample_time_s, seed=seed)
 

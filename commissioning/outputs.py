@@ -22,8 +22,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -96,7 +97,9 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
     from canopen.objectdictionary import export_od
 
     if eds_path is None:
-        from sim import EDS_PATH as eds_path  # the drive's object dictionary ships with sim/
+        from sim import (
+            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
+        )
     od = canopen.import_od(str(eds_path), node_id)
     for index, sub, _name, value, _unit in tuned_parameters(result):
         var = od[index][sub]

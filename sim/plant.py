@@ -26,9 +26,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 from scipy import optimize
@@ -91,7 +92,7 @@ class PlantParameters:
         """Angle of one encoder count, rad."""
         return 2.0 * math.pi / 2**self.encoder_bits
 
-    def replace(self, **changes: Any) -> "PlantParameters":
+    def replace(self, **changes: Any) -> PlantParameters:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

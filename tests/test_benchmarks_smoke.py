@@ -7,12 +7,11 @@ and the drive's loop with the resulting tuning must follow a step.
 
 import numpy as np
 
-from sim.plant import frf
-
 # benchmarks/ is not an installed package: pyproject's pytest `pythonpath` puts the checkout first.
 from benchmarks.alternatives import prbs_welch
 from benchmarks.closed_loop import step_response
 from benchmarks.plants import by_name
+from sim.plant import frf
 
 
 def test_prbs_welch_frf_matches_truth_at_low_frequency_and_tuning_tracks_a_step():

@@ -21,8 +21,14 @@ import pytest
 
 from commissioning.axis import Axis
 from commissioning.bus import DriveInfo, DriveLimits, DriveSession, State, open_bus
-from commissioning.errors import (BusError, CommunicationTimeoutError, DriveFaultError,
-                                  DriveNotFoundError, ParameterWriteError, UsageError)
+from commissioning.errors import (
+    BusError,
+    CommunicationTimeoutError,
+    DriveFaultError,
+    DriveNotFoundError,
+    ParameterWriteError,
+    UsageError,
+)
 from dbc import DBC_PATH
 from sim import EDS_PATH
 from sim.drive import SimulatedDrive
@@ -148,9 +154,8 @@ def test_bad_arguments(bus):
 
 
 def test_one_notifier_per_bus(bus):
-    with DriveSession(bus):
-        with pytest.raises(BusError, match="cannot listen"):
-            DriveSession(bus)
+    with DriveSession(bus), pytest.raises(BusError, match="cannot listen"):
+        DriveSession(bus)
 
 
 # ---------------------------------------------------------------------- sample time

@@ -12,7 +12,12 @@ import pytest
 from click.testing import CliRunner
 
 from commissioning.cli import main
-from commissioning.config import Settings, build_settings, load_config_file, resolve_limits
+from commissioning.config import (
+    Settings,
+    build_settings,
+    load_config_file,
+    resolve_limits,
+)
 from commissioning.errors import UsageError
 
 
@@ -221,7 +226,9 @@ def test_apply_with_other_design_limits(tmp_path):
     """The gains were designed for the result's torque limit and step (eq. 13), Ts for its filters."""
     import json
 
-    from test_outputs import make_result  # tests/ is on sys.path (rootdir conftest-less layout)
+    from test_outputs import (
+        make_result,  # tests/ is on sys.path (rootdir conftest-less layout)
+    )
 
     (tmp_path / "result.json").write_text(json.dumps(make_result()))
     r = _invoke(["apply", str(tmp_path), "--torque-limit", "5"])

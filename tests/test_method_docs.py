@@ -7,7 +7,7 @@ import inspect
 import pkgutil
 from pathlib import Path
 
-import commissioning.method as method
+from commissioning import method
 
 METHOD_DIR = Path(method.__file__).parent
 

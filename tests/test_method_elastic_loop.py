@@ -41,7 +41,7 @@ def plant_of(name):
     return bp.plant, bp.sample_time_s
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tuned(name, seed, paper_mode=False):
     plant, ts = plant_of(name)
     return run_procedure(SimulatedAxis(plant, ts, seed=seed), LIMITS, TuningOptions(paper_mode=paper_mode))

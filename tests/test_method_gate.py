@@ -19,8 +19,14 @@ import pytest
 from benchmarks.plants import by_name
 from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
-from commissioning.method import Limits, TuningOptions, analyze, run_experiment, run_procedure
-from commissioning.method import frf
+from commissioning.method import (
+    Limits,
+    TuningOptions,
+    analyze,
+    frf,
+    run_experiment,
+    run_procedure,
+)
 from sim.plant import dc_gain, time_constant
 
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)

@@ -9,7 +9,8 @@ from scipy import signal
 
 from commissioning.errors import IdentificationError
 from commissioning.method import frf, margins, model, pi, resonance, response
-from sim.plant import frf as true_frf, frf_extrema, load_plant
+from sim.plant import frf as true_frf
+from sim.plant import frf_extrema, load_plant
 
 TS = 1e-3
 
@@ -123,7 +124,7 @@ def test_detection_ignores_noise_wiggles():
 def test_refine_finds_the_extremum_between_grid_points():
     pl = load_plant("elastic")
     (wa, wr), = frf_extrema(pl)
-    ev = lambda om: true_frf(pl, om)  # noqa: E731
+    ev = lambda om: true_frf(pl, om)
     got_a, _ = resonance.refine_extremum(ev, wa * 0.93, wa * 1.04, "min")
     got_r, _ = resonance.refine_extremum(ev, wr * 0.95, wr * 1.06, "max")
     assert got_a == pytest.approx(wa, rel=2e-3) and got_r == pytest.approx(wr, rel=2e-3)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from commissioning.errors import UsageError
-from commissioning.method import Limits, TuningOptions
-from commissioning.method import excitation, pi
+from commissioning.method import Limits, TuningOptions, excitation, pi
 
 TABLE1 = dict(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
               motor_inertia_kg_m2=2.8e-4)

@@ -9,8 +9,22 @@ import pytest
 
 from commissioning.axis import SimulatedAxis, Trace
 from commissioning.errors import IdentificationError, LimitTripError
-from commissioning.method import Limits, Result, TuningOptions, analyze, run_experiment, run_procedure
-from sim.plant import PRESETS, dc_gain, frf_extrema, linear_model, load_plant, time_constant
+from commissioning.method import (
+    Limits,
+    Result,
+    TuningOptions,
+    analyze,
+    run_experiment,
+    run_procedure,
+)
+from sim.plant import (
+    PRESETS,
+    dc_gain,
+    frf_extrema,
+    linear_model,
+    load_plant,
+    time_constant,
+)
 
 TS = 1e-3
 LIMITS = Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
@@ -18,7 +32,7 @@ LIMITS = Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_
 SEEDS = range(5)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tuned(plant: str, seed: int, paper_mode: bool = False, extra: tuple = ()) -> Result:
     p = load_plant(dict(PRESETS[plant], **dict(extra)))
     return run_procedure(SimulatedAxis(p, TS, seed=seed), LIMITS, TuningOptions(paper_mode=paper_mode))

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 import pytest
+from test_property_method import assert_within_limits, limits_for
+from test_property_plants import SAMPLE_TIME_S, SPEED_LIMIT_RAD_S
 
 from commissioning import method
 from commissioning.axis import SimulatedAxis
@@ -26,9 +28,6 @@ from commissioning.method import excitation
 from commissioning.method.supervisor import Supervisor
 from sim.physics import PlantSimulator
 from sim.plant import PlantParameters
-
-from test_property_method import assert_within_limits, limits_for
-from test_property_plants import SAMPLE_TIME_S, SPEED_LIMIT_RAD_S
 
 #: the plant of the report (drawn by the property's class)
 LIGHT_WEAK_LOAD = dict(Jm=math.exp(-8.5), JL=0.00020346836901064417, Kf=0.004957504353332716,

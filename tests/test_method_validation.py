@@ -5,7 +5,7 @@ import pytest
 
 from commissioning.method import validation
 from sim.physics import PlantSimulator
-from sim.plant import load_plant, time_constant, dc_gain
+from sim.plant import dc_gain, load_plant, time_constant
 
 TS = 1e-3
 

@@ -19,7 +19,7 @@ LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
 SEED = 1
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def run(plant, paper_mode):
     return run_procedure(SimulatedAxis(load_plant(plant), TS, seed=SEED), LIMITS,
                          TuningOptions(paper_mode=paper_mode))

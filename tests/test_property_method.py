@@ -22,13 +22,18 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from test_property_plants import (
+    MAX_STEP_RAD_S,
+    POSITION_LIMIT_RAD,
+    SAMPLE_TIME_S,
+    SPEED_LIMIT_RAD_S,
+    TORQUE_LIMIT_NM,
+    realistic_plants,
+)
 
 from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
 from sim.plant import dc_gain, frf_extrema, time_constant
-
-from test_property_plants import (MAX_STEP_RAD_S, POSITION_LIMIT_RAD, SAMPLE_TIME_S, SPEED_LIMIT_RAD_S,
-                                  TORQUE_LIMIT_NM, realistic_plants)
 
 method = pytest.importorskip("commissioning.method")
 if not hasattr(method, "run_procedure"):  # pragma: no cover - until the method lands

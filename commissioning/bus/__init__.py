@@ -19,5 +19,5 @@ from .cia402 import Command, Mode, State
 from .network import TrafficLog, open_bus
 from .session import CanTorqueAxis, DriveInfo, DriveLimits, DriveSession
 
-__all__ = ["open_bus", "DriveSession", "DriveInfo", "DriveLimits", "CanTorqueAxis", "State", "Mode",
-           "Command", "TrafficLog"]
+__all__ = ["CanTorqueAxis", "Command", "DriveInfo", "DriveLimits", "DriveSession", "Mode", "State",
+           "TrafficLog", "open_bus"]

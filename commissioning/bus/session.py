@@ -43,10 +43,23 @@ import numpy as np
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from ..axis import Axis
-from ..errors import (BusError, CommissioningError, CommunicationTimeoutError, DriveFaultError,
-                      DriveNotFoundError, ParameterWriteError, UsageError)
+from ..errors import (
+    BusError,
+    CommissioningError,
+    CommunicationTimeoutError,
+    DriveFaultError,
+    DriveNotFoundError,
+    ParameterWriteError,
+    UsageError,
+)
 from . import cia402
-from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Command, Mode, State
+from .cia402 import (
+    SW_OPERATION_ENABLED,
+    SW_OPERATION_ENABLED_MASK,
+    Command,
+    Mode,
+    State,
+)
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import load_process_data
 

@@ -12,13 +12,13 @@ import datetime as _dt
 import math
 import sys
 import uuid
+from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any, Iterator, Mapping, TextIO
+from typing import Any, TextIO
 
+from .. import outputs
 from ..config import Settings
 from ..errors import CommissioningError, ParameterWriteError, UsageError
-from .. import outputs
-
 
 #: TPDO timeout on a python-can virtual bus, s: the drive there is simulated in this process, where
 #: a loaded machine can delay its thread well past the bridge's default for a real bus.

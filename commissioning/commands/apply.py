@@ -15,9 +15,21 @@ from typing import Any
 from .. import outputs
 from ..config import SIMULATED_TRAVEL_RAD, Settings, resolve_limits
 from ..errors import UsageError, VerificationFailedError
-from ._common import (Console, check_same_model, default_out_dir, drive_record, limits_from_result, may_write,
-                      open_drive, prepare_out, set_sample_time, show_drive, show_limits, show_result,
-                      write_and_verify)
+from ._common import (
+    Console,
+    check_same_model,
+    default_out_dir,
+    drive_record,
+    limits_from_result,
+    may_write,
+    open_drive,
+    prepare_out,
+    set_sample_time,
+    show_drive,
+    show_limits,
+    show_result,
+    write_and_verify,
+)
 
 
 def load_result(folder: str | Path) -> dict[str, Any]:

@@ -11,8 +11,20 @@ from .. import outputs
 from ..config import SIMULATED_TRAVEL_RAD, Settings, resolve_limits, tuning_options
 from ..errors import CommissioningError, InterruptedByOperator, VerificationFailedError
 from ..progress import Progress
-from ._common import (Console, default_out_dir, drive_record, limits_dict, may_write, open_drive,
-                      prepare_out, set_sample_time, show_drive, show_limits, show_result, write_and_verify)
+from ._common import (
+    Console,
+    default_out_dir,
+    drive_record,
+    limits_dict,
+    may_write,
+    open_drive,
+    prepare_out,
+    set_sample_time,
+    show_drive,
+    show_limits,
+    show_result,
+    write_and_verify,
+)
 
 
 @dataclass

@@ -14,4 +14,4 @@ from .limits import Limits, TuningOptions
 from .procedure import analyze, run_procedure
 from .result import Result
 
-__all__ = ["Limits", "TuningOptions", "run_experiment", "analyze", "run_procedure", "Result"]
+__all__ = ["Limits", "Result", "TuningOptions", "analyze", "run_experiment", "run_procedure"]

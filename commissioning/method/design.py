@@ -7,8 +7,8 @@ other FRF sources (a PRBS/Welch estimate, a chirp, the true model) get exactly t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

@@ -10,7 +10,8 @@ each, then zero torque until rest). Every cycle goes through the :class:`Supervi
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 

@@ -10,8 +10,8 @@ from the continuous FRF by sinc^2(omega Ts / 2) in magnitude and not at all in p
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

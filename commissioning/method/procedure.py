@@ -13,7 +13,17 @@ import numpy as np
 
 from ..axis import Axis, Trace
 from ..errors import IdentificationError
-from . import design, excitation, friction, frf, margins, pi, resonance, response, validation
+from . import (
+    design,
+    excitation,
+    frf,
+    friction,
+    margins,
+    pi,
+    resonance,
+    response,
+    validation,
+)
 from .experiment import Progress, run_experiment
 from .limits import Limits, TuningOptions
 from .result import Result

@@ -11,8 +11,8 @@ between grid points on the data themselves (the Fourier sums can be taken at any
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -164,7 +164,7 @@ class Biquad:
                     a2=self.a2)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Biquad":
+    def from_dict(cls, d: dict) -> Biquad:
         return cls(d["kind"], d["omega_rad_s"], tuple(d["num_s"]), tuple(d["den_s"]),
                    d["b0"], d["b1"], d["b2"], d["a1"], d["a2"])
 

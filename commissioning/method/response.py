@@ -16,8 +16,8 @@ drive's sampling, not a model of the resonance (the margins, from the measured F
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -192,7 +192,7 @@ def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequenc
     plant = FirstOrderPlant(k, tp_s, sample_time_s)
     if fit_on_compensated and biquads:
         inv = InverseBiquads(biquads)
-        step = lambda tau: plant.step(inv.step(tau))  # noqa: E731
+        step = lambda tau: plant.step(inv.step(tau))
     else:
         step = plant.step
     t, v, u = closed_loop_step(loop, step, step_rad_s, n)

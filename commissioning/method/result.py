@@ -83,7 +83,7 @@ class Result:
         return json.dumps(self.to_dict(include_trace), indent=indent, allow_nan=False)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Result":
+    def from_dict(cls, d: dict[str, Any]) -> Result:
         if d.get("schema") != SCHEMA:
             raise UsageError(f"result: unsupported schema {d.get('schema')!r} (expected {SCHEMA})")
         missing = [k for k in _KEYS if k not in d]
@@ -101,7 +101,7 @@ class Result:
         return cls(trace=trace, **kw)
 
     @classmethod
-    def from_json(cls, text: str) -> "Result":
+    def from_json(cls, text: str) -> Result:
         try:
             d = json.loads(text)
         except ValueError as exc:

@@ -12,7 +12,7 @@ for the rigid-body motion, so the difference is low-passed below the first anti-
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

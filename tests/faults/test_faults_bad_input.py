@@ -11,10 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.plant import PlantError, load_plant
-
 from dbc import DBC_PATH
-
+from sim.plant import PlantError, load_plant
 
 # --- plant files --------------------------------------------------------------------------
 GOOD = "Jm = 2.8e-4\nJL = 0.007\nKf = 0.05\nBm = 0.032\ni = 5.0\nte = 2.5e-4\n"
@@ -71,7 +69,7 @@ def test_plant_file_that_is_a_folder(tmp_path):
 
 # --- the DBC ------------------------------------------------------------------------------
 pdo = pytest.importorskip("commissioning.bus.pdo")
-from commissioning.errors import UsageError  # noqa: E402
+from commissioning.errors import UsageError
 
 
 def _dbc(tmp_path: Path, old: str, new: str) -> Path:

@@ -7,10 +7,17 @@ import uuid
 import can
 import canopen
 import pytest
-from canopen.objectdictionary import ODVariable, UNSIGNED16, UNSIGNED32, REAL64
+from canopen.objectdictionary import REAL64, UNSIGNED16, UNSIGNED32, ODVariable
 
-from sim.faults import (ABORT_CANNOT_STORE, SYNC_ID, FaultRates, FaultyBus, Trigger, frame_node,
-                        register_interface)
+from sim.faults import (
+    ABORT_CANNOT_STORE,
+    SYNC_ID,
+    FaultRates,
+    FaultyBus,
+    Trigger,
+    frame_node,
+    register_interface,
+)
 
 WAIT_S = 5.0  # generous: only bounds a failing test, never measured
 

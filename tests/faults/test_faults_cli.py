@@ -14,10 +14,16 @@ import json
 import math
 
 import pytest
-
-from sim.faults import ABORT_CANNOT_STORE, ABORT_HARDWARE, ABORT_VALUE_RANGE, SYNC_ID, FaultRates, Trigger
-
 from campaign import _need, assert_trace_within, one_line_error, read_partial_trace
+
+from sim.faults import (
+    ABORT_CANNOT_STORE,
+    ABORT_HARDWARE,
+    ABORT_VALUE_RANGE,
+    SYNC_ID,
+    FaultRates,
+    Trigger,
+)
 
 TPDOS = {0x181, 0x281}
 DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, position_rad=500.0)

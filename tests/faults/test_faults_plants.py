@@ -10,10 +10,9 @@ import json
 import math
 
 import pytest
+from campaign import _need, assert_trace_within, one_line_error, read_partial_trace
 
 from sim.plant import PRESETS
-
-from campaign import _need, assert_trace_within, one_line_error, read_partial_trace
 
 DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, position_rad=500.0)
 

@@ -18,15 +18,27 @@ import time
 
 import can
 import pytest
-
-from commissioning.errors import (BusError, CommissioningError, CommunicationTimeoutError,
-                                  DriveFaultError, DriveNotFoundError, ParameterWriteError,
-                                  UsageError)
-from sim.cia402 import State
-from sim.faults import (ABORT_CANNOT_STORE, ABORT_HARDWARE, ABORT_VALUE_RANGE, SYNC_ID, FaultRates,
-                        FaultyBus, Trigger)
-
 from campaign import _need, assert_trace_within
+
+from commissioning.errors import (
+    BusError,
+    CommissioningError,
+    CommunicationTimeoutError,
+    DriveFaultError,
+    DriveNotFoundError,
+    ParameterWriteError,
+    UsageError,
+)
+from sim.cia402 import State
+from sim.faults import (
+    ABORT_CANNOT_STORE,
+    ABORT_HARDWARE,
+    ABORT_VALUE_RANGE,
+    SYNC_ID,
+    FaultRates,
+    FaultyBus,
+    Trigger,
+)
 
 TPDOS = {0x181, 0x281}
 TORQUE_NM = 0.5
@@ -76,9 +88,8 @@ class Session:
 
 def run_expecting(rig, error, match, **kw):
     """Run the experiment, expect ``error`` matching ``match``; return (exception, session)."""
-    with Session(rig, **kw) as s:
-        with pytest.raises(error, match=match) as info:
-            s.experiment()
+    with Session(rig, **kw) as s, pytest.raises(error, match=match) as info:
+        s.experiment()
     return info.value, s
 
 

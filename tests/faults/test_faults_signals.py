@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from campaign import _need, assert_trace_within, read_partial_trace
 
 LIMITS = dict(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0)

@@ -40,7 +40,7 @@ class RawBus:
         self.s.settimeout(timeout)
         try:
             frame = self.s.recv(16)
-        except socket.timeout:
+        except TimeoutError:
             return None
         can_id, n, data = struct.unpack(FMT, frame)
         return can_id & socket.CAN_EFF_MASK, data[:n]
@@ -140,7 +140,7 @@ def master(args) -> int:
         bus.close()
 
     lat.sort()
-    pct = lambda p: lat[min(len(lat) - 1, int(p * len(lat)))] * 1000 if lat else float("nan")  # noqa: E731
+    pct = lambda p: lat[min(len(lat) - 1, int(p * len(lat)))] * 1000 if lat else float("nan")
     res = {
         "api": "raw CAN_RAW" if args.raw else "python-can socketcan",
         "channel": args.channel,

@@ -99,7 +99,7 @@ def main() -> int:
         log(f"candump -l started in {result['timings_s']['candump_start']:.2f}s (pid {dump.pid})")
 
     t = time.monotonic()
-    import can  # noqa: E402  (timed: the import is slow under emulation)
+    import can
 
     result["timings_s"]["import_can"] = round(time.monotonic() - t, 3)
     log(f"imported python-can {can.__version__} in {result['timings_s']['import_can']:.2f}s")
