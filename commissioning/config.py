@@ -15,37 +15,27 @@ plus an optional ``[tuning]`` table passed to :class:`commissioning.method.Tunin
     max-step = 150.0        # rad/s
     out = "results/axis3"
 
-Limits (:func:`resolve_limits`): a limit given must be a positive finite number and no looser
-than the drive's own (0x6072 torque, 0x6080 speed, 0x607D software position limits); a limit not
-given is the drive's own. Every violation is a :class:`~commissioning.errors.UsageError` with a
-one-line message.
+Limits (:func:`resolve_limits`, the rules in :mod:`commissioning.limit_merge`): a limit given
+must be a positive finite number and no looser than the drive's own (0x6072 torque, 0x6080
+speed, 0x607D software position limits); a limit not given is the drive's own. Every violation
+is a :class:`~commissioning.errors.UsageError` with a one-line message naming the option.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import UsageError
+from .limit_merge import CLI_NAMES, check_positive, merge_limits
 
 try:  # Python 3.11+
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
-
-#: Fraction of the speed limit used as the largest set-point step when --max-step is not given.
-DEFAULT_MAX_STEP_FRACTION = 2.0 / 3.0  # Table 1 of the paper: 200 of 300 rad/s
-
-#: Travel limit of a simulated run when the drive has no software position limits (Table 1).
-SIMULATED_TRAVEL_RAD = 500.0
-
-#: Relative slack when comparing an operator's limit with the drive's (unit rounding: the drive
-#: stores speed in whole rpm and torque in per mille of the rated torque).
-LIMIT_COMPARE_RTOL = 1e-3
 
 
 @dataclass
@@ -173,22 +163,15 @@ def build_settings(cli_values: Mapping[str, Any], config_path: str | Path | None
     return settings
 
 
-def _positive(name: str, value: float | None, unit: str) -> None:
-    if value is None:
-        return
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise UsageError(f"{name} must be a positive finite number of {unit}, got {value!r}")
-
-
 def check_settings(s: Settings) -> None:
     """Checks that need no drive: positive finite limits, step within speed, known choices."""
-    _positive("--torque-limit", s.torque_limit, "Nm")
-    _positive("--speed-limit", s.speed_limit, "rad/s")
-    _positive("--position-limit", s.position_limit, "rad")
-    _positive("--motor-inertia", s.motor_inertia, "kg m^2")
-    _positive("--sample-time", s.sample_time, "seconds")
-    _positive("--max-step", s.max_step, "rad/s")
-    _positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
+    check_positive("--torque-limit", s.torque_limit, "Nm")
+    check_positive("--speed-limit", s.speed_limit, "rad/s")
+    check_positive("--position-limit", s.position_limit, "rad")
+    check_positive("--motor-inertia", s.motor_inertia, "kg m^2")
+    check_positive("--sample-time", s.sample_time, "seconds")
+    check_positive("--max-step", s.max_step, "rad/s")
+    check_positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
     if s.max_step is not None and s.speed_limit is not None and s.max_step > s.speed_limit:
         raise UsageError(f"--max-step {s.max_step:g} rad/s is above --speed-limit "
                          f"{s.speed_limit:g} rad/s")
@@ -204,74 +187,18 @@ def check_settings(s: Settings) -> None:
         raise UsageError("--yes and --dry-run contradict each other: pick one")
 
 
-def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | None) -> float | None:
-    """Travel the drive's software position limits allow from a start at 0, rad (None: no limits).
-
-    The contract (docs/drive-interface.md) disables the limits when min >= max. With 0 inside
-    the window the travel is the distance to the nearer limit, else half the window.
-    """
-    if position_min_rad is None or position_max_rad is None or position_min_rad >= position_max_rad:
-        return None
-    if position_min_rad < 0 < position_max_rad:
-        return min(position_max_rad, -position_min_rad)
-    return (position_max_rad - position_min_rad) / 2.0
-
-
-def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str) -> float:
-    if given is None:
-        if drive is None or not math.isfinite(drive) or drive <= 0:
-            raise UsageError(f"the drive reports no {what}: give {name}")
-        return float(drive)
-    if drive is not None and given > drive * (1 + LIMIT_COMPARE_RTOL):
-        raise UsageError(f"{name} {given:g} {unit} is looser than the drive's own {what} "
-                         f"{drive:g} {unit}: give {drive:g} or less")
-    return float(given)
+def settings_limits(s: Settings) -> dict[str, float | None]:
+    """The limits the operator gave, keyed as :class:`commissioning.method.Limits` (None: not given)."""
+    return {"torque_nm": s.torque_limit, "speed_rad_s": s.speed_limit, "position_rad": s.position_limit,
+            "max_step_rad_s": s.max_step, "motor_inertia_kg_m2": s.motor_inertia}
 
 
 def resolve_limits(s: Settings, drive_limits: Any, plant_motor_inertia: float | None = None,
                    default_travel_rad: float | None = None):
-    """Operator limits checked against the drive's, missing ones filled from it.
-
-    Parameters
-    ----------
-    s : Settings
-    drive_limits : commissioning.bus.DriveLimits
-        ``torque_nm`` (0x6072), ``speed_rad_s`` (0x6080), ``position_min_rad`` and
-        ``position_max_rad`` (0x607D), as the drive reports them.
-    plant_motor_inertia : float or None
-        Jm of the simulated plant, kg m^2: the default motor inertia of a simulated run.
-        A real drive needs ``--motor-inertia`` (the nameplate value).
-    default_travel_rad : float or None
-        Travel limit when neither the operator nor the drive gives one (its 0x607D is off):
-        :data:`SIMULATED_TRAVEL_RAD` for the built-in simulated drive; a real drive then needs
-        ``--position-limit``.
-
-    Returns
-    -------
-    commissioning.method.Limits
-    """
-    from .method import Limits
-
-    torque = _tighter("--torque-limit", s.torque_limit, drive_limits.torque_nm, "Nm", "torque limit (0x6072)")
-    speed = _tighter("--speed-limit", s.speed_limit, drive_limits.speed_rad_s, "rad/s",
-                     "speed limit (0x6080)")
-    travel = drive_travel_rad(drive_limits.position_min_rad, drive_limits.position_max_rad)
-    if travel is None and s.position_limit is None and default_travel_rad is not None:
-        travel = default_travel_rad
-    position = _tighter("--position-limit", s.position_limit, travel, "rad",
-                        "travel (its software position limits 0x607D are off)" if travel is None
-                        else "travel within its software position limits (0x607D)")
-    max_step = s.max_step if s.max_step is not None else speed * DEFAULT_MAX_STEP_FRACTION
-    if max_step > speed * (1 + 1e-12):
-        raise UsageError(f"--max-step {max_step:g} rad/s is above the speed limit {speed:g} rad/s")
-    inertia = s.motor_inertia
-    if inertia is None:
-        inertia = plant_motor_inertia
-    if inertia is None:
-        raise UsageError("--motor-inertia KG_M2 is required for a real drive (the motor's nameplate "
-                         "inertia; the drive has no object for it)")
-    return Limits(torque_nm=torque, speed_rad_s=speed, position_rad=position,
-                  max_step_rad_s=float(max_step), motor_inertia_kg_m2=float(inertia))
+    """The operator's limits (``--torque-limit`` ...) checked against the drive's, missing ones
+    filled from it: :func:`commissioning.limit_merge.merge_limits` in the command line's names."""
+    return merge_limits(settings_limits(s), drive_limits, plant_motor_inertia, default_travel_rad,
+                        names=CLI_NAMES)
 
 
 def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
@@ -280,17 +207,30 @@ def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
     ``base`` (an earlier result's ``options``, for ``commission analyze``) is the starting point
     the config file and ``--paper-mode`` override.
     """
+    return merge_tuning_options(base, tuning_overrides(s))
+
+
+def tuning_overrides(s: Settings) -> dict[str, Any]:
+    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode`` when given."""
+    values = dict(s.tuning)
+    if s.paper_mode:
+        values["paper_mode"] = True
+    return values
+
+
+def merge_tuning_options(base: Mapping[str, Any] | None, overrides: Mapping[str, Any] | None):
+    """:class:`commissioning.method.TuningOptions` of ``base`` (None: the defaults) with
+    ``overrides`` on top; an unknown or bad option is a UsageError naming it."""
     from .method import TuningOptions
 
     values = dict(base or {})
-    values.update(s.tuning)
-    values["paper_mode"] = bool(s.paper_mode or values.get("paper_mode", False))
-    if dataclasses.is_dataclass(TuningOptions):
-        known = {f.name for f in dataclasses.fields(TuningOptions)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise UsageError(f"tuning options: unknown option {unknown[0]!r} "
-                             f"(known: {', '.join(sorted(known))})")
+    values.update(overrides or {})
+    values["paper_mode"] = bool(values.get("paper_mode", False))
+    known = {f.name for f in dataclasses.fields(TuningOptions)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise UsageError(f"tuning options: unknown option {unknown[0]!r} "
+                         f"(known: {', '.join(sorted(known))})")
     try:
         return TuningOptions(**values)
     except (TypeError, ValueError) as exc:

@@ -155,7 +155,7 @@ def test_resolve_limits_against_the_drive():
         (Settings(torque_limit=11.0, motor_inertia=1e-3), "--torque-limit 11 Nm is looser than the drive's"),
         (Settings(speed_limit=400.0, motor_inertia=1e-3), "--speed-limit 400 rad/s is looser"),
         (Settings(position_limit=600.0, motor_inertia=1e-3), "--position-limit 600 rad is looser"),
-        (Settings(), "--motor-inertia KG_M2 is required for a real drive"),
+        (Settings(), "--motor-inertia is required for a real drive"),
     ]:
         with pytest.raises(UsageError, match=fragment):
             resolve_limits(settings, _DriveLimits())

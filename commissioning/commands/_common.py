@@ -25,20 +25,6 @@ from ..errors import CommissioningError, ParameterWriteError, UsageError
 VIRTUAL_TPDO_TIMEOUT_S = 1.0
 
 
-#: Settings field -> key of result.json's ``limits`` section.
-_RESULT_LIMIT_KEYS = {"torque_limit": "torque_nm", "speed_limit": "speed_rad_s",
-                      "position_limit": "position_rad", "max_step": "max_step_rad_s",
-                      "motor_inertia": "motor_inertia_kg_m2"}
-
-
-def limits_from_result(s: Settings, result_limits: Mapping[str, Any] | None) -> Settings:
-    """``s`` with the limits it leaves unset taken from an earlier result's ``limits`` section."""
-    result_limits = result_limits or {}
-    return dataclasses.replace(s, **{
-        field: getattr(s, field) if getattr(s, field) is not None else result_limits.get(key)
-        for field, key in _RESULT_LIMIT_KEYS.items()})
-
-
 @dataclasses.dataclass
 class Console:
     """Where the commands talk: the report on ``out`` (stdout), notes and progress on ``err``."""
@@ -53,13 +39,6 @@ class Console:
     def note(self, text: str) -> None:
         self.err.write(text + "\n")
         self.err.flush()
-
-
-def prepare_out(out_dir: Path, console: Console) -> None:
-    """Make the output folder now (fail before the experiment, not after), clear old outputs."""
-    removed = outputs.prepare_out_dir(out_dir)
-    if removed:
-        console.note(f"replacing the outputs of an earlier run in {out_dir}")
 
 
 def default_out_dir(command: str) -> Path:
@@ -80,6 +59,41 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+@dataclasses.dataclass(frozen=True)
+class Connection:
+    """Which drive to open and how.
+
+    Either the built-in simulated drive on a private virtual bus (``plant`` given: a preset
+    name, a plant file or a ``sim.plant.PlantParameters``), or a drive on a python-can bus:
+    ``bus`` (open, the caller's: it is not shut down here) or one opened from ``interface``,
+    ``channel`` and ``bitrate`` (python-can's own configuration fills what is not given).
+    ``session_options`` go to :class:`commissioning.bus.DriveSession` as they are.
+    """
+
+    interface: str | None = None
+    channel: Any = None
+    bitrate: int | None = None
+    node_id: int = 1
+    bus: Any = None
+    plant: Any = None
+    pacing: str | None = None
+    tpdo_timeout_s: float | None = None
+    log_file: str | Path | None = None
+    session_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    plant_option: str = "plant"  # how the caller names the plant, for the messages
+
+    @property
+    def simulated(self) -> bool:
+        return self.plant is not None
+
+    @classmethod
+    def from_settings(cls, s: Settings) -> Connection:
+        """The connection ``commission`` options describe (``--simulate`` serves ``--plant``)."""
+        return cls(interface=s.interface, channel=s.channel, bitrate=s.bitrate, node_id=s.node_id,
+                   plant=s.plant if s.simulated else None, pacing=s.pacing,
+                   tpdo_timeout_s=s.tpdo_timeout, log_file=s.log_file, plant_option="--plant")
+
+
 @dataclasses.dataclass
 class OpenDrive:
     """A connected drive session and what was learnt on connecting."""
@@ -91,51 +105,74 @@ class OpenDrive:
 
 
 @contextlib.contextmanager
-def open_drive(s: Settings, console: Console) -> Iterator[OpenDrive]:
-    """Start the simulated drive when asked, open the bus, connect to the drive at ``--node-id``.
+def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
+    """Start the simulated drive when asked, open the bus, connect to the drive at ``c.node_id``.
 
-    The session is closed (drive left disabled, bus shut down) however the block ends.
+    The session is closed (drive left disabled, bus shut down unless it is the caller's)
+    however the block ends.
     """
     from ..bus import DriveSession, open_bus
 
     with contextlib.ExitStack() as stack:
         plant_jm = None
-        if s.simulated:
+        interface = c.interface
+        if c.simulated:
+            if c.bus is not None:
+                raise UsageError(f"{c.plant_option}: the simulated drive opens its own virtual bus; "
+                                 "give no bus with it")
+            if c.interface not in (None, "virtual"):
+                raise UsageError(f"the simulated drive runs on a virtual bus; it cannot use interface "
+                                 f"{c.interface}")
             from sim.drive import SimulatedDrive
-            from sim.plant import load_plant
+            from sim.plant import PlantParameters, load_plant
 
-            try:
-                plant = load_plant(s.plant)
-            except ValueError as exc:  # sim.plant.PlantError
-                raise UsageError(f"--plant: {exc}") from exc
+            if isinstance(c.plant, PlantParameters):
+                plant, plant_name = c.plant, "given"
+            else:
+                try:
+                    plant = load_plant(c.plant)
+                except ValueError as exc:  # sim.plant.PlantError
+                    raise UsageError(f"{c.plant_option}: {exc}") from exc
+                plant_name = str(c.plant)
             plant_jm = float(plant.Jm)
             interface = "virtual"
-            channel = s.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
-            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=s.node_id,
+            channel = c.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
+            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=c.node_id,
                                                plant=plant))
-            where = f"simulated drive ({s.plant} plant) on virtual bus {channel!r}"
+            where = f"simulated drive ({plant_name} plant) on virtual bus {channel!r}"
+        elif c.bus is not None:
+            bus = c.bus
+            where = f"{getattr(bus, 'channel_info', None) or type(bus).__name__} bus"
         else:
             # python-can's environment (CAN_INTERFACE, ...) and config files fill what is not
             # given; socketcan when they name no interface either
-            interface = s.interface if s.interface is not None else (
-                None if _python_can_configures("interface") else "socketcan")
-            channel = s.channel
+            if interface is None and not _python_can_configures("interface"):
+                interface = "socketcan"
+            channel = c.channel
             name = interface or "configured"
             where = f"{name} bus {channel!r}" if channel else f"{name} bus"
-        bus = open_bus(interface, channel, s.bitrate)
-        stack.callback(_shutdown, bus)
-        log_file = str(s.log_file) if s.log_file is not None else None
-        extra = {}
-        if s.tpdo_timeout is not None:
-            extra["tpdo_timeout_s"] = s.tpdo_timeout
-        elif interface == "virtual":
+        if c.simulated or c.bus is None:
+            bus = open_bus(interface, channel, c.bitrate)
+            stack.callback(_shutdown, bus)
+        log_file = str(c.log_file) if c.log_file is not None else None
+        extra = dict(c.session_options)
+        if c.tpdo_timeout_s is not None:
+            extra["tpdo_timeout_s"] = c.tpdo_timeout_s
+        elif _is_virtual(bus, interface):
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
-            extra["tpdo_timeout_s"] = VIRTUAL_TPDO_TIMEOUT_S
-        drive = stack.enter_context(DriveSession(bus, node_id=s.node_id, pacing=s.pacing, log_file=log_file,
+            extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
+        drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
                                                  **extra))
-        console.note(f"connecting to node {s.node_id} on the {where} ({drive.pacing} pacing)")
+        console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _is_virtual(bus: Any, interface: str | None) -> bool:
+    """A python-can virtual bus: named so, or the caller's own (not a test wrapper around one)."""
+    import can
+
+    return interface == "virtual" or isinstance(bus, can.interfaces.virtual.VirtualBus)
 
 
 def _python_can_configures(key: str) -> bool:
@@ -168,9 +205,8 @@ def show_limits(console: Console, limits: Any) -> None:
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 
-def set_sample_time(od: OpenDrive, s: Settings, wanted_s: float | None = None) -> float:
-    """Set the drive's cycle (0x1006) to ``wanted_s`` (or ``--sample-time``); return the cycle in use."""
-    want = wanted_s if wanted_s is not None else s.sample_time
+def set_sample_time(od: OpenDrive, want: float | None) -> float:
+    """Set the drive's cycle (0x1006) to ``want`` s (None: leave it); return the cycle in use."""
     current = float(od.info.sample_time_s)
     if want is None or math.isclose(want, current, rel_tol=1e-9, abs_tol=1e-9):
         return current
@@ -316,6 +352,24 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
     return step, onset
+
+
+def compare_results(console: Console, earlier: Mapping[str, Any], now: Mapping[str, Any], rtol: float) -> None:
+    """Say whether a re-analysis reproduced the earlier gains and model (within ``rtol``)."""
+    pairs = [("pi", "kp"), ("pi", "ti"), ("model", "k"), ("model", "tp")]
+    diffs = []
+    for part, key in pairs:
+        a, b = (earlier.get(part) or {}).get(key), (now.get(part) or {}).get(key)
+        if a is None or b is None:
+            continue
+        rel = abs(a - b) / max(abs(a), 1e-300)
+        diffs.append((f"{part}.{key}", a, b, rel))
+    if all(rel <= rtol for *_x, rel in diffs):
+        console.say(f"Reproduced      the earlier result's gains and model (within {rtol:g} relative)")
+    else:
+        for name, a, b, rel in diffs:
+            if rel > rtol or not math.isfinite(rel):
+                console.say(f"Differs         {name}: earlier {a:.6g}, now {b:.6g} ({rel:.2%})")
 
 
 def limits_dict(limits: Any) -> dict[str, float]:

@@ -17,7 +17,7 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
-_OPTIONAL_KEYS = ("filters",)  # added after schema 1 was first written: absent in older files
+_OPTIONAL_KEYS = ("filters", "drive")  # added after schema 1 was first written: absent in older files
 
 
 def _clean(x: Any) -> Any:
@@ -57,6 +57,7 @@ class Result:
     peaks: dict = field(default_factory=dict)
     verification: Any = None
     warnings: list = field(default_factory=list)
+    drive: dict | None = None  # which drive the result was made on (None: offline)
     trace: Trace | None = None
 
     # convenience

@@ -1,0 +1,427 @@
+"""The library: commission a drive, analyse a recorded trace, apply a result to another drive.
+
+::
+
+    from commissioning import commission, Limits
+
+    result = commission(interface="virtual", channel="bench", node_id=1,
+                        limits={"motor_inertia_kg_m2": 2.8e-4, "position_rad": 100.0})
+    print(result.model.k, result.pi.kp)
+
+Each function does what its ``commission`` subcommand does (``commission run``, ``analyze``,
+``apply``; the CLI is a thin layer over them) and returns the :class:`~commissioning.Result`.
+Nothing is printed unless asked: ``report`` is called with each line of the report the CLI
+prints, ``progress(phase, fraction)`` as the experiment goes. Files are written only when
+``out`` names a folder. Errors are :class:`~commissioning.errors.CommissioningError` subclasses
+whose messages name the arguments as spelled here (``limits.torque_nm``, ``sample_time_s``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import outputs
+from .commands._common import (
+    Connection,
+    check_same_model,
+    compare_results,
+    drive_record,
+    limits_dict,
+    open_drive,
+    set_sample_time,
+    show_drive,
+    show_limits,
+    show_result,
+    write_and_verify,
+)
+from .config import merge_tuning_options
+from .errors import CommissioningError, InterruptedByOperator, UsageError, VerificationFailedError
+from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
+from .method import Limits, Result, TuningOptions
+
+#: Relative difference below which a re-analysis "reproduces" the earlier gains.
+REPRODUCE_RTOL = 1e-6
+
+#: ``write``: True, False, or a function of the result that decides (the CLI asks the operator).
+WriteDecision = bool | Callable[[Result], bool]
+
+#: ``progress(phase, fraction)``: phase names of :mod:`commissioning.method`, fraction 0..1.
+ProgressCallback = Callable[[str, float], None]
+
+
+class Report:
+    """Where the functions talk: ``say`` the report, ``note`` side remarks; both go to ``lines``
+    (None: nowhere). The CLI's :class:`commissioning.commands._common.Console` has the same two
+    methods and prints them on stdout and stderr."""
+
+    def __init__(self, lines: Callable[[str], Any] | None = None):
+        self._lines = lines
+
+    def say(self, text: str = "") -> None:
+        if self._lines is not None:
+            self._lines(text)
+
+    note = say
+
+
+def _report(report: Any) -> Any:
+    """A Console-like object (``say``, ``note``) from a line callback, a Console or None."""
+    if hasattr(report, "say") and hasattr(report, "note"):
+        return report
+    return Report(report)
+
+
+def _options(options: TuningOptions | Mapping[str, Any] | None,
+             base: Mapping[str, Any] | None = None) -> TuningOptions:
+    if isinstance(options, TuningOptions):
+        return options
+    if options is not None and not isinstance(options, Mapping):
+        raise UsageError(f"options must be a TuningOptions, a mapping of its fields or None, got {options!r}")
+    return merge_tuning_options(base, options)
+
+
+def _prepare_out(out: str | Path | None, console: Any) -> Path | None:
+    if out is None:
+        return None
+    out_dir = Path(out)
+    if outputs.prepare_out_dir(out_dir):
+        console.note(f"replacing the outputs of an earlier run in {out_dir}")
+    return out_dir
+
+
+def _decide(write: WriteDecision, result: Result, console: Any) -> bool:
+    if callable(write):
+        return bool(write(result))
+    if not write:
+        console.say("Not written: write=False.")
+    return bool(write)
+
+
+def _check_verification(result: Result, out_dir: Path | None) -> None:
+    v = result.verification
+    if v is not None and not v["passed"]:
+        where = f" (outputs in {out_dir})" if out_dir is not None else ""
+        exc = VerificationFailedError(f"verification failed: {v['reason']}{where}")
+        exc.result = result
+        raise exc
+
+
+# --- commission ------------------------------------------------------------------------------
+
+@dataclass
+class _Partial:
+    """What a run has so far, for the outputs written after a failure."""
+
+    axis: Any = None
+    limits: Any = None
+    data: dict[str, Any] | None = None
+    step: dict[str, Any] | None = None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def commission(interface: str | None = None, channel: Any = None, node_id: int = 1,
+               limits: Limits | Mapping[str, float] | None = None,
+               options: TuningOptions | Mapping[str, Any] | None = None, write: WriteDecision = False,
+               out: str | Path | None = None, progress: ProgressCallback | None = None, bus: Any = None, *,
+               plant: Any = None, bitrate: int | None = None, sample_time_s: float | None = None,
+               pacing: str | None = None, tpdo_timeout_s: float | None = None,
+               log_file: str | Path | None = None, report: Callable[[str], Any] | None = None,
+               **session_options: Any) -> Result:
+    """Commission one drive: identify the axis, tune its velocity loop, write it, check it.
+
+    Parameters
+    ----------
+    interface, channel, bitrate : python-can bus to open (python-can's configuration fills what is
+        not given; socketcan when it names no interface). Or ``bus``: an open python-can bus
+        (yours: it stays open). Or ``plant`` (``"rigid"``, ``"elastic"``, a plant file, a
+        ``sim.plant.PlantParameters``): the built-in simulated drive on a private virtual bus.
+    node_id : int
+        The drive's CANopen node id, 1..127.
+    limits : Limits, mapping or None
+        The operator's limits (fields of :class:`~commissioning.Limits`); those not given are the
+        drive's own (0x6072, 0x6080, 0x607D), ``max_step_rad_s`` 2/3 of the speed limit. A real
+        drive needs ``motor_inertia_kg_m2``; one with 0x607D off needs ``position_rad``.
+    options : TuningOptions, mapping or None
+        The method's constants (None: the paper's defaults).
+    write : bool or callable
+        Write the parameters into the drive (read back, stored 0x1010) and check the step:
+        True, False (the default: tune only), or ``write(result) -> bool`` deciding on the result.
+    out : path or None
+        Folder for result.json, trace.csv, the DCF, plots (None: no files). After a failure it
+        holds the data recorded so far.
+    progress : callable ``(phase, fraction)`` or None
+    sample_time_s : float or None
+        Set the drive's cycle 0x1006 first (None: keep it).
+    pacing, tpdo_timeout_s, log_file, **session_options
+        Passed to :class:`commissioning.bus.DriveSession`.
+    report : callable ``(line)`` or None
+        Receives the report the CLI prints, line by line.
+
+    Raises
+    ------
+    UsageError, DriveNotFoundError, BusError, CommunicationTimeoutError, DriveFaultError,
+    LimitTripError, IdentificationError, ParameterWriteError, InterruptedByOperator
+        The drive is left at zero torque and disabled.
+    VerificationFailedError
+        The parameters were written but the step differs from the prediction (``.result``).
+    """
+    conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
+                      plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
+                      session_options=session_options)
+    return run_commissioning(conn, given_limits(limits, API_NAMES), _options(options), write=write,
+                             out=out, progress=progress, sample_time_s=sample_time_s,
+                             console=_report(report), names=API_NAMES)
+
+
+def run_commissioning(conn: Connection, given: Mapping[str, float | None], options: TuningOptions, *,
+                      write: WriteDecision, out: str | Path | None, progress: ProgressCallback | None,
+                      sample_time_s: float | None, console: Any, names: Mapping[str, str]) -> Result:
+    """:func:`commission` with its inputs checked; ``names`` spell them in the messages."""
+    from .method import run_procedure
+
+    t0 = time.monotonic()
+    out_dir = _prepare_out(out, console)
+    got = _Partial()
+    try:
+        with open_drive(conn, console) as od:
+            drive = od.drive
+            show_drive(console, od.info)
+            got.limits = limits = merge_limits(given, od.info.limits, od.plant_motor_inertia,
+                                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
+            if given.get("motor_inertia_kg_m2") is None and od.plant_motor_inertia is not None:
+                console.note(f"motor inertia not given: using the simulated plant's Jm "
+                             f"{od.plant_motor_inertia:g} kg m^2")
+            if given.get("max_step_rad_s") is None:
+                console.note(f"{names['max_step_rad_s']} not given: using 2/3 of the speed limit, "
+                             f"{limits.max_step_rad_s:g} rad/s")
+            ts = set_sample_time(od, sample_time_s)
+            show_limits(console, limits)
+            console.say(f"  sample time {ts * 1e3:g} ms")
+            got.axis = axis = drive.torque_axis()
+            result = run_procedure(axis, limits, options, progress=progress)
+            done = getattr(progress, "done", None)
+            if done is not None:
+                done()
+            drive.safe_stop()
+            result.drive = drive_record(od.info, conn.node_id)
+            got.data = data = result.to_dict()
+            console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
+                        "machine time")
+            show_result(console, data)
+            onset, written = 0.0, False
+            if _decide(write, result, console):
+                got.step, onset = write_and_verify(od, data, limits, ts, console)
+                result.verification = data["verification"]
+                written = True
+            if out_dir is not None:
+                paths = outputs.write_outputs(out_dir, trace=axis.trace, result=data, step=got.step,
+                                              step_onset_s=onset, drive=drive if written else None,
+                                              node_id=conn.node_id)
+                console.say(f"Outputs         {len(paths)} files in {out_dir}")
+            console.say(f"Wall time       {time.monotonic() - t0:.1f} s for the whole run "
+                        f"({len(axis.trace) * ts:.2f} s of experiment machine time)")
+    except KeyboardInterrupt:
+        where = (f"data so far in {out_dir}" if _save_partial(out_dir, got, conn.node_id, console)
+                 else "nothing was recorded yet")
+        raise InterruptedByOperator(f"interrupted: the axis was stopped and disabled; {where}") from None
+    except CommissioningError as exc:
+        if getattr(exc, "record", None) is not None:  # a failed verification step keeps its data
+            got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
+        if _save_partial(out_dir, got, conn.node_id, console):
+            exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
+        raise
+    _check_verification(result, out_dir)
+    return result
+
+
+def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: Any) -> bool:
+    """Write what a failed run has (trace, result, step); True when something was written."""
+    if out_dir is None:
+        return False
+    trace = got.axis.trace if got.axis is not None and len(got.axis.trace) else None
+    if trace is None and got.data is None:
+        return False
+    try:
+        outputs.write_outputs(out_dir, trace=trace, result=got.data, step=got.step, node_id=node_id,
+                              limits=limits_dict(got.limits) if got.limits is not None else None)
+    except CommissioningError as exc:  # the original failure matters more; say this one too
+        console.note(f"also: {exc}")
+        return False
+    return True
+
+
+# --- analyze ---------------------------------------------------------------------------------
+
+@dataclass
+class _NoDriveLimits:
+    """Stands in for the drive's limits when there is no drive: nothing to be tighter than."""
+
+    torque_nm: float | None = None
+    speed_rad_s: float | None = None
+    position_min_rad: float | None = None
+    position_max_rad: float | None = None
+
+
+def analyze(source: str | Path | Any, *, sample_time_s: float | None = None,
+            limits: Limits | Mapping[str, float] | None = None,
+            options: TuningOptions | Mapping[str, Any] | None = None, out: str | Path | None = None,
+            node_id: int = 1, report: Callable[[str], Any] | None = None) -> Result:
+    """The analysis again, offline, on a recorded trace (``commission analyze``); no bus.
+
+    ``source`` is an output folder, a trace CSV or a :class:`commissioning.axis.Trace`. Limits,
+    the sample time and the options not given come from the folder's result.json; a bare
+    trace needs all five limits (the sample time defaults to the median step of ``time_s``).
+    ``options`` as a mapping overrides the earlier run's options key by key. ``node_id`` is the
+    DCF's. Raises :class:`~commissioning.errors.IdentificationError` when the data give no
+    trustworthy model.
+    """
+    return run_analysis(source, given_limits(limits, API_NAMES), options, sample_time_s=sample_time_s,
+                        out=out, node_id=node_id, console=_report(report), names=API_NAMES)
+
+
+def run_analysis(source: Any, given: Mapping[str, float | None],
+                 options: TuningOptions | Mapping[str, Any] | None, *, sample_time_s: float | None,
+                 out: str | Path | None | Callable[[Path], Path], node_id: int, console: Any,
+                 names: Mapping[str, str]) -> Result:
+    """:func:`analyze` with its limits checked; ``out`` may be a function of the source's path
+    (the CLI's default folder beside it)."""
+    from .axis import Trace
+    from .method import analyze as analyze_trace
+
+    if isinstance(source, Trace):
+        trace, earlier, src = source, None, None
+    else:
+        src = Path(source)
+        trace, earlier = outputs.read_trace(src)
+    earlier_limits = (earlier or {}).get("limits") or {}
+    filled = {f: given.get(f) if given.get(f) is not None else earlier_limits.get(f) for f in LIMIT_FIELDS}
+    missing = [names[f] for f in LIMIT_FIELDS if filled[f] is None]
+    if missing:
+        what = f"{src} has no result.json" if src is not None else "a bare trace has no earlier result"
+        raise UsageError(f"{what} to take the limits from: give {' '.join(missing)}")
+    lim = merge_limits(filled, _NoDriveLimits(), names=names)
+    if sample_time_s is not None:
+        ts = float(sample_time_s)
+    elif earlier and earlier.get("sample_time_s"):
+        ts = float(earlier["sample_time_s"])
+    else:
+        ts = outputs.sample_time_of(trace)
+    base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
+    opts = _options(options, base)  # the earlier run's options, overridden by the caller's
+    show_limits(console, lim)
+    console.say(f"  sample time {ts * 1e3:g} ms, {len(trace)} samples"
+                + (f" from {src}" if src is not None else ""))
+    if callable(out):
+        out = out(src)
+    out_dir = _prepare_out(out, console)  # after reading: the source may be the output folder itself
+    result = analyze_trace(trace, ts, lim, opts)
+    if earlier and earlier.get("drive"):
+        result.drive = earlier["drive"]
+    data = result.to_dict()
+    show_result(console, data)
+    if earlier and earlier.get("pi"):
+        compare_results(console, earlier, data, REPRODUCE_RTOL)
+    if out_dir is not None:
+        paths = outputs.write_outputs(out_dir, trace=trace, result=data, node_id=node_id)
+        console.say(f"Outputs         {len(paths)} files in {out_dir}")
+    return result
+
+
+# --- apply -----------------------------------------------------------------------------------
+
+def load_result(path: str | Path, names: Mapping[str, str] = API_NAMES) -> dict[str, Any]:
+    """The result.json of an output folder (or the file itself), checked for what apply needs."""
+    import json
+
+    p = Path(path)
+    file = p / outputs.RESULT_JSON if p.is_dir() else p
+    if not file.is_file():
+        raise UsageError(f"no {outputs.RESULT_JSON} in {p}")
+    try:
+        data = json.loads(file.read_text())
+    except (ValueError, OSError) as exc:
+        raise UsageError(f"cannot read {file}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise UsageError(f"{file} does not hold a result object")
+    _check_appliable(data, str(file))
+    return data
+
+
+def _check_appliable(data: Mapping[str, Any], where: str) -> None:
+    for key in ("pi", "sample_time_s", "limits"):
+        if not data.get(key):
+            raise UsageError(f"{where} has no {key!r}: not a commissioning result")
+    try:
+        outputs.tuned_parameters(data)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"{where}: the parameters are incomplete ({exc})") from exc
+
+
+def apply(result: Result | str | Path, interface: str | None = None, channel: Any = None, node_id: int = 1,
+          limits: Limits | Mapping[str, float] | None = None, write: WriteDecision = False,
+          out: str | Path | None = None, bus: Any = None, *, plant: Any = None, bitrate: int | None = None,
+          sample_time_s: float | None = None, pacing: str | None = None,
+          tpdo_timeout_s: float | None = None, log_file: str | Path | None = None,
+          report: Callable[[str], Any] | None = None, **session_options: Any) -> Result:
+    """Write an earlier result's parameters into a drive (``commission apply``), with the same checks.
+
+    ``result`` is a :class:`~commissioning.Result` or an output folder / result.json. The drive
+    must be the same model and run at the result's sample time; its limits must not be tighter
+    than those the result was designed for (``limits.torque_nm`` and ``limits.max_step_rad_s``,
+    when given, must be the result's). The bus arguments are those of :func:`commission`.
+    Returns the result with the new verification (None when not written).
+    """
+    conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
+                      plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
+                      session_options=session_options)
+    return run_apply(result, conn, given_limits(limits, API_NAMES), write=write, out=out,
+                     sample_time_s=sample_time_s, console=_report(report), names=API_NAMES)
+
+
+def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str, float | None], *,
+              write: WriteDecision, out: str | Path | None, sample_time_s: float | None, console: Any,
+              names: Mapping[str, str]) -> Result:
+    """:func:`apply` with its inputs checked; ``names`` spell them in the messages."""
+    if isinstance(result, Result):
+        data = result.to_dict()
+        _check_appliable(data, "the result")
+    else:
+        data = load_result(result, names)
+    ts_result = float(data["sample_time_s"])
+    if sample_time_s is not None and abs(sample_time_s - ts_result) > 1e-9:
+        raise UsageError(f"{names['sample_time_s']} {sample_time_s:g} s differs from the result's "
+                         f"{ts_result:g} s (its filters are designed for that cycle)")
+    lim = data["limits"]
+    for key in ("torque_nm", "max_step_rad_s"):
+        wanted = given.get(key)
+        if wanted is not None and lim.get(key) is not None and abs(wanted - float(lim[key])) > 1e-9 * abs(wanted):
+            raise UsageError(f"{names[key]} {wanted:g} differs from the {float(lim[key]):g} the result's gains "
+                             "were designed for (eq. 13): commission again for other limits")
+    designed = {f: given.get(f) if given.get(f) is not None else lim.get(f) for f in LIMIT_FIELDS}
+    data["verification"] = None
+    out_dir = _prepare_out(out, console)
+    typed = Result.from_dict(data)
+    with open_drive(conn, console) as od:
+        show_drive(console, od.info)
+        check_same_model(data, od.info)
+        typed.drive = data["drive"] = drive_record(od.info, conn.node_id)
+        limits = merge_limits(designed, od.info.limits, od.plant_motor_inertia,
+                              SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
+        show_limits(console, limits)
+        ts = set_sample_time(od, ts_result)
+        show_result(console, data)
+        step, onset, written = None, 0.0, False
+        if _decide(write, typed, console):
+            step, onset = write_and_verify(od, data, limits, ts, console)
+            typed.verification = data["verification"]
+            written = True
+        if out_dir is not None:
+            paths = outputs.write_outputs(out_dir, result=data, step=step, step_onset_s=onset,
+                                          drive=od.drive if written else None, node_id=conn.node_id)
+            console.say(f"Outputs         {len(paths)} files in {out_dir}")
+    _check_verification(typed, out_dir)
+    return typed
