@@ -141,6 +141,9 @@ def _bus_options(f: Callable) -> Callable:
                      help="Record the bus traffic (.log candump, .asc, .blf, ...)."),
         click.option("--yes", is_flag=True, default=None, help="Write into the drive without asking."),
         click.option("--dry-run", is_flag=True, default=None, help="Never write into the drive."),
+        click.option("--keep-on-failure", is_flag=True, default=None,
+                     help="Store the new parameters even when the verification step fails (default: "
+                          "write the previous ones back, store nothing)."),
     ]):
         f = opt(f)
     return f

@@ -75,6 +75,7 @@ class Settings:
     log_file: Path | None = None
     yes: bool = False
     dry_run: bool = False
+    keep_on_failure: bool = False
     paper_mode: bool = False
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
@@ -95,7 +96,7 @@ class Settings:
 _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia", "sample_time",
                "max_step", "tpdo_timeout")
 _INT_KEYS = ("bitrate", "node_id")
-_BOOL_KEYS = ("simulate", "yes", "dry_run", "paper_mode", "debug")
+_BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug")
 _STR_KEYS = ("plant", "interface", "channel", "pacing")
 _PATH_KEYS = ("out", "log_file")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
@@ -144,7 +145,7 @@ def _coerce(key: str, value: Any, where: str) -> Any:
             raise UsageError(f"{where} must be a string, got {value!r}")
         return value
     if key in _PATH_KEYS:
-        if not isinstance(value, str):
+        if not isinstance(value, str) or not value:
             raise UsageError(f"{where} must be a path string, got {value!r}")
         return Path(value)
     if key == "tuning":
@@ -167,6 +168,8 @@ def build_settings(cli_values: Mapping[str, Any], config_path: str | Path | None
             continue
         if value is None or (key in _BOOL_KEYS and value is False):
             continue  # a flag left off does not override `yes = true` in the config file
+        if key in _PATH_KEYS and str(value) == "":
+            raise UsageError(f"--{key.replace('_', '-')} must name a path, got ''")
         merged[key] = Path(value) if key in _PATH_KEYS else value
     settings = Settings(**merged)
     check_settings(settings)

@@ -204,7 +204,7 @@ def _db(h: np.ndarray) -> np.ndarray:
 
 
 def write_verification_csv(path: Path, step: Mapping[str, Sequence[float]]) -> None:
-    keys = [k for k in ("time_s", "setpoint_rad_s", "velocity_rad_s", "torque_nm") if k in step]
+    keys = [k for k in ("time_s", "setpoint_rad_s", "velocity_rad_s", "torque_nm", "position_rad") if k in step]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(keys)

@@ -139,6 +139,12 @@ def step_onset(time_s, setpoint_rad_s, step_rad_s: float) -> float:
     return float(time_s[k - 1]) if k > 0 else float(time_s[0])
 
 
+def _step_end(time_s: np.ndarray, setpoint_rad_s: np.ndarray, step_rad_s: float, onset_s: float) -> int:
+    """Index past the step: the first sample after the onset whose set-point is below half the step."""
+    back = np.flatnonzero((time_s > onset_s) & (np.sign(step_rad_s) * setpoint_rad_s < abs(step_rad_s) / 2))
+    return int(back[0]) + 1 if back.size else time_s.size
+
+
 def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
                 sample_time_s: float, torque_limit_nm: float | None = None) -> Verification:
     """Compare a measured velocity step with the predicted one.
@@ -147,7 +153,8 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
     ----------
     measured : mapping
         ``time_s``, ``velocity_rad_s``, ``torque_nm`` and ``setpoint_rad_s`` arrays, shape (n,),
-        as returned by ``DriveSession.velocity_step``.
+        as returned by ``DriveSession.velocity_step``; samples after the set-point returned to
+        zero are not compared.
     prediction : mapping
         ``result["prediction"]``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
         (``time_s`` is time from the step onset), and optionally its own ``time_constant_s``,
@@ -166,7 +173,10 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
     except ValueError as exc:
         nan = StepFigures(math.nan, math.nan, math.nan)
         return Verification(False, str(exc), step, nan, want, {})
-    got = step_figures(t, measured["velocity_rad_s"], measured["torque_nm"], step, onset)
+    # the figures are of the step alone: the set-point's return to zero after it is not predicted
+    end = _step_end(t, sp, step, onset)
+    got = step_figures(t[:end], np.asarray(measured["velocity_rad_s"], float)[:end],
+                       np.asarray(measured["torque_nm"], float)[:end], step, onset)
     tc_tol = max(TIME_CONSTANT_RTOL * want.time_constant_s, TIME_CONSTANT_ATOL_SAMPLES * sample_time_s)
     peak_bound = want.peak_torque_nm * (1 + PEAK_TORQUE_RTOL) + PEAK_TORQUE_ATOL_NM
     tolerances = {"time_constant_s": float(tc_tol), "overshoot": OVERSHOOT_ATOL,

@@ -289,12 +289,15 @@ BIQUADS = [(0.9, -1.7, 0.85, -1.7, 0.75), (1.1, -1.6, 0.7, -1.6, 0.7)]
 
 def test_write_read_back_store(session, drive, sdo, channel, tmp_path):
     session.connect()
-    session.write_tuning(0.031, 0.0125, BIQUADS)
+    before = session.read_tuning()
+    assert session.write_tuning(0.031, 0.0125, BIQUADS) == before  # what to write back
     expected = [tuple(b) for b in BIQUADS] + [PASS_THROUGH] * 2
     assert session.read_tuning() == {"kp": 0.031, "ti": 0.0125, "biquads": expected}
     assert sdo.read(0x2100, 1) == 0.031
     assert sdo.read(0x2100, 2) == 0.0125
     assert [tuple(sdo.read(i, s) for s in range(1, 6)) for i in range(0x2101, 0x2105)] == expected
+    assert not (tmp_path / "store.json").exists()  # written, not stored: that waits for the check
+    session.store_tuning(before)
     assert (tmp_path / "store.json").exists()
     # a restarted drive comes back tuned (it read what 0x1010 stored)
     drive.close()
@@ -347,14 +350,41 @@ def test_velocity_step(session, sdo):
     session.write_tuning(0.02, 0.02, [])
     rec = session.velocity_step(20.0, 0.3, 1e-3, hold_s=0.02)
     n = len(rec["time_s"])
-    assert n == 320
-    assert set(rec) == {"time_s", "velocity_rad_s", "torque_nm", "setpoint_rad_s"}
+    assert n == 620  # hold, step, and as long again back at zero
+    assert set(rec) == {"time_s", "velocity_rad_s", "torque_nm", "setpoint_rad_s", "position_rad"}
     assert all(len(v) == n for v in rec.values())
-    assert np.all(rec["setpoint_rad_s"][:20] == 0) and np.all(rec["setpoint_rad_s"][20:] == 20.0)
+    assert np.all(rec["setpoint_rad_s"][:20] == 0) and np.all(rec["setpoint_rad_s"][20:320] == 20.0)
+    assert np.all(rec["setpoint_rad_s"][320:] == 0)
     assert rec["time_s"][0] == pytest.approx(1e-3)
-    assert abs(np.mean(rec["velocity_rad_s"][-50:]) - 20.0) < 2.0  # the drive's PI got there
+    assert abs(np.mean(rec["velocity_rad_s"][270:320]) - 20.0) < 2.0  # the drive's PI got there
+    assert abs(np.mean(rec["velocity_rad_s"][-50:])) < 2.0  # and brought the axis back to rest
+    travel = rec["position_rad"][-1] - rec["position_rad"][0]
+    assert 0.5 * 20.0 * 0.3 < travel < 1.5 * 20.0 * 0.3
     assert np.max(np.abs(rec["torque_nm"])) > 0
     assert_safe(sdo)
+
+
+def test_limit_torque_for_the_session(session, sdo):
+    """0x6072 lowered to the operator's limit (whole per mille, rounded down), never raised,
+    written back by restore_limits and by close."""
+    session.connect()
+    assert sdo.read(0x6072) == 1000
+    assert session.limit_torque(20.0) == pytest.approx(10.0)  # never above the drive's own
+    assert sdo.read(0x6072) == 1000
+    assert session.limit_torque(4.2567) == pytest.approx(4.25)  # 0.1 % of the rated 10 Nm
+    assert sdo.read(0x6072) == 425
+    assert session.limit_torque(3.0) == pytest.approx(3.0)
+    assert sdo.read(0x6072) == 300
+    # the drive's loop clips there: a large step asks for more than 3 Nm
+    session.write_tuning(0.5, 0.0, [])
+    rec = session.velocity_step(50.0, 0.05, 1e-3)
+    assert np.max(np.abs(rec["torque_nm"])) <= 3.0 + 1e-9
+    assert np.max(np.abs(rec["torque_nm"])) > 2.9
+    session.restore_limits()
+    assert sdo.read(0x6072) == 1000  # its own value, not the first lowered one
+    session.limit_torque(5.0)
+    session.close()
+    assert sdo.read(0x6072) == 1000
 
 
 # ---------------------------------------------------------------------- log, DCF

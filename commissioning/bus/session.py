@@ -256,6 +256,7 @@ class DriveSession:
 
         self._log = None
         self._closed = False
+        self._own_max_torque: int | None = None  # 0x6072 before limit_torque, to restore
         self._cyclic_mode: Mode | None = None  # mode while we hold the drive enabled
         self._safe = False  # True after a completed safe stop, until the next enable
         self._in_safe_stop = False
@@ -305,7 +306,8 @@ class DriveSession:
         self.close()
 
     def close(self) -> None:
-        """Safe stop if we hold the drive enabled, stop listening, close the log; safe twice.
+        """Safe stop if we hold the drive enabled, write back the drive's own max torque (after
+        :meth:`limit_torque`), stop listening, close the log; safe twice.
 
         The bus is left open (it is the caller's).
         """
@@ -314,6 +316,11 @@ class DriveSession:
         try:
             if self._cyclic_mode is not None or not self._safe and self._connected:
                 self.safe_stop()
+            if self._own_max_torque is not None:
+                try:
+                    self.restore_limits()
+                except Exception:
+                    logger.exception("writing back the drive's own max torque 0x6072 failed")
         finally:
             self._closed = True
             for step in (self.network.stop_notifier, self._detach):
@@ -843,11 +850,13 @@ class DriveSession:
 
     # ------------------------------------------------------------------ velocity step
     def velocity_step(self, step_rad_s: float, duration_s: float, sample_time_s: float | None = None, *,
-                      hold_s: float | None = None) -> dict[str, np.ndarray]:
+                      hold_s: float | None = None, return_s: float | None = None) -> dict[str, np.ndarray]:
         """Closed-loop step in cyclic synchronous velocity (9) with the drive's own loop.
 
         Holds a zero set-point for ``hold_s`` (default a tenth of ``duration_s``, at least one
-        cycle), then ``step_rad_s`` for ``duration_s``; then safe stop.
+        cycle), then ``step_rad_s`` for ``duration_s``, then zero again for ``return_s``
+        (default ``duration_s``: the loop brings the axis back to rest instead of letting it
+        coast from full speed at zero torque); then safe stop.
 
         Parameters
         ----------
@@ -859,13 +868,15 @@ class DriveSession:
             Cycle Ts, s; written to 0x1006 first when it differs from the drive's.
         hold_s : float or None
             Time at zero set-point before the step, s.
+        return_s : float or None
+            Time at zero set-point after the step, s.
 
         Returns
         -------
         dict of numpy arrays, one value per cycle
             ``time_s`` (k * Ts at the end of cycle k = 1..N; the step starts at
             ``n_hold * Ts``), ``velocity_rad_s`` (0x606C), ``torque_nm`` (0x2011),
-            ``setpoint_rad_s`` (the 0x60FF of that cycle).
+            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064).
 
         Raises
         ------
@@ -882,11 +893,13 @@ class DriveSession:
             self.set_sample_time(sample_time_s)
         ts = self.sample_time_s
         n_hold = max(1, round((0.1 * duration_s if hold_s is None else hold_s) / ts))
-        n_total = n_hold + max(1, round(duration_s / ts))
+        n_step = n_hold + max(1, round(duration_s / ts))
+        n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
         step_raw = round(step_rad_s / self._velocity_target_scale)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
         sp = np.empty(n_total)
+        pos = np.empty(n_total)
         k = 0
         try:
             try:
@@ -895,9 +908,9 @@ class DriveSession:
                 raise UsageError(f"velocity step {step_rad_s!r} rad/s does not fit the PDO") from None
             self._enable(Mode.CYCLIC_SYNCHRONOUS_VELOCITY)
             self._pack_r1(self._rpdo1.data, 0, Command.ENABLE_OPERATION, Mode.CYCLIC_SYNCHRONOUS_VELOCITY, 0)
-            vscale, tscale = self._velocity_scale, self._torque_actual_scale
+            vscale, tscale, pscale = self._velocity_scale, self._torque_actual_scale, self._position_scale
             for k in range(n_total):
-                target = 0 if k < n_hold else step_raw
+                target = step_raw if n_hold <= k < n_step else 0
                 self._pack_r2(self._rpdo2.data, 0, target, 0)
                 try:
                     self._exchange(True, self.cycle_timeout_s)
@@ -913,13 +926,14 @@ class DriveSession:
                 vel[k] = self._velocity_raw * vscale
                 tq[k] = self._torque_raw * tscale
                 sp[k] = target * self._velocity_target_scale
+                pos[k] = self._position_raw * pscale
             k = n_total
-        except CommissioningError as e:
-            e.record = _step_record(vel, tq, sp, k, ts)
+        except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
+            e.record = _step_record(vel, tq, sp, pos, k, ts)
             self.safe_stop()
             raise
         self.safe_stop()
-        return _step_record(vel, tq, sp, n_total, ts)
+        return _step_record(vel, tq, sp, pos, n_total, ts)
 
     # ------------------------------------------------------------------ tuning
     def read_tuning(self) -> dict:
@@ -931,8 +945,11 @@ class DriveSession:
                    for index in BIQUAD_INDICES]
         return {"kp": kp, "ti": ti, "biquads": biquads}
 
-    def write_tuning(self, kp: float, ti: float, biquads) -> None:
-        """Write PI and biquads by SDO, read each back, compare exactly, store (0x1010 'save').
+    def write_tuning(self, kp: float, ti: float, biquads) -> dict:
+        """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
+
+        Store with :meth:`store_tuning` once the new loop is checked, or put the previous
+        parameters back with :meth:`restore_tuning`.
 
         Parameters
         ----------
@@ -943,12 +960,18 @@ class DriveSession:
         biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
             Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
 
+        Returns
+        -------
+        dict
+            The parameters the drive held before (as :meth:`read_tuning`), for
+            :meth:`restore_tuning` and :meth:`store_tuning`.
+
         Raises
         ------
         ParameterWriteError
-            On an SDO abort (``abort_code`` set), a read-back mismatch or a failed store. The
-            previous parameters are then written back, and the message says whether that
-            worked (so a partial set is never left unannounced).
+            On an SDO abort (``abort_code`` set) or a read-back mismatch. The previous
+            parameters are then written back, and the message says whether that worked (so a
+            partial set is never left unannounced).
         UsageError
             Malformed arguments (nothing written).
         """
@@ -958,9 +981,47 @@ class DriveSession:
                              "safe_stop() before writing the tuning")
         new = _tuning_values(kp, ti, biquads)
         old = self.read_tuning()
-        old_values = _tuning_values(old["kp"], old["ti"], old["biquads"])
         try:
             self._write_verify(new)
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"{e}; {self._roll_back(_tuning_values(old['kp'], old['ti'], old['biquads']))}",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+        return old
+
+    def restore_tuning(self, previous: dict) -> None:
+        """Write back parameters read by :meth:`read_tuning` (returned by :meth:`write_tuning`)
+        and read each back; nothing is stored.
+
+        Raises
+        ------
+        ParameterWriteError
+            The write-back failed: the message says the drive may hold a partial set.
+        """
+        self._check_open()
+        values = _tuning_values(previous["kp"], previous["ti"], previous["biquads"])
+        try:
+            self._write_verify(values)
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"writing back the previous parameters failed ({e}): the drive may "
+                                      f"hold a PARTIAL set; write the parameters again before running it",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+
+    def store_tuning(self, previous: dict | None = None) -> None:
+        """Store the parameters the drive holds (0x1010:1 'save').
+
+        Parameters
+        ----------
+        previous : dict or None
+            What :meth:`write_tuning` returned: when the store fails these are written back.
+
+        Raises
+        ------
+        ParameterWriteError
+            The store was refused (``abort_code`` set) or got no answer; the message says
+            whether the previous parameters were written back.
+        """
+        self._check_open()
+        try:
             try:
                 self._sdo_download(0x1010, 1, b"save")
             except SdoAbortedError as e:
@@ -969,9 +1030,70 @@ class DriveSession:
                     f"({_abort_text(e)})", abort_code=e.code) from e
             except CommissioningError as e:
                 raise ParameterWriteError(f"storing the parameters (0x1010:1 'save') failed: {e}") from e
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"{e}; {self._roll_back(old_values)}",
-                                      abort_code=getattr(e, "abort_code", None)) from e
+        except ParameterWriteError as e:
+            if previous is None:
+                raise
+            what = self._roll_back(_tuning_values(previous["kp"], previous["ti"], previous["biquads"]))
+            raise ParameterWriteError(f"{e}; {what}", abort_code=e.abort_code) from e
+
+    # ------------------------------------------------------------------ session torque limit
+    def limit_torque(self, torque_nm: float) -> float:
+        """Lower the drive's max torque 0x6072 to at most ``torque_nm`` for this session.
+
+        The drive's own loop (cyclic synchronous velocity) and its torque mode clip at 0x6072,
+        so the operator's limit then holds in every phase. Never raises 0x6072. The drive's own
+        value is written back by :meth:`restore_limits` (and by :meth:`close`).
+
+        Returns
+        -------
+        float
+            The torque the drive now clips at, Nm (0x6072 is in whole per mille of 0x6076, so
+            it is rounded down).
+
+        Raises
+        ------
+        ParameterWriteError
+            The drive refused the write, or it does not read back.
+        """
+        self._ensure_connected()
+        if not (isinstance(torque_nm, (int, float)) and math.isfinite(torque_nm) and torque_nm > 0):
+            raise UsageError(f"torque limit must be a positive number of Nm, got {torque_nm!r}")
+        own = int(self._sdo_read(0x6072)) if self._own_max_torque is None else self._own_max_torque
+        rated_mnm = self._sdo_read(0x6076)
+        permille = min(own, math.floor(torque_nm / (rated_mnm * 1e-6) + 1e-9))
+        if permille < 1:
+            raise UsageError(f"torque limit {torque_nm:g} Nm is below the drive's resolution "
+                             f"(0.1 % of the rated torque {rated_mnm * 1e-3:g} Nm)")
+        if self._own_max_torque is None:
+            self._own_max_torque = own
+        self._write_checked(0x6072, permille)
+        return permille * rated_mnm * 1e-6
+
+    def restore_limits(self) -> None:
+        """Write back the drive's own 0x6072 after :meth:`limit_torque`, read it back; safe twice.
+
+        Raises
+        ------
+        ParameterWriteError
+            The write was refused or does not read back (the message gives both values).
+        """
+        own = self._own_max_torque
+        if own is None:
+            return
+        self._write_checked(0x6072, own)
+        self._own_max_torque = None
+
+    def _write_checked(self, index: int, value: int) -> None:
+        try:
+            self._sdo_write(index, None, value)
+            got = self._sdo_read(index)
+        except SdoAbortedError as e:
+            raise ParameterWriteError(f"the drive refused {_od_name(index, None)} = {value}: SDO abort "
+                                      f"0x{e.code:08X} ({_abort_text(e)})", abort_code=e.code) from e
+        except CommissioningError as e:
+            raise ParameterWriteError(f"writing {_od_name(index, None)} = {value} failed: {e}") from e
+        if got != value:
+            raise ParameterWriteError(f"read-back of {_od_name(index, None)} gives {got}, written {value}")
 
     def _write_verify(self, values: dict) -> None:
         """Write ``values`` ({(index, sub): float}) in a safe order and read each back."""
@@ -1046,6 +1168,8 @@ class DriveSession:
 # ---------------------------------------------------------------------- helpers
 #: How often an SDO transfer is repeated after an answer that belongs to another transfer.
 SDO_UNEXPECTED_RETRIES = 2
+#: How canopen words an answer that belongs to another master's transfer.
+_OTHER_MASTER = ("Unexpected response", "Node returned a value for")
 
 
 def _retry_unexpected(transfer):
@@ -1053,21 +1177,22 @@ def _retry_unexpected(transfer):
 
     Another master on the default SDO channel (a second tool, a test's checking client) makes
     its answers arrive in our queue too; canopen then raises "Unexpected response" (and sends
-    an abort). The transfers the session makes are idempotent, so asking again is correct.
+    an abort), or "Node returned a value for <another object>". The transfers the session makes
+    are idempotent, so asking again is correct.
     Timeouts are not repeated: ``sdo_timeout_s`` bounds them.
     """
     for attempt in range(SDO_UNEXPECTED_RETRIES + 1):
         try:
             return transfer()
         except SdoCommunicationError as e:
-            if not str(e).startswith("Unexpected response") or attempt == SDO_UNEXPECTED_RETRIES:
+            if not str(e).startswith(_OTHER_MASTER) or attempt == SDO_UNEXPECTED_RETRIES:
                 raise
             logger.info("SDO: %s; asking again", e)
 
 
-def _step_record(vel, tq, sp, n, ts) -> dict[str, np.ndarray]:
+def _step_record(vel, tq, sp, pos, n, ts) -> dict[str, np.ndarray]:
     return {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
-            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy()}
+            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
 
 
 def _tuning_values(kp, ti, biquads) -> dict:

@@ -55,8 +55,16 @@ class Console:
         self.err.flush()
 
 
-def prepare_out(out_dir: Path, console: Console) -> None:
-    """Make the output folder now (fail before the experiment, not after), clear old outputs."""
+def prepare_out(out_dir: Path, console: Console, log_file: Path | None = None) -> None:
+    """Make the output folder now (fail before the experiment, not after), clear old outputs.
+
+    A bus log (``--log-file``) that would be one of the output files is refused (UsageError).
+    """
+    if log_file is not None:
+        log = Path(log_file).resolve()
+        if log.parent == Path(out_dir).resolve() and log.name in outputs.OUTPUT_NAMES:
+            raise UsageError(f"--log-file {log_file} is one of the outputs written in {out_dir}: "
+                             "give another name or folder")
     removed = outputs.prepare_out_dir(out_dir)
     if removed:
         console.note(f"replacing the outputs of an earlier run in {out_dir}")
@@ -290,23 +298,111 @@ def check_same_model(result: Mapping[str, Any], info: Any) -> None:
                              f"0x{now[key]:X}: not an identical machine")
 
 
-def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_time_s: float,
-                     console: Console) -> tuple[dict[str, Any], float]:
-    """Write PI and biquads, read back, store; then the closed-loop velocity step.
+@dataclasses.dataclass
+class Written:
+    """What :func:`write_and_verify` did.
 
-    Fills ``result["verification"]`` and returns ``(step, onset_s)``: the measured step (dict of
-    arrays) and the time of its onset.
+    Attributes
+    ----------
+    step : dict of lists
+        The verification step as measured (``DriveSession.velocity_step``).
+    onset_s : float
+        Time of its onset, s.
+    stored : bool
+        The new parameters were stored (0x1010).
+    drive_holds : str
+        What the drive holds now, for the report and the exit message.
+    """
+
+    step: dict[str, list[float]]
+    onset_s: float
+    stored: bool
+    drive_holds: str
+
+
+def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.0) -> dict[str, Any]:
+    """The prediction of the verification step, checked before anything is written.
+
+    The step must keep the operator's limits: its predicted peak speed plus the verification's
+    overshoot tolerance within the speed limit, and the travel of the step and of the return to
+    rest (bounded by that speed over twice the step's duration) within what is left of the
+    travel limit after ``offset_rad`` (the axis' distance from the start point).
+
+    Raises
+    ------
+    UsageError
+        No usable prediction, or a step that would pass a limit (the figure in the message).
+    """
+    from ..verification import OVERSHOOT_ATOL
+
+    if not isinstance(prediction, Mapping):
+        raise UsageError("the result has no predicted step to verify against ('prediction')")
+    try:
+        step = float(prediction["step_rad_s"])
+        time_s = [float(x) for x in prediction["time_s"]]
+        velocity = [float(x) for x in prediction["velocity_rad_s"]]
+        [float(x) for x in prediction["torque_nm"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"the result's 'prediction' is incomplete or not numbers ({exc})") from exc
+    if not (math.isfinite(step) and step != 0):
+        raise UsageError(f"the result's prediction.step_rad_s must be a non-zero finite speed, got {step!r}")
+    if len(time_s) < 2 or len(velocity) != len(time_s) or not all(map(math.isfinite, time_s + velocity)):
+        raise UsageError("the result's prediction needs time_s and velocity_rad_s of one length (2 or more), "
+                         "finite")
+    duration = time_s[-1] - time_s[0]
+    if not duration > 0:
+        raise UsageError(f"the result's prediction.time_s must increase, spans {duration!r} s")
+    peak = max(abs(v) for v in velocity) + OVERSHOOT_ATOL * abs(step)
+    speed_limit = float(limits.speed_rad_s)
+    if peak > speed_limit:
+        raise UsageError(f"the verification step of {step:g} rad/s is predicted to reach {peak:.4g} rad/s "
+                         f"(with the {OVERSHOOT_ATOL:.0%} overshoot tolerance), past the speed limit "
+                         f"{speed_limit:g} rad/s: lower --max-step")
+    travel = peak * 2.0 * (duration + time_s[0])
+    room = float(limits.position_rad) - abs(offset_rad)
+    if travel > room:
+        raise UsageError(f"the verification step of {step:g} rad/s for {duration:g} s may travel {travel:.4g} rad, "
+                         f"more than the {room:.4g} rad left of the travel limit {float(limits.position_rad):g} "
+                         "rad: lower --max-step or give more travel")
+    return dict(prediction)
+
+
+def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_time_s: float,
+                     console: Console, keep_on_failure: bool = False, offset_rad: float = 0.0) -> Written:
+    """Write PI and biquads and read them back, run the closed-loop velocity step, and store only
+    when it passes (or ``keep_on_failure``); else write the previous parameters back.
+
+    The step's prediction is checked against the limits first (:func:`check_verification_step`),
+    before anything is written. The drive's max torque 0x6072 should already be lowered to the
+    torque limit (``DriveSession.limit_torque``): its own loop then clips there; it is written
+    back before the store (0x1010 stores 0x6072 too). Fills ``result["verification"]``.
+
+    Raises
+    ------
+    ParameterWriteError
+        Writing, reading back, storing or writing back failed (the message says what the drive
+        holds).
+    CommissioningError
+        A fault during the step: the previous parameters were written back first (the
+        exception's ``record`` holds the step so far, its message says what the drive holds).
     """
     from ..verification import step_onset, verify_step
 
+    pred = check_verification_step(result.get("prediction"), limits, offset_rad)
     pi = result["pi"]
-    od.drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result))
-    console.say("Written, read back and stored (0x1010).")
-    pred = result.get("prediction")
-    if not pred:
-        raise CommissioningError("the result has no predicted step to verify against")
+    drive = od.drive
+    previous = drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result))
+    console.say("Written and read back (not stored yet).")
     duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
-    step = od.drive.velocity_step(float(pred["step_rad_s"]), duration, sample_time_s)
+    try:
+        step = drive.velocity_step(float(pred["step_rad_s"]), duration, sample_time_s)
+    except BaseException as exc:  # a fault or Ctrl-C during the step: the new loop is not checked
+        note = _put_back(drive, previous)
+        if isinstance(exc, CommissioningError):
+            exc.args = (f"{exc}; {note}",) + exc.args[1:]
+        else:
+            console.note(note)
+        raise
     step = {k: [float(x) for x in v] for k, v in step.items()}
     v = verify_step(step, pred, sample_time_s, torque_limit_nm=float(limits.torque_nm))
     result["verification"] = v.to_dict()
@@ -315,7 +411,35 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     except ValueError:
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
-    return step, onset
+    if not v.passed and not keep_on_failure:
+        try:
+            drive.restore_tuning(previous)
+        except ParameterWriteError as exc:
+            exc.record = step
+            exc.args = (f"verification failed ({v.reason}); {exc}",) + exc.args[1:]
+            raise
+        holds = ("the drive holds its previous parameters again (written back and read back); "
+                 "nothing was stored")
+        console.say(f"Not stored      {holds}")
+        return Written(step, onset, False, holds)
+    drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
+    drive.store_tuning(previous)
+    if v.passed:
+        holds = "the new parameters are stored"
+        console.say("Stored (0x1010).")
+    else:
+        holds = "the new parameters are stored although the verification failed (--keep-on-failure)"
+        console.say("Stored (0x1010) although the verification failed: --keep-on-failure.")
+    return Written(step, onset, True, holds)
+
+
+def _put_back(drive: Any, previous: dict) -> str:
+    """Write the previous parameters back after a failed step; say what the drive holds."""
+    try:
+        drive.restore_tuning(previous)
+    except ParameterWriteError as exc:
+        return str(exc)
+    return "the previous parameters were written back and read back, nothing was stored"
 
 
 def limits_dict(limits: Any) -> dict[str, float]:

@@ -2,8 +2,9 @@
 
 For a series of identical machines: the drive must run at the result's sample time (the biquads
 are discretised for it), its limits must not be tighter than those the result was designed for,
-the parameters are read back and stored, and the closed-loop step is checked against the
-prediction.
+the parameters are written and read back, the closed-loop step is checked against the
+prediction, and only a step that passes is stored (else the previous parameters are written
+back; ``--keep-on-failure`` keeps and stores them anyway).
 """
 
 from __future__ import annotations
@@ -14,10 +15,11 @@ from typing import Any
 
 from .. import outputs
 from ..config import SIMULATED_TRAVEL_RAD, Settings, resolve_limits
-from ..errors import UsageError, VerificationFailedError
+from ..errors import CommissioningError, UsageError, VerificationFailedError
 from ._common import (
     Console,
     check_same_model,
+    check_verification_step,
     default_out_dir,
     drive_record,
     limits_from_result,
@@ -71,7 +73,7 @@ def apply_result(folder: str | Path, s: Settings, console: Console | None = None
     designed = limits_from_result(s, lim)
     out_dir = Path(s.out) if s.out is not None else default_out_dir("apply")
     data["verification"] = None
-    prepare_out(out_dir, console)
+    prepare_out(out_dir, console, s.log_file)
     with open_drive(s, console) as od:
         show_drive(console, od.info)
         check_same_model(data, od.info)
@@ -79,16 +81,27 @@ def apply_result(folder: str | Path, s: Settings, console: Console | None = None
         limits = resolve_limits(designed, od.info.limits, od.plant_motor_inertia,
                                 SIMULATED_TRAVEL_RAD if s.simulated else None)
         show_limits(console, limits)
+        check_verification_step(data.get("prediction"), limits)  # before anything is written
         ts = set_sample_time(od, s, ts_result)
         show_result(console, data)
-        step, onset, written = None, 0.0, False
+        written = None
         if may_write(s, console):
-            step, onset = write_and_verify(od, data, limits, ts, console)
-            written = True
-        paths = outputs.write_outputs(out_dir, result=data, step=step, step_onset_s=onset,
+            clip_nm = od.drive.limit_torque(limits.torque_nm)
+            console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
+            try:
+                written = write_and_verify(od, data, limits, ts, console, s.keep_on_failure)
+            except CommissioningError as exc:
+                if getattr(exc, "record", None) is not None:
+                    step = {k: [float(x) for x in v] for k, v in exc.record.items()}
+                    outputs.write_outputs(out_dir, result=data, step=step, node_id=s.node_id)
+                    exc.args = (f"{exc} (outputs in {out_dir})",) + exc.args[1:]
+                raise
+        paths = outputs.write_outputs(out_dir, result=data, step=written.step if written else None,
+                                      step_onset_s=written.onset_s if written else 0.0,
                                       drive=od.drive if written else None, node_id=s.node_id)
         console.say(f"Outputs         {len(paths)} files in {out_dir}")
     v = data.get("verification")
     if v is not None and not v["passed"]:
-        raise VerificationFailedError(f"verification failed: {v['reason']} (outputs in {out_dir})")
+        raise VerificationFailedError(f"verification failed: {v['reason']}; {written.drive_holds} "
+                                      f"(outputs in {out_dir})")
     return data

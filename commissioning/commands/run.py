@@ -54,7 +54,7 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
     t0 = time.monotonic()
     out_dir = Path(s.out) if s.out is not None else default_out_dir("run")
     options = tuning_options(s)
-    prepare_out(out_dir, console)
+    prepare_out(out_dir, console, s.log_file)
     got = _Partial()
     try:
         with open_drive(s, console) as od:
@@ -71,6 +71,8 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
             ts = set_sample_time(od, s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
+            clip_nm = drive.limit_torque(limits.torque_nm)
+            console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
             got.axis = axis = drive.torque_axis()
             progress = Progress(console.err)
             result = run_procedure(axis, limits, options, progress=progress)
@@ -82,10 +84,11 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
                         "machine time")
             show_result(console, data)
-            onset, written = 0.0, False
+            onset, written = 0.0, None
             if may_write(s, console):
-                got.step, onset = write_and_verify(od, data, limits, ts, console)
-                written = True
+                offset = _offset_from_start(axis.trace)
+                written = write_and_verify(od, data, limits, ts, console, s.keep_on_failure, offset)
+                got.step, onset = written.step, written.onset_s
             paths = outputs.write_outputs(out_dir, trace=axis.trace, result=data, step=got.step,
                                           step_onset_s=onset, drive=drive if written else None,
                                           node_id=s.node_id)
@@ -104,8 +107,16 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
         raise
     v = data.get("verification")
     if v is not None and not v["passed"]:
-        raise VerificationFailedError(f"verification failed: {v['reason']} (outputs in {out_dir})")
+        raise VerificationFailedError(f"verification failed: {v['reason']}; {written.drive_holds} "
+                                      f"(outputs in {out_dir})")
     return data
+
+
+def _offset_from_start(trace: Any) -> float:
+    """How far the axis ended from where the experiment started, rad (the travel limit's origin)."""
+    if not len(trace):
+        return 0.0
+    return float(trace.position_rad[-1]) - float(trace.position_rad[0])
 
 
 def _save_partial(out_dir: Path, got: _Partial, s: Settings, console: Console) -> bool:

@@ -251,7 +251,8 @@ def write(rig_factory, **faults):
     with Session(rig) as s:
         s.session.connect()
         with pytest.raises(ParameterWriteError) as info:
-            s.session.write_tuning(**NEW_TUNING)
+            previous = s.session.write_tuning(**NEW_TUNING)
+            s.session.store_tuning(previous)
     return info.value, rig
 
 
@@ -300,7 +301,7 @@ def test_successful_write_is_stored(rig_factory):
     rig = rig_factory("rigid")
     with Session(rig) as s:
         s.session.connect()
-        s.session.write_tuning(**NEW_TUNING)
+        s.session.store_tuning(s.session.write_tuning(**NEW_TUNING))
     report = rig.check()
     assert report.stored
     assert report.tuning[(0x2100, 1)] == NEW_TUNING["kp"]

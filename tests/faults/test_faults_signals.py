@@ -29,7 +29,7 @@ PHASES = [
     ("excitation-full", "stderr", "(ii) torque steps, full torque, out"),
     ("excitation-half", "stderr", "(ii) torque steps, half torque, back"),
     ("analysis", "stderr", "(ii-iv) FRF"),
-    ("verification", "stdout", "Written, read back and stored"),
+    ("verification", "stdout", "Written and read back"),
 ]
 
 
