@@ -30,6 +30,7 @@ import numpy as np
 
 from .axis import Trace
 from .errors import CommissioningError, UsageError
+from .method.result import jsonable
 
 RESULT_JSON = "result.json"
 TRACE_CSV = "trace.csv"
@@ -113,27 +114,8 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
 
 # --- result, trace, FRF --------------------------------------------------------------------
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
 def write_result_json(path: Path, result: Mapping[str, Any]) -> None:
-    path.write_text(json.dumps(_jsonable(result), indent=2, allow_nan=False) + "\n")
+    path.write_text(json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n")
 
 
 def write_trace_csv(path: Path, trace: Trace) -> None:
@@ -170,13 +152,11 @@ def rational_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarra
 
 
 def filters_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray:
-    """The drive's discrete biquads in series at ``omega`` rad/s (z = exp(j omega Ts))."""
-    ts = float(result["sample_time_s"])
-    z = np.exp(1j * omega * ts)
-    h = np.ones_like(z)
-    for b0, b1, b2, a1, a2 in biquad_tuples(result):
-        h = h * (b0 + b1 / z + b2 / z**2) / (1 + a1 / z + a2 / z**2)
-    return h
+    """The result's biquads in series at ``omega`` rad/s (:func:`resonance.cascade_response`)."""
+    from .method.resonance import Biquad, cascade_response
+
+    quads = [Biquad.from_dict(b) for b in result.get("biquads") or []]
+    return cascade_response(quads, omega, float(result["sample_time_s"]))
 
 
 def write_frf_csv(path: Path, result: Mapping[str, Any]) -> None:

@@ -32,12 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from .method.response import RISE_FRACTION, rise_time_constant_s, step_metrics
+
 TIME_CONSTANT_RTOL = 0.30
 TIME_CONSTANT_ATOL_SAMPLES = 3
 OVERSHOOT_ATOL = 0.10
 PEAK_TORQUE_RTOL = 0.30
 PEAK_TORQUE_ATOL_NM = 0.1
-RISE_FRACTION = 1.0 - math.exp(-1.0)  # 63.2 %
 
 
 @dataclass(frozen=True)
@@ -96,17 +97,7 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
         return StepFigures(math.nan, math.nan, math.nan)
     direction = math.copysign(1.0, step_rad_s)
     normalised = direction * v / abs(step_rad_s)  # 1.0 = the step reached
-    reached = np.flatnonzero(normalised >= RISE_FRACTION)
-    if reached.size:
-        k = int(reached[0])
-        if k == 0:
-            tc = float(t[0])
-        else:  # linear interpolation between the samples around 63.2 %
-            y0, y1 = normalised[k - 1], normalised[k]
-            frac = (RISE_FRACTION - y0) / (y1 - y0) if y1 != y0 else 0.0
-            tc = float(t[k - 1] + frac * (t[k] - t[k - 1]))
-    else:
-        tc = math.nan
+    tc = rise_time_constant_s(t, normalised)
     overshoot = max(0.0, float(np.max(normalised)) - 1.0)
     peak = float(np.max(np.abs(tau)))
     return StepFigures(tc, overshoot, peak)
@@ -114,10 +105,12 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
 
 def predicted_figures(prediction: Mapping[str, Any]) -> StepFigures:
     """The prediction's figures: its own ``time_constant_s``, ``overshoot``, ``peak_torque_nm``
-    when it states them, else computed from its arrays (``time_s`` is time from the step)."""
+    when it states them, else computed from its arrays as the method does
+    (:func:`commissioning.method.response.step_metrics`: ``time_s`` is time from the step, the
+    response at rest at 0)."""
     step = float(prediction["step_rad_s"])
-    computed = step_figures(prediction["time_s"], prediction["velocity_rad_s"], prediction["torque_nm"],
-                            step, 0.0)
+    tc, overshoot = step_metrics(prediction["time_s"], prediction["velocity_rad_s"], step)
+    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction["torque_nm"], float)))))
 
     def pick(key: str, fallback: float) -> float:
         v = prediction.get(key)

@@ -10,7 +10,7 @@ longer than ``sync_watchdog_s`` (default 1 s), e.g. because the master's bus is 
 
 canopen's ``LocalNode`` gives the SDO server, the NMT slave, the heartbeat and the EMCY
 producer; it does not latch RPDOs, answer SYNC or gate PDOs by NMT state, so this class does
-(../shared/BUS-NOTES.md). The PDOs are coded with dbc/drive.dbc (cantools); the EDS carries the
+(docs/drive-interface.md). The PDOs are coded with dbc/drive.dbc (cantools); the EDS carries the
 same mapping for masters that read it by SDO (tests/test_sim_parts.py checks they agree).
 Every callback runs in the one Notifier thread of the drive's bus; a lock guards the state for
 callers in other threads.

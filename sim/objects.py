@@ -14,6 +14,7 @@ from pathlib import Path
 from canopen import objectdictionary as odm
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 
+from . import EDS_PATH
 from .loop import PASS_THROUGH
 
 U8, U16, U32 = odm.UNSIGNED8, odm.UNSIGNED16, odm.UNSIGNED32
@@ -179,10 +180,7 @@ def _add_pdo(add, com_index, map_index, label, cob_base, entries) -> None:
     add(mapping)
 
 
-EDS_FILE = Path(__file__).with_name("data") / "drive.eds"
-
-
-def write_eds(path: str | Path = EDS_FILE) -> Path:
+def write_eds(path: str | Path = EDS_PATH) -> Path:
     """Write the EDS of :func:`build_object_dictionary` to ``path``; return the path."""
     path = Path(path)
     odm.export_od(build_object_dictionary(), str(path), doc_type="eds")

@@ -1,6 +1,6 @@
 """Plant models of the paper (Section 3), their parameters and their truth.
 
-The symbols are the paper's (../shared/METHOD.md, "Plants of the paper"), in SI units:
+The symbols are the paper's (Giacomelli et al., IFAC 2018, Section 3), in SI units:
 
 - ``Jm``  motor inertia, kg m^2
 - ``JL``  load inertia (load side of the gear), kg m^2

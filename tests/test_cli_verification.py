@@ -83,3 +83,19 @@ def test_setpoint_never_stepped_fails_cleanly():
     v = verify_step(m, _prediction(), TS)
     assert not v.passed and "never reaches half the step" in v.reason
     assert v.to_dict()["measured"]["time_constant_s"] is None  # JSON-safe
+
+
+def test_figures_from_the_arrays_follow_the_methods_convention():
+    """A prediction without its stated figures gets the ones the method states for it (one
+    63.2 % convention: the response at rest at the step, interpolated), also for a loop fast
+    enough to pass 63.2 % within the first cycle."""
+    from commissioning.method.response import predict_step
+
+    for kp in (0.05, 2.0):  # a slow loop, and one past 63.2 % at the first sample
+        p = predict_step(k=100.0, tp_s=0.05, kp=kp, ti_s=0.02, biquads=[], torque_limit_nm=50.0,
+                         sample_time_s=TS, step_rad_s=10.0).to_dict()
+        stated = (p["time_constant_s"], p["overshoot"], p["peak_torque_nm"])
+        bare = {k: p[k] for k in ("step_rad_s", "time_s", "velocity_rad_s", "torque_nm")}
+        f = ver.predicted_figures(bare)
+        assert (f.time_constant_s, f.overshoot, f.peak_torque_nm) == pytest.approx(stated, rel=1e-12)
+        assert 0.0 < f.time_constant_s

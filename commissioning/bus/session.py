@@ -82,7 +82,8 @@ PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 #: stability on each write accepts every step of a valid update.
 _BIQUAD_WRITE_ORDER = ((4, "zero"), (5, "new"), (4, "new"), (1, "new"), (2, "new"), (3, "new"))
 
-EMCY_LIMIT_TRIPS = {1: "over-speed", 2: "software position limit"}
+#: Byte 3 of the drive's limit-trip EMCY (docs/drive-interface.md, "Drive-side limits").
+EMCY_LIMIT_TRIPS = {1: "over-speed", 2: "software position limit", 3: "SYNC watchdog"}
 
 _REAL64 = struct.Struct("<d")
 

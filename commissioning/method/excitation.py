@@ -2,7 +2,7 @@
 
 Each move is planned frictionless on an assumed inertia 2 Jm: accelerate with +A for t_a,
 coast at zero torque for t_tot - 2 t_a, decelerate with -A for t_a, so that a trapezoidal speed
-with peak ``speed_rad_s`` covers ``position_rad`` (../shared/METHOD.md, eq. 2).
+with peak ``speed_rad_s`` covers ``position_rad`` (the paper's eq. 2).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Operator inputs (the limits of ../shared/METHOD.md) and the options of the procedure.
+"""Operator inputs (the limits of the method, README "What the tool does") and the options of the procedure.
 
 Only :class:`Limits` are decisions of a person (torque, speed, travel, largest set-point step,
 motor inertia); :class:`TuningOptions` hold the method's own constants with the paper's values

@@ -166,19 +166,34 @@ class StepPrediction:
                     peak_torque_nm=self.peak_torque_nm)
 
 
+#: The level that defines a step response's time constant: 1 - 1/e = 63.2 % of the step.
+RISE_FRACTION = 1.0 - math.exp(-1.0)
+
+
+def rise_time_constant_s(time_s: np.ndarray, normalised: np.ndarray) -> float:
+    """The time constant of a step response: the first time ``normalised`` (the speed over the
+    step, 1 = reached) reaches :data:`RISE_FRACTION`, linearly interpolated between the samples
+    around it (the first sample's own time when it already has); NaN when it never does."""
+    t = np.asarray(time_s, float)
+    y = np.asarray(normalised, float)
+    reached = np.flatnonzero(y >= RISE_FRACTION)
+    if reached.size == 0:
+        return math.nan
+    k = int(reached[0])
+    if k == 0:
+        return float(t[0])
+    y0, y1 = y[k - 1], y[k]
+    frac = (RISE_FRACTION - y0) / (y1 - y0) if y1 != y0 else 0.0
+    return float(t[k - 1] + frac * (t[k] - t[k - 1]))
+
+
 def step_metrics(t: np.ndarray, v: np.ndarray, step: float) -> tuple[float, float]:
-    """``(time_constant_s, overshoot)``: time to 63.2 % of the step (interpolated; from t = 0,
-    the start of the first cycle) and (max - step)/step (0 when below)."""
-    level = (1.0 - math.exp(-1.0)) * step
-    y = np.concatenate([[0.0], v * math.copysign(1.0, step)])
-    tt = np.concatenate([[0.0], t])
-    idx = np.flatnonzero(y >= abs(level))
-    if idx.size == 0:
-        tc = math.nan
-    else:
-        i = int(idx[0])
-        tc = float(tt[i - 1] + (abs(level) - y[i - 1]) * (tt[i] - tt[i - 1]) / (y[i] - y[i - 1]))
-    return tc, max(0.0, float((np.max(y) - abs(step)) / abs(step)))
+    """``(time_constant_s, overshoot)`` of a response from rest: the speeds ``v`` at ``t``
+    (from the end of the first cycle on; the response is taken at rest at t = 0, the start of
+    the first cycle), :func:`rise_time_constant_s`, and (max - step)/step (0 when below)."""
+    y = np.concatenate([[0.0], np.asarray(v, float) * math.copysign(1.0, step) / abs(step)])
+    tt = np.concatenate([[0.0], np.asarray(t, float)])
+    return rise_time_constant_s(tt, y), max(0.0, float(np.max(y)) - 1.0)
 
 
 def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequence[Sequence[float]],

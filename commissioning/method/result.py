@@ -7,7 +7,10 @@ import copy
 import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..axis import Trace
 from ..errors import UsageError
@@ -20,15 +23,25 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
 _OPTIONAL_KEYS = ("filters",)  # added after schema 1 was first written: absent in older files
 
 
-def _clean(x: Any) -> Any:
-    """JSON-safe: non-finite floats become None."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
+def jsonable(obj: Any) -> Any:
+    """``obj`` as plain JSON types: dicts (string keys), lists, finite floats (NaN and infinities
+    become None), ints, bools, strings; numpy arrays and scalars and paths converted."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
 
 
 @dataclass
@@ -77,7 +90,7 @@ class Result:
             d[k] = copy.deepcopy(v)
         if include_trace and self.trace is not None:
             d["trace"] = {c: list(getattr(self.trace, c)) for c in Trace.COLUMNS}
-        return _clean(d)
+        return jsonable(d)
 
     def to_json(self, include_trace: bool = False, indent: int | None = 1) -> str:
         return json.dumps(self.to_dict(include_trace), indent=indent, allow_nan=False)

@@ -43,7 +43,7 @@ def patient_session(monkeypatch):
 
     The cases are about faults, not about a loaded CI machine missing a 100 ms deadline in
     lockstep pacing (where the deadline has no physical meaning). The class is the real one;
-    only its timeouts (attributes and arguments meant to be tuned, ../shared/STYLE.md) change.
+    only its timeouts (attributes and arguments meant to be tuned) change.
     """
     bus = _need("commissioning.bus", "DriveSession")
     base = bus.DriveSession
