@@ -116,7 +116,7 @@ def _assert_safe(tuning: dict):
 
 
 def _assert_within_limits(out: Path, result: dict):
-    from commissioning.outputs import read_trace
+    from commissioning.trace_io import read_trace
 
     trace, _ = read_trace(out / "trace.csv")
     a = trace.arrays()
@@ -338,7 +338,7 @@ def test_signal_stops_safely_and_keeps_the_data(tmp_path, signum):
     errors = [l for l in rest.splitlines() if l.startswith("commission: error:")]
     assert len(errors) == 1 and "interrupted" in errors[0]
     assert "Traceback" not in rest
-    from commissioning.outputs import read_trace
+    from commissioning.trace_io import read_trace
 
     trace, _ = read_trace(out / "trace.csv")
     assert len(trace) > 0
@@ -358,7 +358,7 @@ def test_failure_mid_experiment_keeps_the_partial_trace(tmp_path):
     assert r.exit_code == 8, r.output
     errors = [l for l in r.stderr.splitlines() if l.startswith("commission: error:")]
     assert len(errors) == 1 and "never moved" in errors[0] and str(out) in errors[0]
-    from commissioning.outputs import read_trace
+    from commissioning.trace_io import read_trace
 
     trace, _ = read_trace(out / "trace.csv")
     assert len(trace) > 0 and max(abs(x) for x in trace.torque_nm) <= 10.0

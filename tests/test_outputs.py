@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from commissioning import outputs
+from commissioning import outputs, trace_io
 from commissioning.axis import Trace
 from commissioning.errors import UsageError
 from commissioning.verification import verify_step
@@ -174,20 +174,20 @@ def test_read_trace_round_trip_folder_and_csv(tmp_path):
     trace = make_trace()
     result = make_result()
     outputs.write_outputs(tmp_path, trace=trace, result=result, plots=False)
-    back, earlier = outputs.read_trace(tmp_path)
+    back, earlier = trace_io.read_trace(tmp_path)
     assert earlier["pi"] == result["pi"]
     assert back.phase == trace.phase
     assert back.torque_nm == trace.torque_nm  # exact: analyze must see what the run saw
     assert back.velocity_rad_s == trace.velocity_rad_s and back.time_s == trace.time_s
-    only, none = outputs.read_trace(tmp_path / "trace.csv")
+    only, none = trace_io.read_trace(tmp_path / "trace.csv")
     assert none is None and len(only) == len(trace)
-    assert outputs.sample_time_of(only) == TS
+    assert trace_io.sample_time_of(only) == TS
 
 
 def test_read_trace_extra_columns_any_order_no_phase(tmp_path):
     p = tmp_path / "other.csv"
     p.write_text("velocity_rad_s,extra,time_s,position_rad,torque_nm\n1,x,0.001,0,0.5\n2,y,0.002,0,0.5\n")
-    tr, _ = outputs.read_trace(p)
+    tr, _ = trace_io.read_trace(p)
     assert tr.velocity_rad_s == [1.0, 2.0] and tr.torque_nm == [0.5, 0.5] and tr.phase == ["", ""]
 
 
@@ -207,17 +207,17 @@ def test_read_trace_bad_files(tmp_path, text, message):
     p = tmp_path / "bad.csv"
     p.write_text(text)
     with pytest.raises(UsageError) as info:
-        outputs.read_trace(p)
+        trace_io.read_trace(p)
     assert message in str(info.value)
     assert "\n" not in str(info.value)
 
 
 def test_read_trace_missing_and_binary(tmp_path):
     with pytest.raises(UsageError, match="no trace file or output folder"):
-        outputs.read_trace(tmp_path / "nothing")
+        trace_io.read_trace(tmp_path / "nothing")
     with pytest.raises(UsageError, match="without trace.csv"):
-        outputs.read_trace(tmp_path)
+        trace_io.read_trace(tmp_path)
     p = tmp_path / "bin.csv"
     p.write_bytes(b"\xff\xfe\x00\x01" * 10)
     with pytest.raises(UsageError):
-        outputs.read_trace(p)
+        trace_io.read_trace(p)

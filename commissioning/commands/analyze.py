@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .. import outputs
+from .. import outputs, trace_io
 from ..config import Settings, resolve_limits, tuning_options
 from ..errors import UsageError
 from ._common import Console, limits_from_result, prepare_out, show_limits, show_result
@@ -37,7 +37,7 @@ def analyze_path(path: str | Path, s: Settings, console: Console | None = None) 
 
     console = console or Console()
     src = Path(path)
-    trace, earlier = outputs.read_trace(src)
+    trace, earlier = trace_io.read_trace(src)
     earlier_limits = (earlier or {}).get("limits") or {}
     # the earlier run's limits stand in for options not given
     filled = limits_from_result(s, earlier_limits)
@@ -52,7 +52,7 @@ def analyze_path(path: str | Path, s: Settings, console: Console | None = None) 
     elif earlier and earlier.get("sample_time_s"):
         ts = float(earlier["sample_time_s"])
     else:
-        ts = outputs.sample_time_of(trace)
+        ts = trace_io.sample_time_of(trace)
     base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
     options = tuning_options(s, base)  # the earlier run's options, overridden by the operator's
     show_limits(console, limits)

@@ -157,7 +157,7 @@ def one_line_error(result, code: int) -> str:
 
 def read_partial_trace(out: Path):
     """The trace the failed run left on disk (it must be there and readable)."""
-    from commissioning.outputs import read_trace
+    from commissioning.trace_io import read_trace
 
     path = out / "trace.csv"
     assert path.is_file(), f"no partial trace in {out}: {sorted(p.name for p in out.glob('*'))}"
