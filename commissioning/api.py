@@ -24,14 +24,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import outputs
+from . import outputs, trace_io
 from .commands._common import (
     Connection,
     check_same_model,
+    check_verification_step,
     compare_results,
     drive_record,
     limits_dict,
     open_drive,
+    prepare_out,
     set_sample_time,
     show_drive,
     show_limits,
@@ -84,12 +86,13 @@ def _options(options: TuningOptions | Mapping[str, Any] | None,
     return merge_tuning_options(base, options)
 
 
-def _prepare_out(out: str | Path | None, console: Any) -> Path | None:
+def _prepare_out(out: str | Path | None, console: Any, log_file: str | Path | None = None,
+                 names: Mapping[str, str] = API_NAMES) -> Path | None:
+    """Make the output folder now (fail before the experiment, not after); None: no files."""
     if out is None:
         return None
     out_dir = Path(out)
-    if outputs.prepare_out_dir(out_dir):
-        console.note(f"replacing the outputs of an earlier run in {out_dir}")
+    prepare_out(out_dir, console, Path(log_file) if log_file is not None else None, names["log_file"])
     return out_dir
 
 
@@ -101,13 +104,20 @@ def _decide(write: WriteDecision, result: Result, console: Any) -> bool:
     return bool(write)
 
 
-def _check_verification(result: Result, out_dir: Path | None) -> None:
+def _check_verification(result: Result, written: Any, out_dir: Path | None) -> None:
     v = result.verification
     if v is not None and not v["passed"]:
         where = f" (outputs in {out_dir})" if out_dir is not None else ""
-        exc = VerificationFailedError(f"verification failed: {v['reason']}{where}")
+        exc = VerificationFailedError(f"verification failed: {v['reason']}; {written.drive_holds}{where}")
         exc.result = result
         raise exc
+
+
+def _offset_from_start(trace: Any) -> float:
+    """How far the axis ended from where the experiment started, rad (the travel limit's origin)."""
+    if not len(trace):
+        return 0.0
+    return float(trace.position_rad[-1]) - float(trace.position_rad[0])
 
 
 # --- commission ------------------------------------------------------------------------------
@@ -129,8 +139,8 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
                out: str | Path | None = None, progress: ProgressCallback | None = None, bus: Any = None, *,
                plant: Any = None, bitrate: int | None = None, sample_time_s: float | None = None,
                pacing: str | None = None, tpdo_timeout_s: float | None = None,
-               log_file: str | Path | None = None, report: Callable[[str], Any] | None = None,
-               **session_options: Any) -> Result:
+               log_file: str | Path | None = None, keep_on_failure: bool = False,
+               report: Callable[[str], Any] | None = None, **session_options: Any) -> Result:
     """Commission one drive: identify the axis, tune its velocity loop, write it, check it.
 
     Parameters
@@ -148,8 +158,11 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
     options : TuningOptions, mapping or None
         The method's constants (None: the paper's defaults).
     write : bool or callable
-        Write the parameters into the drive (read back, stored 0x1010) and check the step:
-        True, False (the default: tune only), or ``write(result) -> bool`` deciding on the result.
+        Write the parameters into the drive (read back), check the closed-loop step, and store
+        them (0x1010) only when it passes, else write the previous ones back: True, False (the
+        default: tune only), or ``write(result) -> bool`` deciding on the result.
+    keep_on_failure : bool
+        Store the new parameters even when the verification step fails.
     out : path or None
         Folder for result.json, trace.csv, the DCF, plots (None: no files). After a failure it
         holds the data recorded so far.
@@ -174,17 +187,18 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
                       session_options=session_options)
     return run_commissioning(conn, given_limits(limits, API_NAMES), _options(options), write=write,
                              out=out, progress=progress, sample_time_s=sample_time_s,
-                             console=_report(report), names=API_NAMES)
+                             keep_on_failure=keep_on_failure, console=_report(report), names=API_NAMES)
 
 
 def run_commissioning(conn: Connection, given: Mapping[str, float | None], options: TuningOptions, *,
                       write: WriteDecision, out: str | Path | None, progress: ProgressCallback | None,
-                      sample_time_s: float | None, console: Any, names: Mapping[str, str]) -> Result:
+                      sample_time_s: float | None, keep_on_failure: bool, console: Any,
+                      names: Mapping[str, str]) -> Result:
     """:func:`commission` with its inputs checked; ``names`` spell them in the messages."""
     from .method import run_procedure
 
     t0 = time.monotonic()
-    out_dir = _prepare_out(out, console)
+    out_dir = _prepare_out(out, console, conn.log_file, names)
     got = _Partial()
     try:
         with open_drive(conn, console) as od:
@@ -201,6 +215,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             ts = set_sample_time(od, sample_time_s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
+            clip_nm = drive.limit_torque(limits.torque_nm)
+            console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
             got.axis = axis = drive.torque_axis()
             result = run_procedure(axis, limits, options, progress=progress)
             done = getattr(progress, "done", None)
@@ -212,11 +228,12 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
                         "machine time")
             show_result(console, data)
-            onset, written = 0.0, False
+            onset, written = 0.0, None
             if _decide(write, result, console):
-                got.step, onset = write_and_verify(od, data, limits, ts, console)
+                offset = _offset_from_start(axis.trace)
+                written = write_and_verify(od, data, limits, ts, console, keep_on_failure, offset)
+                got.step, onset = written.step, written.onset_s
                 result.verification = data["verification"]
-                written = True
             if out_dir is not None:
                 paths = outputs.write_outputs(out_dir, trace=axis.trace, result=data, step=got.step,
                                               step_onset_s=onset, drive=drive if written else None,
@@ -234,7 +251,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
         if _save_partial(out_dir, got, conn.node_id, console):
             exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
         raise
-    _check_verification(result, out_dir)
+    _check_verification(result, written, out_dir)
     return result
 
 
@@ -296,7 +313,7 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
         trace, earlier, src = source, None, None
     else:
         src = Path(source)
-        trace, earlier = outputs.read_trace(src)
+        trace, earlier = trace_io.read_trace(src)
     earlier_limits = (earlier or {}).get("limits") or {}
     filled = {f: given.get(f) if given.get(f) is not None else earlier_limits.get(f) for f in LIMIT_FIELDS}
     missing = [names[f] for f in LIMIT_FIELDS if filled[f] is None]
@@ -309,7 +326,7 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
     elif earlier and earlier.get("sample_time_s"):
         ts = float(earlier["sample_time_s"])
     else:
-        ts = outputs.sample_time_of(trace)
+        ts = trace_io.sample_time_of(trace)
     base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
     opts = _options(options, base)  # the earlier run's options, overridden by the caller's
     show_limits(console, lim)
@@ -366,25 +383,28 @@ def apply(result: Result | str | Path, interface: str | None = None, channel: An
           out: str | Path | None = None, bus: Any = None, *, plant: Any = None, bitrate: int | None = None,
           sample_time_s: float | None = None, pacing: str | None = None,
           tpdo_timeout_s: float | None = None, log_file: str | Path | None = None,
-          report: Callable[[str], Any] | None = None, **session_options: Any) -> Result:
+          keep_on_failure: bool = False, report: Callable[[str], Any] | None = None,
+          **session_options: Any) -> Result:
     """Write an earlier result's parameters into a drive (``commission apply``), with the same checks.
 
     ``result`` is a :class:`~commissioning.Result` or an output folder / result.json. The drive
     must be the same model and run at the result's sample time; its limits must not be tighter
     than those the result was designed for (``limits.torque_nm`` and ``limits.max_step_rad_s``,
-    when given, must be the result's). The bus arguments are those of :func:`commission`.
+    when given, must be the result's). The bus arguments, ``write`` and ``keep_on_failure`` are
+    those of :func:`commission`: only a step that passes is stored.
     Returns the result with the new verification (None when not written).
     """
     conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
                       plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
                       session_options=session_options)
     return run_apply(result, conn, given_limits(limits, API_NAMES), write=write, out=out,
-                     sample_time_s=sample_time_s, console=_report(report), names=API_NAMES)
+                     sample_time_s=sample_time_s, keep_on_failure=keep_on_failure,
+                     console=_report(report), names=API_NAMES)
 
 
 def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str, float | None], *,
-              write: WriteDecision, out: str | Path | None, sample_time_s: float | None, console: Any,
-              names: Mapping[str, str]) -> Result:
+              write: WriteDecision, out: str | Path | None, sample_time_s: float | None,
+              keep_on_failure: bool, console: Any, names: Mapping[str, str]) -> Result:
     """:func:`apply` with its inputs checked; ``names`` spell them in the messages."""
     if isinstance(result, Result):
         data = result.to_dict()
@@ -403,7 +423,7 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
                              "were designed for (eq. 13): commission again for other limits")
     designed = {f: given.get(f) if given.get(f) is not None else lim.get(f) for f in LIMIT_FIELDS}
     data["verification"] = None
-    out_dir = _prepare_out(out, console)
+    out_dir = _prepare_out(out, console, conn.log_file, names)
     typed = Result.from_dict(data)
     with open_drive(conn, console) as od:
         show_drive(console, od.info)
@@ -412,16 +432,26 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
         limits = merge_limits(designed, od.info.limits, od.plant_motor_inertia,
                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
         show_limits(console, limits)
+        check_verification_step(data.get("prediction"), limits)  # before anything is written
         ts = set_sample_time(od, ts_result)
         show_result(console, data)
-        step, onset, written = None, 0.0, False
+        written = None
         if _decide(write, typed, console):
-            step, onset = write_and_verify(od, data, limits, ts, console)
+            clip_nm = od.drive.limit_torque(limits.torque_nm)
+            console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
+            try:
+                written = write_and_verify(od, data, limits, ts, console, keep_on_failure)
+            except CommissioningError as exc:
+                if getattr(exc, "record", None) is not None and out_dir is not None:
+                    step = {k: [float(x) for x in v] for k, v in exc.record.items()}
+                    outputs.write_outputs(out_dir, result=data, step=step, node_id=conn.node_id)
+                    exc.args = (f"{exc} (outputs in {out_dir})",) + exc.args[1:]
+                raise
             typed.verification = data["verification"]
-            written = True
         if out_dir is not None:
-            paths = outputs.write_outputs(out_dir, result=data, step=step, step_onset_s=onset,
+            paths = outputs.write_outputs(out_dir, result=data, step=written.step if written else None,
+                                          step_onset_s=written.onset_s if written else 0.0,
                                           drive=od.drive if written else None, node_id=conn.node_id)
             console.say(f"Outputs         {len(paths)} files in {out_dir}")
-    _check_verification(typed, out_dir)
+    _check_verification(typed, written, out_dir)
     return typed

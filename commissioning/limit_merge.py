@@ -25,10 +25,11 @@ LIMIT_FIELDS = ("torque_nm", "speed_rad_s", "position_rad", "max_step_rad_s", "m
 CLI_NAMES = {"torque_nm": "--torque-limit", "speed_rad_s": "--speed-limit",
                    "position_rad": "--position-limit", "max_step_rad_s": "--max-step",
                    "motor_inertia_kg_m2": "--motor-inertia", "sample_time_s": "--sample-time",
-                   "plant": "--plant"}
+                   "plant": "--plant", "log_file": "--log-file"}
 
 #: How the library (``commissioning.commission(limits=...)``) spells them.
-API_NAMES = {**{f: f"limits.{f}" for f in LIMIT_FIELDS}, "sample_time_s": "sample_time_s", "plant": "plant"}
+API_NAMES = {**{f: f"limits.{f}" for f in LIMIT_FIELDS}, "sample_time_s": "sample_time_s", "plant": "plant",
+             "log_file": "log_file"}
 
 _UNITS = {"torque_nm": "Nm", "speed_rad_s": "rad/s", "position_rad": "rad", "max_step_rad_s": "rad/s",
           "motor_inertia_kg_m2": "kg m^2"}

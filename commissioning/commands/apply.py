@@ -22,4 +22,5 @@ def apply_result(folder: str | Path, s: Settings, console: Console | None = None
     return run_apply(folder, Connection.from_settings(s), settings_limits(s),
                      write=lambda result: may_write(s, console),
                      out=Path(s.out) if s.out is not None else default_out_dir("apply"),
-                     sample_time_s=s.sample_time, console=console, names=CLI_NAMES)
+                     sample_time_s=s.sample_time, keep_on_failure=s.keep_on_failure, console=console,
+                     names=CLI_NAMES)

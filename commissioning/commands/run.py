@@ -22,4 +22,5 @@ def run(s: Settings, console: Console | None = None) -> Result:
     return run_commissioning(Connection.from_settings(s), settings_limits(s), tuning_options(s),
                              write=lambda result: may_write(s, console), out=out_dir,
                              progress=Progress(console.err), sample_time_s=s.sample_time,
+                             keep_on_failure=s.keep_on_failure,
                              console=console, names=CLI_NAMES)
