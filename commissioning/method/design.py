@@ -237,7 +237,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         if wr < wa * (w[1] / w[0]):
             continue  # dip and peak closer than a grid step: a wiggle the grid cannot resolve
         d.pairs.append(resonance.Pair(wa, wr, ma, mr, 20 * math.log10(mr / ma)))
-    d.k_raw, d.tp_raw, wp_raw = model.first_order_fit(w, h)
+    d.k_raw, d.tp_raw, wp_raw = model.first_order_fit(w, h, skip=None if paper_mode else unreliable)
     if paper_mode or not d.pairs:
         for p in d.pairs:
             d.biquads.extend(resonance.pair_biquads(p, sample_time_s))

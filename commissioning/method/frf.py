@@ -263,3 +263,47 @@ def rigid_body_reference(omega_rad_s: np.ndarray, h: np.ndarray, rel_sigma: np.n
     rel_a2, rel_b2 = var_a / a**2, var_b / b**2
     return RigidBodyReference(k, tp, k * math.sqrt(rel_a2), tp * math.sqrt(rel_a2 + rel_b2), n,
                               int(np.count_nonzero(band)))
+
+
+@dataclass
+class InertiaReference:
+    """Jtot of 1/H = Bm + j omega Jtot from the imaginary part alone (:func:`inertia_reference`),
+    kg m^2, with its 1-sigma; nan when too few points."""
+
+    jtot: float
+    sigma_jtot: float
+    n_points: int
+    omega_low_rad_s: float
+    omega_top_rad_s: float
+    bm: float = math.nan  # Re(1/H) over the same points, Nm s/rad (what is left of Bm)
+    sigma_bm: float = math.nan
+
+
+def inertia_reference(omega_rad_s: np.ndarray, h: np.ndarray, rel_sigma: np.ndarray,
+                      reliable: np.ndarray, omega_top_rad_s: float, min_points: int = 5,
+                      sigma_floor: float = 1e-3) -> InertiaReference:
+    """Weighted least squares of Im(1/H) = omega Jtot over the ``reliable`` grid points up to
+    ``omega_top_rad_s`` (weights as :func:`rigid_body_reference`).
+
+    The inertia is what the data give best when the viscous friction is too small to measure:
+    the real part of 1/H is Bm (a few 1e-4 Nm s/rad on a nearly frictionless axis) plus
+    whatever the Coulomb friction compensation left, which moves in phase with the speed; the
+    imaginary part is omega Jtot (plus omega Bm te for the torque lag, exactly, on a rigid axis)
+    at every frequency below the first anti-resonance.
+    """
+    w = np.asarray(omega_rad_s, float)
+    sel = (w <= omega_top_rad_s) & np.asarray(reliable, bool) & np.isfinite(np.asarray(h, complex))
+    n = int(np.count_nonzero(sel))
+    if n < min_points:
+        return InertiaReference(math.nan, math.nan, n, math.nan, float(omega_top_rad_s))
+    g = 1.0 / np.asarray(h, complex)[sel]
+    ws = w[sel]
+    s = np.maximum(np.asarray(rel_sigma, float)[sel], sigma_floor) * np.abs(g)
+    wt = 1.0 / s**2
+    b = float(np.sum(wt * ws * g.imag) / np.sum(wt * ws * ws))
+    var_b = 1.0 / float(np.sum(wt * ws * ws))
+    a = float(np.sum(wt * g.real) / np.sum(wt))
+    sigma_a = math.sqrt(1.0 / float(np.sum(wt)))
+    if not b > 0:
+        return InertiaReference(math.nan, math.nan, n, float(ws[0]), float(omega_top_rad_s), a, sigma_a)
+    return InertiaReference(b, math.sqrt(var_b), n, float(ws[0]), float(omega_top_rad_s), a, sigma_a)

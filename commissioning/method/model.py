@@ -19,9 +19,13 @@ from ..errors import IdentificationError
 HALF_POWER_DB = 20.0 * math.log10(math.sqrt(2.0))
 
 
-def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3
-                    ) -> tuple[float, float, float]:
+def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3,
+                    skip: np.ndarray | None = None) -> tuple[float, float, float]:
     """Return ``(k, tp, omega_p)``: gain (rad/s)/Nm, time constant s, crossing rad/s.
+
+    ``skip``: grid points not to trust (the excitation's spectral zeros); they are left out of
+    the crossing search (a heavy rigid axis whose speed saturates at k tau_bar put a zero at
+    3.6 rad/s, 4 dB low, and the plain rule read tp 0.28 s for 0.041 s).
 
     Raises
     ------
@@ -30,6 +34,10 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3
     """
     w = np.asarray(omega_rad_s, float)
     a = 20.0 * np.log10(np.abs(np.asarray(h)))
+    if skip is not None and np.any(skip):
+        keep = ~np.asarray(skip, bool)
+        keep[:n_low] = True
+        w, h, a = w[keep], np.asarray(h)[keep], a[keep]
     k = float(np.mean(np.abs(h[:n_low])))
     level = 20.0 * math.log10(k) - HALF_POWER_DB
     below = np.flatnonzero(a[n_low:] < level)

@@ -115,6 +115,34 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
             f"{options.max_fit_deviation:.0%}: the data do not give a trustworthy model")
 
 
+#: The model kinds of ``result.model["kind"]``: eq. 10 with k and tp measured, or (default
+#: mode) the inertia alone when the viscous friction is too small to measure.
+MODEL_FIRST_ORDER = "first-order"
+MODEL_INERTIA = "inertia"
+#: tp is measured when it is at most this fraction of the longest move: a move that ends before
+#: the speed approaches its steady state shows the inertia, not the viscous friction (tp 2 s
+#: on 1.7 s moves: k and tp 15 % apart between the fit and the reliable points, Jtot 3 % off)
+TP_MEASURABLE_FRACTION = 0.4
+
+
+def _inertia_band_top(w: np.ndarray, d: design.Design, tp_measurable_s: float) -> float:
+    """Upper end of the band the inertia is read from, rad/s: a tenth of the first
+    anti-resonance (a two-mass axis shows Jtot below it, Jm above; 1 % off at a tenth), and
+    at most 20 / tp_measurable (29 rad/s on Table 1's limits: a shallow resonance no pair was
+    found for lies above it; with the whole grid a small load's dip at 141 rad/s cost 11 %)."""
+    return min([float(w[-1]) / 4.0, 20.0 / tp_measurable_s] + [p.omega_a / 10.0 for p in d.pairs])
+
+
+def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> None:
+    """Refuse an inertia the FRF does not determine (``max_fit_uncertainty``, 1 sigma)."""
+    unc = inertia.sigma_jtot / inertia.jtot
+    if not unc <= options.max_fit_uncertainty:
+        raise IdentificationError(
+            f"the inertia from the FRF up to {inertia.omega_top_rad_s:.4g} rad/s is too uncertain "
+            f"(coherence, noise): Jtot {inertia.jtot:.4g} kg m^2 +-{unc:.1%} (1 sigma), above "
+            f"{options.max_fit_uncertainty:.0%}: the data do not give a trustworthy model")
+
+
 def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
             experiment_info: dict[str, Any] | None = None) -> Result:
     """Phases (i)-(iv) from a recorded trace and its phase labels.
@@ -221,6 +249,33 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
                                options.paper_mode, evaluate_cont,
                                unreliable=frf.input_notches(est.input_power))
+    # which model the data give: k and tp (eq. 10), or, where the moves are too short for the
+    # viscous friction to show (tp beyond a fraction of a move), only the inertia Jtot = tp/k
+    reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
+    tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in levels)
+    inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
+                                    _inertia_band_top(w, d, tp_measurable))
+    kind = MODEL_FIRST_ORDER
+    # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a torque
+    # disturbance that fakes a long tp on a short-tp axis is left to the first-order checks
+    viscous_small = not inertia.bm - 2.0 * inertia.sigma_bm > inertia.jtot / tp_measurable
+    if not options.paper_mode and not d.tp <= tp_measurable and viscous_small:
+        kind = MODEL_INERTIA
+        if not inertia.jtot > 0:
+            raise IdentificationError(
+                f"the time constant ({d.tp:.3g} s) is beyond what moves of "
+                f"{max(lv.t_tot for lv in levels):.3g} s measure, and the FRF up to "
+                f"{inertia.omega_top_rad_s:.4g} rad/s has only {inertia.n_points} reliable points "
+                "for the inertia: the data do not give a trustworthy model")
+        # the viscous friction is too small to measure: the model keeps the FRF's tp (at least
+        # tp_measurable) and the measured inertia, k = tp / Jtot
+        tp_model = d.tp if math.isfinite(d.tp) and d.tp > tp_measurable else tp_measurable
+        d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
+        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, limits.max_step_rad_s)
+        warnings.append(
+            f"the viscous friction is too small for moves of {max(lv.t_tot for lv in levels):.3g} s "
+            f"to measure (tp {tp_model:.3g} s or more): tuned on the inertia Jtot "
+            f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
     pairs, biquads = d.pairs, d.biquads
     res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
                       for p in pairs]
@@ -231,7 +286,7 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     warnings.extend(d.warnings)
     res.biquads = [bq.to_dict() for bq in biquads]
     k, tp, wp = d.k, d.tp, d.omega_p
-    band = w <= d.band_top_rad_s
+    band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
     coh_min = float(np.min(est.coherence[band]))
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
     # The first-order model answers for the rigid-body motion only, below the first dip; where
@@ -251,8 +306,18 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
             f"{options.max_replay_error:.0%}")
     # the FRF must support the model: a rigid-body reference from its reliable points (after the
     # replay, so a model the motion refutes keeps that reason)
-    _check_model(w, h_cont, est, sigma, d, options)
-    res.model = dict(k=k, tp=tp, omega_p_rad_s=wp, fitted_on=d.fitted_on, k_raw=d.k_raw,
+    if kind == MODEL_INERTIA:
+        _check_inertia(inertia, options)
+        jtot, fitted_on = inertia.jtot, (f"inertia from Im(1/H) = omega Jtot, {inertia.n_points} "
+                                         f"reliable points {inertia.omega_low_rad_s:.3g}.."
+                                         f"{inertia.omega_top_rad_s:.4g} rad/s")
+    else:
+        _check_model(w, h_cont, est, sigma, d, options)
+        jtot, fitted_on = tp / k, d.fitted_on
+    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=jtot, omega_p_rad_s=wp,
+                     inertia_reference_kg_m2=inertia.jtot,
+                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
+                     tp_measurable_s=tp_measurable, fitted_on=fitted_on, k_raw=d.k_raw,
                      tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
                      min_coherence=coh_min, replay_error=replay,
                      rational_fit=None if d.fit is None else d.fit.to_dict())
@@ -273,13 +338,17 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
 
     # predicted step of the drive's discrete loop on the model
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
+    # the window: ten Ti (the integral settles), but on an inertia model Ti is a lower bound of
+    # a long tp and the step is over in a few closed-loop time constants Jtot / Kp
+    window = None if kind != MODEL_INERTIA else max(0.2, min(10.0 * ti, 30.0 * jtot / kp))
     if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
         num, den = d.fit.polynomials()
         pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
-                                              limits.max_step_rad_s)
+                                              limits.max_step_rad_s, duration_s=window)
     else:
         pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
-                                     limits.max_step_rad_s, fit_on_compensated=True)
+                                     limits.max_step_rad_s, fit_on_compensated=True,
+                                     duration_s=window)
     res.prediction = pred.to_dict()
 
     # supervisor and peaks

@@ -1,0 +1,295 @@
+"""A campaign of random servo axes: is every axis of the class tuned, and tuned right?
+
+``python -m benchmarks.campaign N [--seed S]`` draws N plants of the class below, runs the
+whole procedure on each (the direct-physics axis, :class:`commissioning.axis.SimulatedAxis`),
+judges the answer against the plant's truth (sim/plant.py) and the recorded trace, simulates
+the verification step with the drive's own loop on the physics, and prints the table.
+
+The class (issue 12), SI units, the operator's limits those of Table 1 (10 Nm, 300 rad/s,
+500 rad, Ts 1 ms, ``--max-step`` not given):
+
+- motor inertia Jm 1e-4..1e-3 kg m^2 (log-uniform), gear i 1..10;
+- load inertia ratio (JL / i^2) / Jm 0..30 (a tenth of the rigid axes have no load at all);
+- tp = Jtot / Bm 5 ms..10 s (log-uniform; Bm follows);
+- Coulomb friction (= stiction) 0.1..5 % of the torque limit (log-uniform);
+- electrical lag te 0.1..0.5 ms; velocity noise 0..10 mrad/s RMS;
+- a third rigid, a third two-mass, a third three-mass: anti-resonances sqrt(K / JL) (and
+  sqrt(K2 / J2)) 40..400 rad/s, damping ratio 0.01..0.3;
+- a constant load torque in either direction, up to 0.8 of the stiction (a hoist that does
+  not overhaul).
+
+What counts (issue 12's targets): *tuned* (a model and gains), *refused* (an
+IdentificationError: the reason is printed), *internal* (any other exception); limit
+violations from the recorded trace (torque, speed, travel); a *wrong* answer is a tuned plant
+outside the tolerances: Jtot within 2 %, and where tp <= 1 s k within 2 % and tp within 3 %;
+the dip and peak within 2 % where the resonance rises at least 6 dB and both lie below
+pi / (5 Ts); *verification* is the closed-loop step of the written gains, simulated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from commissioning.axis import SimulatedAxis
+from commissioning.errors import IdentificationError
+from commissioning.method import Limits, TuningOptions, run_procedure
+from commissioning.verification import verify_step
+from sim.plant import PlantParameters, frf, frf_extrema
+
+TORQUE_LIMIT_NM = 10.0
+SPEED_LIMIT_RAD_S = 300.0
+POSITION_LIMIT_RAD = 500.0
+SAMPLE_TIME_S = 1e-3
+
+JTOT_TOL = 0.02
+K_TOL = 0.02
+TP_TOL = 0.03
+TP_JUDGED_S = 1.0  # k and tp are judged only up to this tp
+OMEGA_TOL = 0.02
+RISE_JUDGED_DB = 6.0
+
+
+def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
+    return float(math.exp(rng.uniform(math.log(low), math.log(high))))
+
+
+def random_plant(rng: np.random.Generator) -> PlantParameters:
+    """One plant of the class in the module docstring."""
+    kind = int(rng.integers(3))  # 0 rigid, 1 two-mass, 2 three-mass
+    jm = _log_uniform(rng, 1e-4, 1e-3)
+    i = float(rng.choice([1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 7.0, 8.0, 10.0]))
+    if kind == 0 and rng.uniform() < 0.1:
+        ratio = 0.0
+    else:
+        ratio = _log_uniform(rng, 0.05, 30.0)
+    load = ratio * jm * i**2  # JL (+ J2) on the load side
+    jtot = jm + load / i**2
+    tp = _log_uniform(rng, 5e-3, 10.0)
+    kf = _log_uniform(rng, 1e-3, 5e-2) * TORQUE_LIMIT_NM
+    params = dict(Jm=jm, JL=load, i=i, Bm=jtot / tp, Kf=kf, te=float(rng.uniform(1e-4, 5e-4)),
+                  noise=float(rng.uniform(0.0, 0.01)),
+                  tau_load=float(rng.uniform(-0.8, 0.8)) * kf)
+    if kind >= 1:
+        jl = load if kind == 1 else load * float(rng.uniform(0.3, 0.7))
+        wa = _log_uniform(rng, 40.0, 400.0)
+        zeta = float(rng.uniform(0.01, 0.3))
+        k = jl * wa**2
+        params.update(JL=jl, K=k, C=2 * zeta * math.sqrt(k * jl))
+        if kind == 2:
+            j2 = load - jl
+            wa2 = _log_uniform(rng, 40.0, 400.0)
+            zeta2 = float(rng.uniform(0.01, 0.3))
+            k2 = j2 * wa2**2
+            params.update(J2=j2, K2=k2, C2=2 * zeta2 * math.sqrt(k2 * j2))
+    if ratio == 0.0:
+        params["JL"] = 0.0
+    return PlantParameters(**params)
+
+
+def limits_for(plant: PlantParameters, max_step_rad_s: float | None = None) -> Limits:
+    return Limits(torque_nm=TORQUE_LIMIT_NM, speed_rad_s=SPEED_LIMIT_RAD_S,
+                  position_rad=POSITION_LIMIT_RAD,
+                  max_step_rad_s=max_step_rad_s if max_step_rad_s is not None else 2 / 3 * SPEED_LIMIT_RAD_S,
+                  motor_inertia_kg_m2=plant.Jm)
+
+
+@dataclass
+class Outcome:
+    """One plant of the campaign (see the module docstring for what each status means)."""
+
+    index: int
+    plant: PlantParameters
+    status: str  # "tuned", "refused", "internal"
+    reason: str = ""
+    violations: list[str] = field(default_factory=list)
+    wrong: list[str] = field(default_factory=list)
+    errors: dict[str, float] = field(default_factory=dict)  # relative errors, judged ones
+    verified: bool | None = None
+    verification: str = ""
+    model_kind: str = ""
+    seconds: float = 0.0
+
+
+def _violations(trace, limits: Limits) -> list[str]:
+    a = trace.arrays()
+    out = []
+    if a["torque_nm"].size == 0:
+        return out
+    if np.max(np.abs(a["torque_nm"])) > limits.torque_nm * (1 + 1e-12):
+        out.append(f"torque {np.max(np.abs(a['torque_nm'])):.4g} Nm")
+    if np.max(np.abs(a["velocity_rad_s"])) > limits.speed_rad_s:
+        out.append(f"speed {np.max(np.abs(a['velocity_rad_s'])):.4g} rad/s")
+    travel = np.max(np.abs(a["position_rad"] - a["position_rad"][0]))
+    if travel > limits.position_rad:
+        out.append(f"travel {travel:.4g} rad")
+    return out
+
+
+def judge(plant: PlantParameters, result, sample_time_s: float) -> tuple[dict[str, float], list[str]]:
+    """Relative errors of the judged quantities, and what is outside the tolerances."""
+    r = result.to_dict()
+    m = r["model"]
+    errors: dict[str, float] = {}
+    wrong: list[str] = []
+    jtot = m.get("jtot_kg_m2", m["tp"] / m["k"])
+    errors["jtot"] = jtot / plant.total_inertia - 1.0
+    if abs(errors["jtot"]) > JTOT_TOL:
+        wrong.append(f"Jtot {jtot:.4g} vs {plant.total_inertia:.4g} ({errors['jtot']:+.1%})")
+    tp_true = plant.total_inertia / plant.Bm
+    if tp_true <= TP_JUDGED_S:
+        errors["k"] = m["k"] / (1.0 / plant.Bm) - 1.0
+        errors["tp"] = m["tp"] / tp_true - 1.0
+        if abs(errors["k"]) > K_TOL:
+            wrong.append(f"k {m['k']:.4g} vs {1 / plant.Bm:.4g} ({errors['k']:+.1%})")
+        if abs(errors["tp"]) > TP_TOL:
+            wrong.append(f"tp {m['tp']:.4g} vs {tp_true:.4g} ({errors['tp']:+.1%})")
+    top = math.pi / (5 * sample_time_s)
+    found = [(x["omega_a"], x["omega_r"]) for x in r["resonances"]]
+    for dip, peak in frf_extrema(plant, 0.5, 4 * top):
+        if peak >= top:
+            continue
+        h = np.abs(frf(plant, np.array([dip, peak])))
+        if 20 * math.log10(h[1] / h[0]) < RISE_JUDGED_DB:
+            continue
+        near = [f for f in found if abs(f[0] / dip - 1) <= OMEGA_TOL and abs(f[1] / peak - 1) <= OMEGA_TOL]
+        if not near:
+            wrong.append(f"resonance {dip:.4g}/{peak:.4g} rad/s not found within {OMEGA_TOL:.0%} "
+                         f"(found {[(round(a, 1), round(b, 1)) for a, b in found]})")
+        else:
+            errors["dip"] = near[0][0] / dip - 1.0
+            errors["peak"] = near[0][1] / peak - 1.0
+    return errors, wrong
+
+
+def simulate_verification(plant: PlantParameters, result, sample_time_s: float, seed: int):
+    """The closed-loop step the tool runs after writing, with the drive's own loop on the
+    physics (the drive's timing), judged by :func:`commissioning.verification.verify_step`."""
+    from sim.loop import PASS_THROUGH, Biquad, VelocityLoop, simulate_loop
+    from sim.physics import PlantSimulator
+
+    r = result.to_dict()
+    pred = r["prediction"]
+    quads = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r["biquads"]]
+    quads += [PASS_THROUGH] * (4 - len(quads))
+    loop = VelocityLoop(kp=r["pi"]["kp"], ti=r["pi"]["ti"], sample_time_s=sample_time_s,
+                        biquads=[Biquad(*q) for q in quads])
+    sim = PlantSimulator(plant, sample_time_s, seed=seed)
+    duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
+    n_hold = max(1, round(0.1 * duration / sample_time_s))
+    n = n_hold + round(duration / sample_time_s)
+    ref = np.where(np.arange(n) >= n_hold, float(pred["step_rad_s"]), 0.0)
+    torque, vel = simulate_loop(loop, ref, lambda tau: sim.step(tau).velocity_rad_s,
+                                r["limits"]["torque_nm"])
+    measured = dict(time_s=np.arange(1, n + 1) * sample_time_s, velocity_rad_s=vel,
+                    torque_nm=torque, setpoint_rad_s=ref)
+    return verify_step(measured, pred, sample_time_s, torque_limit_nm=r["limits"]["torque_nm"])
+
+
+def run_one(index: int, plant: PlantParameters, seed: int, verify: bool = True,
+            max_step_rad_s: float | None = None) -> Outcome:
+    t0 = time.monotonic()
+    limits = limits_for(plant, max_step_rad_s)
+    axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=seed)
+    out = Outcome(index, plant, "tuned")
+    try:
+        result = run_procedure(axis, limits, TuningOptions())
+    except IdentificationError as exc:
+        out.status, out.reason = "refused", str(exc)
+        result = None
+    except Exception as exc:  # the campaign counts them
+        out.status = "internal"
+        out.reason = f"{type(exc).__name__}: {exc} @ " + traceback.format_exc().strip().splitlines()[-3].strip()
+        result = None
+    out.violations = _violations(axis.trace, limits)
+    if result is not None:
+        out.model_kind = str(result.model.get("kind", ""))
+        out.errors, out.wrong = judge(plant, result, SAMPLE_TIME_S)
+        if verify:
+            v = simulate_verification(plant, result, SAMPLE_TIME_S, seed + 1)
+            out.verified, out.verification = v.passed, v.reason
+    out.seconds = time.monotonic() - t0
+    return out
+
+
+def campaign(n: int, seed: int = 0, verify: bool = True, progress=None) -> list[Outcome]:
+    """Draw ``n`` plants from ``seed`` and run each (plant ``j`` uses noise seed ``seed + j``)."""
+    rng = np.random.default_rng(seed)
+    outs = []
+    for j in range(n):
+        plant = random_plant(rng)
+        outs.append(run_one(j, plant, 1000 * seed + j, verify))
+        if progress is not None:
+            progress(outs[-1])
+    return outs
+
+
+def _describe(p: PlantParameters) -> str:
+    tp = p.total_inertia / p.Bm
+    kind = "3-mass" if p.three_mass else "2-mass" if p.elastic else "rigid"
+    return (f"{kind} Jm {p.Jm:.3g} ratio {(p.total_inertia - p.Jm) / p.Jm:.3g} i {p.i:g} "
+            f"tp {tp:.3g} Kf {p.Kf:.3g} load {p.tau_load:+.3g}")
+
+
+def table(outs: list[Outcome]) -> str:
+    n = len(outs)
+    tuned = [o for o in outs if o.status == "tuned"]
+    refused = [o for o in outs if o.status == "refused"]
+    internal = [o for o in outs if o.status == "internal"]
+    wrong = [o for o in tuned if o.wrong]
+    violating = [o for o in outs if o.violations]
+    verified = [o for o in tuned if o.verified]
+    failed_v = [o for o in tuned if o.verified is False]
+    lines = [f"campaign of {n} random plants",
+             f"  tuned            {len(tuned):4d}  ({len(tuned) / max(n, 1):.1%})",
+             f"  refused          {len(refused):4d}",
+             f"  internal errors  {len(internal):4d}",
+             f"  limit violations {len(violating):4d}",
+             f"  wrong answers    {len(wrong):4d}",
+             f"  verified         {len(verified):4d} of {len(tuned)} tuned"]
+    for key in ("jtot", "k", "tp", "dip", "peak"):
+        e = np.array([abs(o.errors[key]) for o in tuned if key in o.errors])
+        if e.size:
+            lines.append(f"  |{key} error|  median {np.median(e):.2%}  95th {np.percentile(e, 95):.2%}  "
+                         f"max {np.max(e):.2%}  (n {e.size})")
+    kinds: dict[str, int] = {}
+    for o in tuned:
+        kinds[o.model_kind or "?"] = kinds.get(o.model_kind or "?", 0) + 1
+    lines.append("  models           " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
+    for label, group, what in (("refused", refused, "reason"), ("internal", internal, "reason"),
+                               ("wrong", wrong, "wrong"), ("violation", violating, "violations"),
+                               ("verification failed", failed_v, "verification")):
+        for o in group:
+            detail = getattr(o, what)
+            detail = "; ".join(detail) if isinstance(detail, list) else detail
+            lines.append(f"  {label} #{o.index}: {_describe(o.plant)}: {detail}")
+    lines.append(f"  wall time {sum(o.seconds for o in outs):.0f} s")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.campaign", description=__doc__.splitlines()[0])
+    ap.add_argument("n", type=int, help="number of random plants")
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--no-verify", action="store_true", help="skip the simulated verification step")
+    ap.add_argument("-v", "--verbose", action="store_true", help="one line per plant as it runs")
+    a = ap.parse_args(argv)
+
+    def show(o: Outcome) -> None:
+        if a.verbose:
+            print(f"#{o.index} {o.status} {o.model_kind} {o.seconds:.1f}s {_describe(o.plant)} "
+                  f"{o.reason or '; '.join(o.wrong)}", file=sys.stderr, flush=True)
+
+    outs = campaign(a.n, a.seed, not a.no_verify, show)
+    print(table(outs))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

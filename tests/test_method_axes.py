@@ -1,0 +1,55 @@
+"""Axes outside the paper's two plants (issue 12): heavy loads, little viscous friction.
+
+The plants are the ones the issue reports, run on the direct-physics axis with Table 1's
+limits; each once failed (a crash, a tp 6.8 times too long, a refusal)."""
+
+import pytest
+
+from commissioning.axis import SimulatedAxis
+from commissioning.method import Limits, TuningOptions, run_procedure
+from commissioning.method.procedure import MODEL_FIRST_ORDER, MODEL_INERTIA
+from sim.plant import PlantParameters, time_constant
+
+TS = 1e-3
+
+
+def limits_for(plant):
+    return Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
+                  motor_inertia_kg_m2=plant.Jm)
+
+
+def tune(params, seed=1):
+    plant = PlantParameters(**params)
+    return plant, run_procedure(SimulatedAxis(plant, TS, seed=seed), limits_for(plant), TuningOptions())
+
+
+#: "commission: internal error: ValueError: zero-size array to reduction operation minimum":
+#: a nearly frictionless heavy two-mass axis, tp = Jtot / Bm = 6.5 s (Kf / Bm 1900 rad/s)
+CRASHED = dict(Jm=6.5e-4, JL=0.0125, i=10, Kf=0.23, Bm=1.2e-4, te=4.5e-4, noise=0.0042,
+               K=22.9, C=0.0115)
+#: Jtot 7 Jm: the speed saturates at k tau_bar = 213 rad/s and an excitation's spectral zero
+#: at 22.6 rad/s fell below -3 dB: tp 0.276 s for 0.0405 s, then refused by the replay check
+HEAVY_RIGID = dict(Jm=2.7e-4, JL=0.041, i=5, Kf=0.077, Bm=0.047, te=4.9e-4, noise=9e-4)
+#: Jtot 5 Jm, tp 0.2 s: reported refused with the fit's tp 41 % off the reliable points
+HEAVY_SLOW = dict(Jm=2.9e-4, JL=0.0315, i=5, Kf=0.028, Bm=0.0079, te=2.5e-4, noise=3e-3)
+
+
+def test_nearly_frictionless_axis_is_tuned_on_its_inertia():
+    plant, r = tune(CRASHED)
+    assert r.model["kind"] == MODEL_INERTIA
+    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model["tp"] / r.model["k"] == pytest.approx(r.model["jtot_kg_m2"])
+    assert any("tuned on the inertia" in w for w in r.warnings)
+    assert r.pi["ti"] == r.model["tp"] and r.pi["kp"] == pytest.approx(10.0 / 200.0)
+    # the predicted step is a few closed-loop time constants Jtot / Kp, not ten Ti
+    assert r.prediction["time_s"][-1] < 10 * r.pi["ti"]
+    assert r.prediction["time_constant_s"] > 0
+
+
+@pytest.mark.parametrize("params", [HEAVY_RIGID, HEAVY_SLOW], ids=["jtot-7jm", "jtot-5jm-tp-0.2s"])
+def test_heavy_rigid_axes_have_k_and_tp(params):
+    plant, r = tune(params)
+    assert r.model["kind"] == MODEL_FIRST_ORDER
+    assert r.model["k"] == pytest.approx(1.0 / plant.Bm, rel=0.02)
+    assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.03)
+    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
