@@ -230,7 +230,7 @@ def test_apply_with_other_design_limits(tmp_path):
         make_result,  # tests/ is on sys.path (rootdir conftest-less layout)
     )
 
-    (tmp_path / "result.json").write_text(json.dumps(make_result()))
+    (tmp_path / "result.json").write_text(json.dumps(make_result(with_biquads=False)))
     r = _invoke(["apply", str(tmp_path), "--torque-limit", "5"])
     assert "designed for" in _one_line_error(r)
     r = _invoke(["apply", str(tmp_path), "--sample-time", "0.002"])

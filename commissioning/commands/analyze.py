@@ -49,8 +49,10 @@ def analyze_path(path: str | Path, s: Settings, console: Console | None = None) 
     limits = resolve_limits(filled, _NoDriveLimits())
     if s.sample_time is not None:
         ts = s.sample_time
+        trace_io.check_sample_time(trace, ts, str(src), "--sample-time")
     elif earlier and earlier.get("sample_time_s"):
         ts = float(earlier["sample_time_s"])
+        trace_io.check_sample_time(trace, ts, str(src), "the earlier result.json")
     else:
         ts = trace_io.sample_time_of(trace)
     base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None

@@ -8,11 +8,10 @@ prediction.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-from .. import outputs
+from .. import outputs, result_check
 from ..config import SIMULATED_TRAVEL_RAD, Settings, resolve_limits
 from ..errors import UsageError, VerificationFailedError
 from ._common import (
@@ -33,24 +32,21 @@ from ._common import (
 
 
 def load_result(folder: str | Path) -> dict[str, Any]:
-    """The result.json of an output folder (or the file itself), checked for what apply needs."""
+    """The result.json of an output folder (or the file itself), checked whole before any use.
+
+    Its ``margins`` are replaced by those recomputed from its own FRF, gains and filters
+    (:mod:`commissioning.result_check`): the report shows what the file's parameters give.
+    """
     p = Path(folder)
     path = p / outputs.RESULT_JSON if p.is_dir() else p
     if not path.is_file():
         raise UsageError(f"no {outputs.RESULT_JSON} in {p}")
-    try:
-        data = json.loads(path.read_text())
-    except (ValueError, OSError) as exc:
-        raise UsageError(f"cannot read {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise UsageError(f"{path} does not hold a result object")
-    for key in ("pi", "sample_time_s", "limits"):
-        if not data.get(key):
-            raise UsageError(f"{path} has no {key!r}: not a commissioning result")
-    try:
-        outputs.tuned_parameters(data)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UsageError(f"{path}: the parameters are incomplete ({exc})") from exc
+    data = result_check.read_json_file(path)
+    if isinstance(data, dict) and not all(data.get(k) for k in ("pi", "sample_time_s", "limits")):
+        missing = next(k for k in ("pi", "sample_time_s", "limits") if not data.get(k))
+        raise UsageError(f"{path} has no {missing!r}: not a commissioning result")
+    result_check.check_result(data, str(path))
+    data["margins"] = result_check.recomputed_margins(data, str(path)).to_dict()
     return data
 
 
