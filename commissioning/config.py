@@ -43,6 +43,9 @@ DEFAULT_MAX_STEP_FRACTION = 2.0 / 3.0  # Table 1 of the paper: 200 of 300 rad/s
 #: Travel limit of a simulated run when the drive has no software position limits (Table 1).
 SIMULATED_TRAVEL_RAD = 500.0
 
+#: Largest config file read, bytes.
+MAX_CONFIG_BYTES = 1_000_000
+
 #: Relative slack when comparing an operator's limit with the drive's (unit rounding: the drive
 #: stores speed in whole rpm and torque in per mille of the rated torque).
 LIMIT_COMPARE_RTOL = 1e-3
@@ -110,13 +113,21 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     UsageError
         The file is missing, is not TOML, names an unknown option or has a value of the wrong type.
     """
+    from .result_check import check_nesting
+
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        size = path.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise UsageError(f"config file {path} is {size} bytes: too large (at most {MAX_CONFIG_BYTES})")
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except OSError as exc:
         raise UsageError(f"cannot read config file {path}: {exc.strerror or exc}") from exc
+    except RecursionError:
+        raise UsageError(f"config file {path} is nested too deeply") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"config file {path} is not valid TOML: {exc}") from exc
+    check_nesting(data, f"config file {path}")
     values: dict[str, Any] = {}
     for raw_key, value in data.items():
         key = raw_key.replace("-", "_")
@@ -144,7 +155,7 @@ def _coerce(key: str, value: Any, where: str) -> Any:
             raise UsageError(f"{where} must be a string, got {value!r}")
         return value
     if key in _PATH_KEYS:
-        if not isinstance(value, str):
+        if not isinstance(value, str) or not value.strip():
             raise UsageError(f"{where} must be a path string, got {value!r}")
         return Path(value)
     if key == "tuning":
@@ -167,6 +178,8 @@ def build_settings(cli_values: Mapping[str, Any], config_path: str | Path | None
             continue
         if value is None or (key in _BOOL_KEYS and value is False):
             continue  # a flag left off does not override `yes = true` in the config file
+        if key in _PATH_KEYS and not str(value).strip():
+            raise UsageError(f"--{key.replace('_', '-')} must name a file or folder, got an empty string")
         merged[key] = Path(value) if key in _PATH_KEYS else value
     settings = Settings(**merged)
     check_settings(settings)
@@ -180,6 +193,18 @@ def _positive(name: str, value: float | None, unit: str) -> None:
         raise UsageError(f"{name} must be a positive finite number of {unit}, got {value!r}")
 
 
+#: Upper bounds of the options that have one (a figure past them is a typo, not a machine).
+MAX_MOTOR_INERTIA_KG_M2 = 10.0  # the largest servo motors are ~0.5 kg m^2
+MAX_SAMPLE_TIME_S = 0.1  # a velocity-loop cycle (0x1006) of 100 ms
+MAX_TPDO_TIMEOUT_S = 60.0
+MAX_BITRATE = 10_000_000  # CAN FD data phase
+
+
+def _at_most(name: str, value: float | None, bound: float, unit: str) -> None:
+    if value is not None and value > bound:
+        raise UsageError(f"{name} {value:g} {unit} is out of range (at most {bound:g} {unit})")
+
+
 def check_settings(s: Settings) -> None:
     """Checks that need no drive: positive finite limits, step within speed, known choices."""
     _positive("--torque-limit", s.torque_limit, "Nm")
@@ -189,6 +214,19 @@ def check_settings(s: Settings) -> None:
     _positive("--sample-time", s.sample_time, "seconds")
     _positive("--max-step", s.max_step, "rad/s")
     _positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
+    _at_most("--motor-inertia", s.motor_inertia, MAX_MOTOR_INERTIA_KG_M2, "kg m^2")
+    _at_most("--sample-time", s.sample_time, MAX_SAMPLE_TIME_S, "s")
+    _at_most("--tpdo-timeout", s.tpdo_timeout, MAX_TPDO_TIMEOUT_S, "s")
+    for name in _STR_KEYS + _PATH_KEYS:
+        value = getattr(s, name)
+        if value is not None and "\0" in str(value):
+            raise UsageError(f"--{name.replace('_', '-')} holds a NUL character")
+    if s.log_file is not None and s.out is not None:
+        from .outputs import OUTPUT_NAMES
+
+        if s.log_file.name in OUTPUT_NAMES and s.log_file.parent.resolve() == s.out.resolve():
+            raise UsageError(f"--log-file {s.log_file} is one of the outputs written into --out "
+                             f"{s.out}: give another name")
     if s.max_step is not None and s.speed_limit is not None and s.max_step > s.speed_limit:
         raise UsageError(f"--max-step {s.max_step:g} rad/s is above --speed-limit "
                          f"{s.speed_limit:g} rad/s")
@@ -196,8 +234,8 @@ def check_settings(s: Settings) -> None:
         raise UsageError(f"--pacing must be one of {', '.join(_PACINGS)}, got {s.pacing!r}")
     if not 1 <= s.node_id <= 127:
         raise UsageError(f"--node-id must be in 1..127, got {s.node_id}")
-    if s.bitrate is not None and s.bitrate <= 0:
-        raise UsageError(f"--bitrate must be positive, got {s.bitrate}")
+    if s.bitrate is not None and not 0 < s.bitrate <= MAX_BITRATE:
+        raise UsageError(f"--bitrate must be in 1..{MAX_BITRATE} bit/s, got {s.bitrate}")
     if s.simulate and s.interface not in (None, "virtual"):
         raise UsageError(f"--simulate runs on a virtual bus; it cannot use --interface {s.interface}")
     if s.yes and s.dry_run:

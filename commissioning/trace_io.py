@@ -89,6 +89,7 @@ def _read_csv(csv_path: Path) -> Trace:
                              f"(at most {MAX_TRACE_BYTES / 1e6:g} MB)")
         with open(csv_path, newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(_bounded_lines(fh, csv_path))
+            last_line = 0
             try:
                 header = [h.strip() for h in next(reader)]
             except StopIteration:
@@ -99,8 +100,9 @@ def _read_csv(csv_path: Path) -> Trace:
                                  f"{', '.join(missing)} (needs {', '.join(Trace.COLUMNS)})")
             idx = [header.index(c) for c in numeric]
             iphase = header.index("phase") if "phase" in header else None
+            last_line = reader.line_num
             for row in reader:
-                lineno = reader.line_num
+                lineno, last_line = last_line + 1, reader.line_num
                 if not row or all(not c.strip() for c in row):
                     continue
                 if len(row) < len(header):
@@ -122,7 +124,8 @@ def _read_csv(csv_path: Path) -> Trace:
                 trace.position_rad.append(values[3])
                 trace.phase.append(row[iphase].strip() if iphase is not None else "")
     except csv.Error as exc:
-        raise UsageError(f"{csv_path} line {reader.line_num}: not valid CSV ({exc})") from None
+        raise UsageError(f"{csv_path} line {last_line + 1}: not valid CSV ({exc}; an unclosed quote?)"
+                         ) from None
     except OSError as exc:
         raise UsageError(f"cannot read {csv_path}: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
@@ -167,12 +170,12 @@ def check_time_column(trace: Trace, where: str) -> None:
         raise UsageError(f"{where}: time_s steps by {step:g} on the median, longer than a drive cycle "
                          f"can be ({MAX_SAMPLE_TIME_S:g} s): is the time column in ms? (it must be "
                          "in seconds)")
-    off = np.flatnonzero(np.abs(dt - step) > MAX_STEP_DEVIATION * step)
-    if off.size:
-        k = int(off[0])
-        raise UsageError(f"{where} line {k + 3}: time_s steps by {dt[k]:.6g} s where the trace's step "
-                         f"is {step:.6g} s: the samples must be one drive cycle apart (non-uniform "
-                         "sampling, or samples missing)")
+    if np.any(np.abs(dt - step) > MAX_STEP_DEVIATION * step):
+        # where the step first changes (the median alone would point at either side of it)
+        k = int(np.flatnonzero(np.abs(dt - dt[0]) > MAX_STEP_DEVIATION * step)[0])
+        raise UsageError(f"{where} line {k + 3}: time_s steps by {dt[k]:.6g} s after {k} step"
+                         f"{'s' if k != 1 else ''} of {dt[0]:.6g} s: the samples must be one drive "
+                         "cycle apart (non-uniform sampling, or samples missing)")
 
 
 def check_sample_time(trace: Trace, sample_time_s: float, where: str, source: str) -> None:

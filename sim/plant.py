@@ -103,6 +103,17 @@ _REQUIRED = ("Jm", "JL", "Kf", "Bm", "i", "te")
 _OPTIONAL = ("K", "C", "J2", "K2", "C2", "Ks", "noise", "tau_load", "encoder_bits")
 _STRICTLY_POSITIVE = {"Jm", "i", "te", "K", "J2", "K2"}
 _SIGNED = {"tau_load"}  # gravity may pull either way
+#: Largest |value| of each key: far beyond the servo axes this simulator is for (Table 1 has
+#: Jm 2.8e-4, JL 0.007, K 100), where the experiment's plan or the integration would not fit in
+#: memory or time. A plant past them is refused with the figure.
+_MAX = {"Jm": 1.0, "JL": 1e3, "J2": 1e3, "Kf": 1e3, "Ks": 1e3, "Bm": 1e3, "i": 1e3, "te": 0.1,
+        "K": 1e9, "C": 1e6, "K2": 1e9, "C2": 1e6, "noise": 10.0, "tau_load": 1e3, "encoder_bits": 32}
+#: Smallest torque lag, s: the drive cycle integrates it exactly, but below a microsecond it is
+#: no servo amplifier.
+_MIN_TE = 1e-6
+#: Largest plant file read, bytes; deepest nesting of its tables and lists.
+MAX_PLANT_BYTES = 100_000
+MAX_PLANT_NESTING = 8
 
 
 def _validate(values: Mapping[str, Any]) -> None:
@@ -119,12 +130,16 @@ def _validate(values: Mapping[str, Any]) -> None:
             raise PlantError(f"plant key {key!r} must be a number, got {value!r}")
         if not math.isfinite(value):
             raise PlantError(f"plant key {key!r} must be finite, got {value!r}")
+        if abs(value) > _MAX[key]:
+            raise PlantError(f"plant key {key!r} = {value:g} is out of range (|{key}| <= {_MAX[key]:g})")
         if key in _SIGNED:
             continue
         if key in _STRICTLY_POSITIVE and value <= 0:
             raise PlantError(f"plant key {key!r} must be positive, got {value!r}")
         if value < 0:
             raise PlantError(f"plant key {key!r} must not be negative, got {value!r}")
+    if values["te"] < _MIN_TE:
+        raise PlantError(f"plant key 'te' = {values['te']:g} is out of range (te >= {_MIN_TE:g} s)")
     if (values.get("K") is None) != (values.get("C") is None):
         raise PlantError("plant keys 'K' and 'C' go together (elastic plant)")
     third = [values.get(k) is None for k in ("J2", "K2", "C2")]
@@ -167,15 +182,34 @@ def load_plant(source: str | Path | Mapping[str, Any]) -> PlantParameters:
     if not path.is_file():
         raise PlantError(f"no plant preset or file named {text!r} (presets: {', '.join(PRESETS)})")
     try:
+        if path.stat().st_size > MAX_PLANT_BYTES:
+            raise PlantError(f"plant file {path} is larger than {MAX_PLANT_BYTES} bytes: not a plant")
+        text = path.read_text(encoding="utf-8-sig")
+        if _nesting(text) > MAX_PLANT_NESTING:
+            raise PlantError(f"plant file {path} is nested too deeply (a plant is a flat table)")
         if path.suffix.lower() == ".json":
-            data = json.loads(path.read_text())
+            data = json.loads(text)
         else:
-            data = tomllib.loads(path.read_text())
-    except (ValueError, OSError) as exc:  # JSONDecodeError and TOMLDecodeError are ValueErrors
+            data = tomllib.loads(text)
+    except (ValueError, OSError, RecursionError) as exc:  # JSON/TOML decode errors are ValueErrors
+        if isinstance(exc, PlantError):
+            raise
         raise PlantError(f"cannot read plant file {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise PlantError(f"plant file {path} must hold a table of keys")
     return _from_mapping(data, str(path))
+
+
+def _nesting(text: str) -> int:
+    """The deepest run of opening brackets in ``text`` (a bound on its nesting, without parsing)."""
+    depth = deepest = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth = max(0, depth - 1)
+    return deepest
 
 
 def _from_mapping(data: Mapping[str, Any], where: str) -> PlantParameters:

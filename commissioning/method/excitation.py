@@ -64,6 +64,29 @@ def plan_levels(torque_nm: float, speed_rad_s: float, position_rad: float,
     return levels
 
 
+#: Longest planned move, s of machine time (Table 1's take 1.6-1.7 s). A plan longer than this
+#: comes from a motor inertia or limits no servo axis has, and would not fit in memory.
+MAX_MOVE_S = 600.0
+
+
+def check_plan(levels: list[LevelPlan]) -> None:
+    """Refuse a plan whose moves would last longer than :data:`MAX_MOVE_S`, before any move.
+
+    Raises
+    ------
+    UsageError
+        With the figure and the inputs it comes from.
+    """
+    from ..errors import UsageError
+
+    for lv in levels:
+        if not lv.t_tot <= MAX_MOVE_S:
+            raise UsageError(
+                f"the excitation plan needs {lv.t_tot:.4g} s for one move at {lv.amplitude_nm:g} Nm "
+                f"(acceleration bound {lv.accel_bound_rad_s2:.4g} rad/s^2 on the assumed 2 Jm): more "
+                f"than {MAX_MOVE_S:g} s; check --motor-inertia, --torque-limit and --speed-limit")
+
+
 def law_samples(level: LevelPlan, sample_time_s: float, sign: float = 1.0) -> np.ndarray:
     """The torque of one law of motion, one value per cycle, Nm.
 

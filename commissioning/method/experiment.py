@@ -68,6 +68,8 @@ class _Runner:
 
     def run(self) -> dict[str, Any]:
         ax, opt, lim = self.axis, self.options, self.limits
+        excitation.check_plan(excitation.plan_levels(lim.torque_nm, lim.speed_rad_s, lim.position_rad,
+                                                     lim.motor_inertia_kg_m2))
         # (i) noise at standstill, zero torque
         ax.phase = excitation.NOISE
         self.report(ax.phase, 0.0)

@@ -69,6 +69,13 @@ class Limits:
         return cls(**{n: d[n] for n in names})
 
 
+#: Upper bounds of the counts and durations (the paper's values are 20000, 200, 2, 0.5 s, 0.1 s,
+#: 3 s): far beyond them an option is a typo, and the staircase or the grid would not fit in memory.
+_MAX_COUNT = {"n_steps": 1_000_000, "n_grid": 10_000, "hold_samples": 1000}
+MAX_STAIRCASE_SAMPLES = 4_000_000  # 100 x the paper's n_steps x hold_samples
+_MAX_SECONDS = {"noise_window_s": 60.0, "rest_window_s": 60.0, "max_rest_s": 600.0}
+
+
 @dataclass(frozen=True)
 class TuningOptions:
     """Constants of the method (paper values by default).
@@ -145,11 +152,18 @@ class TuningOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise UsageError(f"{name} must be a positive integer, got {v!r}")
+            if v > _MAX_COUNT[name]:
+                raise UsageError(f"{name} = {v} is out of range (at most {_MAX_COUNT[name]})")
         if self.n_grid < 10:
             raise UsageError(f"n_grid must be at least 10, got {self.n_grid}")
+        if self.n_steps * self.hold_samples > MAX_STAIRCASE_SAMPLES:
+            raise UsageError(f"n_steps x hold_samples = {self.n_steps * self.hold_samples} cycles per "
+                             f"staircase is out of range (at most {MAX_STAIRCASE_SAMPLES})")
         for name in ("omega_min_rad_s", "noise_window_s", "rest_window_s", "max_rest_s",
                      "max_replay_error", "max_fit_uncertainty", "max_fit_deviation"):
-            _positive(name, getattr(self, name))
+            v = _positive(name, getattr(self, name))
+            if name in _MAX_SECONDS and v > _MAX_SECONDS[name]:
+                raise UsageError(f"{name} = {v:g} s is out of range (at most {_MAX_SECONDS[name]:g} s)")
         if self.omega_max_rad_s is not None:
             _positive("omega_max_rad_s", self.omega_max_rad_s)
             if self.omega_max_rad_s <= self.omega_min_rad_s:
