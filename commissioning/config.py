@@ -222,12 +222,6 @@ def check_settings(s: Settings) -> None:
         value = getattr(s, name)
         if value is not None and "\0" in str(value):
             raise UsageError(f"--{name.replace('_', '-')} holds a NUL character")
-    if s.log_file is not None and s.out is not None:
-        from .outputs import OUTPUT_NAMES
-
-        if s.log_file.name in OUTPUT_NAMES and s.log_file.parent.resolve() == s.out.resolve():
-            raise UsageError(f"--log-file {s.log_file} is one of the outputs written into --out "
-                             f"{s.out}: give another name")
     if s.max_step is not None and s.speed_limit is not None and s.max_step > s.speed_limit:
         raise UsageError(f"--max-step {s.max_step:g} rad/s is above --speed-limit "
                          f"{s.speed_limit:g} rad/s")
