@@ -180,6 +180,9 @@ def _add_pdo(add, com_index, map_index, label, cob_base, entries) -> None:
 
 
 EDS_FILE = Path(__file__).with_name("data") / "drive.eds"
+#: The copy the ``sim`` drive profile ships (commissioning/profiles/sim.eds): the tool reads
+#: the object dictionary from its profile, never from sim/.
+PROFILE_EDS_FILE = Path(__file__).parents[1] / "commissioning" / "profiles" / "sim.eds"
 
 
 def write_eds(path: str | Path = EDS_FILE) -> Path:
@@ -189,5 +192,10 @@ def write_eds(path: str | Path = EDS_FILE) -> Path:
     return path
 
 
-if __name__ == "__main__":  # python -m sim.objects [PATH]
-    print(write_eds(*sys.argv[1:2]))
+if __name__ == "__main__":  # python -m sim.objects [PATH]: the drive's EDS and the profile's copy
+    if sys.argv[1:2]:
+        print(write_eds(sys.argv[1]))
+    else:
+        print(write_eds(EDS_FILE))
+        PROFILE_EDS_FILE.write_bytes(EDS_FILE.read_bytes())
+        print(PROFILE_EDS_FILE)
