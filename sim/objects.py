@@ -14,6 +14,7 @@ from pathlib import Path
 from canopen import objectdictionary as odm
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 
+from . import EDS_PATH
 from .loop import PASS_THROUGH
 
 U8, U16, U32 = odm.UNSIGNED8, odm.UNSIGNED16, odm.UNSIGNED32
@@ -179,13 +180,12 @@ def _add_pdo(add, com_index, map_index, label, cob_base, entries) -> None:
     add(mapping)
 
 
-EDS_FILE = Path(__file__).with_name("data") / "drive.eds"
 #: The copy the ``sim`` drive profile ships (commissioning/profiles/sim.eds): the tool reads
 #: the object dictionary from its profile, never from sim/.
 PROFILE_EDS_FILE = Path(__file__).parents[1] / "commissioning" / "profiles" / "sim.eds"
 
 
-def write_eds(path: str | Path = EDS_FILE) -> Path:
+def write_eds(path: str | Path = EDS_PATH) -> Path:
     """Write the EDS of :func:`build_object_dictionary` to ``path``; return the path."""
     path = Path(path)
     odm.export_od(build_object_dictionary(), str(path), doc_type="eds")
@@ -196,6 +196,6 @@ if __name__ == "__main__":  # python -m sim.objects [PATH]: the drive's EDS and 
     if sys.argv[1:2]:
         print(write_eds(sys.argv[1]))
     else:
-        print(write_eds(EDS_FILE))
-        PROFILE_EDS_FILE.write_bytes(EDS_FILE.read_bytes())
+        print(write_eds(EDS_PATH))
+        PROFILE_EDS_FILE.write_bytes(EDS_PATH.read_bytes())
         print(PROFILE_EDS_FILE)
