@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import outputs, trace_io
+from . import outputs, result_check, trace_io
 from .commands._common import (
     Connection,
     check_same_model,
@@ -321,10 +321,13 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
         what = f"{src} has no result.json" if src is not None else "a bare trace has no earlier result"
         raise UsageError(f"{what} to take the limits from: give {' '.join(missing)}")
     lim = merge_limits(filled, _NoDriveLimits(), names=names)
+    where = str(src) if src is not None else "the trace"
     if sample_time_s is not None:
         ts = float(sample_time_s)
+        trace_io.check_sample_time(trace, ts, where, names["sample_time_s"])
     elif earlier and earlier.get("sample_time_s"):
         ts = float(earlier["sample_time_s"])
+        trace_io.check_sample_time(trace, ts, where, "the earlier result.json")
     else:
         ts = trace_io.sample_time_of(trace)
     base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
@@ -350,32 +353,27 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
 
 # --- apply -----------------------------------------------------------------------------------
 
-def load_result(path: str | Path, names: Mapping[str, str] = API_NAMES) -> dict[str, Any]:
-    """The result.json of an output folder (or the file itself), checked for what apply needs."""
-    import json
-
+def load_result(path: str | Path) -> dict[str, Any]:
+    """The result.json of an output folder (or the file itself), checked whole before any use
+    (:func:`check_appliable`)."""
     p = Path(path)
     file = p / outputs.RESULT_JSON if p.is_dir() else p
     if not file.is_file():
         raise UsageError(f"no {outputs.RESULT_JSON} in {p}")
-    try:
-        data = json.loads(file.read_text())
-    except (ValueError, OSError) as exc:
-        raise UsageError(f"cannot read {file}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise UsageError(f"{file} does not hold a result object")
-    _check_appliable(data, str(file))
+    data = result_check.read_json_file(file)
+    check_appliable(data, str(file))
     return data
 
 
-def _check_appliable(data: Mapping[str, Any], where: str) -> None:
-    for key in ("pi", "sample_time_s", "limits"):
-        if not data.get(key):
-            raise UsageError(f"{where} has no {key!r}: not a commissioning result")
-    try:
-        outputs.tuned_parameters(data)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UsageError(f"{where}: the parameters are incomplete ({exc})") from exc
+def check_appliable(data: Any, where: str) -> None:
+    """A result ``apply`` may write: every field it uses checked (:mod:`commissioning.result_check`),
+    its ``margins`` replaced by those recomputed from its own FRF, gains and filters (the report
+    shows what the file's parameters give)."""
+    if isinstance(data, dict) and not all(data.get(k) for k in ("pi", "sample_time_s", "limits")):
+        missing = next(k for k in ("pi", "sample_time_s", "limits") if not data.get(k))
+        raise UsageError(f"{where} has no {missing!r}: not a commissioning result")
+    result_check.check_result(data, where)
+    data["margins"] = result_check.recomputed_margins(data, where).to_dict()
 
 
 def apply(result: Result | str | Path, interface: str | None = None, channel: Any = None, node_id: int = 1,
@@ -408,9 +406,9 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
     """:func:`apply` with its inputs checked; ``names`` spell them in the messages."""
     if isinstance(result, Result):
         data = result.to_dict()
-        _check_appliable(data, "the result")
+        check_appliable(data, "the result")
     else:
-        data = load_result(result, names)
+        data = load_result(result)
     ts_result = float(data["sample_time_s"])
     if sample_time_s is not None and abs(sample_time_s - ts_result) > 1e-9:
         raise UsageError(f"{names['sample_time_s']} {sample_time_s:g} s differs from the result's "
