@@ -402,11 +402,11 @@ def test_export_dcf(session, tmp_path):
 
 def test_pdo_frames_are_the_dbc_frames(session):
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
-    session._pack_r1(session._rpdo1.data, 0, 0x000F, 10, -1234567)
-    decoded = db.get_message_by_frame_id(0x201).decode(bytes(session._rpdo1.data))
+    session.cyclic.set_command(0x000F, 10, -1234567)
+    decoded = db.get_message_by_frame_id(0x201).decode(bytes(session.cyclic.rpdo1.data))
     assert decoded["Controlword"] == 0x000F
     assert decoded["TorqueSetpointFine"] == pytest.approx(-1.234567)
-    assert struct.unpack("<Hbi", bytes(session._rpdo1.data)) == (0x000F, 10, -1234567)
+    assert struct.unpack("<Hbi", bytes(session.cyclic.rpdo1.data)) == (0x000F, 10, -1234567)
 
 
 def test_heartbeat_lost_mid_run(channel, drive, sdo):

@@ -12,7 +12,10 @@
 
 Modules: :mod:`.network` (python-can bus, canopen network, traffic log), :mod:`.cia402`
 (state machine as data), :mod:`.pdo` (the DBC's frames compiled for the hot path),
-:mod:`.session` (the session). No numerics of the method here.
+:mod:`.sdo` (SDO access), :mod:`.watch` (NMT, heartbeat, EMCY), :mod:`.cyclic` (one SYNC
+cycle and its check), :mod:`.power` (CiA 402 enable and safe stop), :mod:`.tuning` (the tuning
+writer), :mod:`.parameters` (parameter list, DCF), :mod:`.session` (the session, putting them
+together). No numerics of the method here.
 """
 
 from .cia402 import Command, Mode, State

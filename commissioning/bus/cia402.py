@@ -13,6 +13,8 @@ from __future__ import annotations
 import enum
 from collections import deque
 
+from canopen.profiles.p402 import State402
+
 
 class State(enum.Enum):
     """Power drive states (the value is the name the tool prints)."""
@@ -36,47 +38,36 @@ class Mode(enum.IntEnum):
 
 
 class Command(enum.IntEnum):
-    """Controlword 0x6040 device-control commands (bits 0-3 and 7)."""
+    """Controlword 0x6040 device-control commands (bits 0-3 and 7), canopen's values."""
 
-    DISABLE_VOLTAGE = 0x0000
-    QUICK_STOP = 0x0002
-    SHUTDOWN = 0x0006
-    SWITCH_ON = 0x0007  # also "disable operation" (same bits)
-    ENABLE_OPERATION = 0x000F
-    FAULT_RESET = 0x0080  # acts on the rising edge of bit 7
+    DISABLE_VOLTAGE = State402.CW_DISABLE_VOLTAGE
+    QUICK_STOP = State402.CW_QUICK_STOP
+    SHUTDOWN = State402.CW_SHUTDOWN
+    SWITCH_ON = State402.CW_SWITCH_ON  # also "disable operation" (same bits)
+    ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
+    FAULT_RESET = State402.CW_SWITCH_ON_DISABLED  # bit 7: acts on the rising edge
 
 
-#: (mask, value) of the statusword for each state, CiA 402-2 table "statusword".
-STATUSWORD_PATTERNS: dict[State, tuple[int, int]] = {
-    State.NOT_READY_TO_SWITCH_ON: (0x004F, 0x0000),
-    State.SWITCH_ON_DISABLED: (0x004F, 0x0040),
-    State.READY_TO_SWITCH_ON: (0x006F, 0x0021),
-    State.SWITCHED_ON: (0x006F, 0x0023),
-    State.OPERATION_ENABLED: (0x006F, 0x0027),
-    State.QUICK_STOP_ACTIVE: (0x006F, 0x0007),
-    State.FAULT_REACTION_ACTIVE: (0x004F, 0x000F),
-    State.FAULT: (0x004F, 0x0008),
-}
+#: (mask, value) of the statusword for each state, CiA 402-2 table "statusword" (canopen's
+#: ``State402.SW_MASK``; its state names are this module's :class:`State` values).
+STATUSWORD_PATTERNS: dict[State, tuple[int, int]] = {State(name): pattern
+                                                     for name, pattern in State402.SW_MASK.items()}
 
 #: Statusword bits the session checks on the hot path.
 SW_FAULT = 0x0008
 SW_OPERATION_ENABLED_MASK, SW_OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATION_ENABLED]
 
-#: Transitions the master commands: (from, to) -> controlword command (CiA 402 numbers).
+#: Transitions canopen's table has that the master does not command: the drive's own (0, 1, 14)
+#: and 16, QUICK STOP ACTIVE back to OPERATION ENABLED (a quick stop is a stop: the tool goes
+#: on through SWITCH ON DISABLED, transition 12).
+_NOT_COMMANDED = frozenset({("START", "NOT READY TO SWITCH ON"), ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED"),
+                            ("FAULT REACTION ACTIVE", "FAULT"), ("QUICK STOP ACTIVE", "OPERATION ENABLED")})
+
+#: Transitions the master commands: (from, to) -> controlword command (CiA 402 numbers 2-12
+#: and 15), from canopen's ``State402.TRANSITIONTABLE``.
 TRANSITIONS: dict[tuple[State, State], Command] = {
-    (State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON): Command.SHUTDOWN,          # 2
-    (State.READY_TO_SWITCH_ON, State.SWITCHED_ON): Command.SWITCH_ON,                # 3
-    (State.SWITCHED_ON, State.OPERATION_ENABLED): Command.ENABLE_OPERATION,          # 4
-    (State.OPERATION_ENABLED, State.SWITCHED_ON): Command.SWITCH_ON,                 # 5 disable operation
-    (State.SWITCHED_ON, State.READY_TO_SWITCH_ON): Command.SHUTDOWN,                 # 6
-    (State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED): Command.DISABLE_VOLTAGE,   # 7
-    (State.OPERATION_ENABLED, State.READY_TO_SWITCH_ON): Command.SHUTDOWN,           # 8
-    (State.OPERATION_ENABLED, State.SWITCH_ON_DISABLED): Command.DISABLE_VOLTAGE,    # 9
-    (State.SWITCHED_ON, State.SWITCH_ON_DISABLED): Command.DISABLE_VOLTAGE,          # 10
-    (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE): Command.QUICK_STOP,          # 11
-    (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED): Command.DISABLE_VOLTAGE,    # 12
-    (State.FAULT, State.SWITCH_ON_DISABLED): Command.FAULT_RESET,                    # 15
-}
+    (State(a), State(b)): Command(cw) for (a, b), cw in State402.TRANSITIONTABLE.items()
+    if (a, b) not in _NOT_COMMANDED}
 
 #: States the drive leaves by itself (transitions 0, 1, 14): the master only waits.
 TRANSIENT_STATES = frozenset({State.NOT_READY_TO_SWITCH_ON, State.FAULT_REACTION_ACTIVE})

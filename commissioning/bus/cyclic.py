@@ -1,0 +1,307 @@
+"""Cyclic process data: RPDOs, SYNC, the TPDOs of that cycle, and the one per-cycle check.
+
+Per cycle :meth:`CyclicExchange.exchange` sends RPDO1 (and RPDO2 where it changes), then SYNC,
+then waits for the drive's TPDO1 and TPDO2 of that cycle: the TPDO callbacks (canopen's
+Notifier thread) release a lock when the pair is complete. :meth:`CyclicExchange.cycle` is that
+exchange plus the check every cyclic caller makes (the torque axis, the velocity step): the
+TPDOs came, no EMCY or non-OPERATIONAL heartbeat, the statusword says OPERATION ENABLED, the
+mode display is the commanded mode, the heartbeat is not overdue. A failed check raises
+:class:`CycleFailure`; the session stops the drive and turns it into the tool's error with
+:func:`cycle_error`.
+
+Pacing: ``"lockstep"`` sends the next SYNC as soon as the last cycle's TPDOs are in;
+``"realtime"`` sends SYNC every Ts by the clock and counts the cycles whose TPDOs came after
+the next SYNC date (:attr:`CyclicExchange.overruns`).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+
+import can
+
+from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError
+from . import cia402
+from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
+from .pdo import ProcessData
+from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
+
+PACINGS = ("lockstep", "realtime")
+
+
+class NoTpdo(Exception):
+    """The TPDOs of a cycle did not come in time."""
+
+
+class CycleFailure(Exception):
+    """A cycle's check failed; ``kind`` is "timeout", "bus" or "state" (see :func:`cycle_error`).
+
+    ``snapshot`` holds what the drive last reported (statusword, mode display, EMCY, NMT state,
+    missing TPDOs, heartbeat age), taken before the safe stop changes it.
+    """
+
+    def __init__(self, kind: str, snapshot: dict, cause: BaseException | None = None):
+        super().__init__(kind)
+        self.kind = kind
+        self.snapshot = snapshot
+        self.cause = cause
+
+
+class CyclicExchange:
+    """The process data of one node over an open bus (see the module docstring).
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bus frames are sent on.
+    pd : ProcessData
+        The PDOs compiled for our node.
+    watch : NodeWatch
+        The node's heartbeat and EMCY.
+    pacing : {"lockstep", "realtime"}
+    traffic_log : TrafficLog or None
+        Our sent frames are logged there.
+    """
+
+    def __init__(self, bus: can.BusABC, pd: ProcessData, watch: NodeWatch, pacing: str, traffic_log=None):
+        self.pd = pd
+        self.watch = watch
+        self.pacing = pacing
+        self._log = traffic_log
+        self._bus_send = bus.send
+        self.sample_time_s: float | None = None
+        #: Counters: SYNCs sent, TPDO1/TPDO2 received, TPDOs that came unasked (late/duplicate).
+        self.stats = {"sync": 0, "tpdo1": 0, "tpdo2": 0, "unexpected_tpdo": 0, "bad_tpdo": 0}
+        self.overruns = 0
+        self._next_sync = None
+        #: Heartbeat supervision while cyclic, s (0: not monitored).
+        self.heartbeat_timeout_s = 0.0
+
+        # state shared with the Notifier thread (written there, read here after the release)
+        self._want = 0  # bit 0: TPDO1 of this cycle awaited, bit 1: TPDO2
+        # held while a cycle's TPDOs are awaited, released by the callback that completes the
+        # pair (a bare Lock is cheaper than an Event here)
+        self._rx_done = threading.Lock()
+        self._rx_done.acquire()
+        self.statusword = 0
+        self.mode_display = 0
+        self._torque_raw = 0
+        self._velocity_raw = 0
+        self._position_raw = 0
+
+        self.rpdo1 = can.Message(arbitration_id=pd.rpdo1.cob_id, is_extended_id=False, data=bytearray(pd.rpdo1.dlc))
+        self.rpdo2 = can.Message(arbitration_id=pd.rpdo2.cob_id, is_extended_id=False, data=bytearray(pd.rpdo2.dlc))
+        self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
+        self._pack_r1 = pd.rpdo1.struct.pack_into
+        self._pack_r2 = pd.rpdo2.struct.pack_into
+        self._unpack_t1 = pd.tpdo1.struct.unpack
+        self._unpack_t2 = pd.tpdo2.struct.unpack
+        self.torque_scale = pd.rpdo1.scale("torque_fine_nm")
+        self.velocity_target_scale = pd.rpdo2.scale("target_velocity_rad_s")
+        self._torque_actual_scale = pd.tpdo1.scale("torque_actual_nm")
+        self._velocity_scale = pd.tpdo2.scale("velocity_rad_s")
+        self._position_scale = pd.tpdo2.scale("position_rad")
+        self._pack_r2(self.rpdo2.data, 0, 0, 0)
+
+    # ------------------------------------------------------------------ frames
+    def set_command(self, controlword: int, mode: int, torque_raw: int = 0) -> None:
+        """RPDO1: controlword, mode of operation, fine torque (counts); struct.error if it does not fit."""
+        self._pack_r1(self.rpdo1.data, 0, controlword, mode, torque_raw)
+
+    def set_target_velocity(self, velocity_raw: int = 0) -> None:
+        """RPDO2: target velocity (counts), target torque 0; struct.error if it does not fit."""
+        self._pack_r2(self.rpdo2.data, 0, velocity_raw, 0)
+
+    def torque_counts(self, torque_nm: float) -> int:
+        return round(torque_nm / self.torque_scale)
+
+    def velocity_counts(self, velocity_rad_s: float) -> int:
+        return round(velocity_rad_s / self.velocity_target_scale)
+
+    @property
+    def velocity_rad_s(self) -> float:
+        return self._velocity_raw * self._velocity_scale
+
+    @property
+    def position_rad(self) -> float:
+        return self._position_raw * self._position_scale
+
+    @property
+    def torque_actual_nm(self) -> float:
+        return self._torque_raw * self._torque_actual_scale
+
+    def subscribe(self, network) -> None:
+        network.subscribe(self.pd.tpdo1.cob_id, self._on_tpdo1)
+        network.subscribe(self.pd.tpdo2.cob_id, self._on_tpdo2)
+
+    def unsubscribe(self, network) -> None:
+        for cob_id in (self.pd.tpdo1.cob_id, self.pd.tpdo2.cob_id):
+            network.subscribers.pop(cob_id, None)
+
+    # ------------------------------------------------------------------ Notifier-thread callbacks
+    def _on_tpdo1(self, can_id, data, timestamp) -> None:
+        try:
+            self.statusword, self.mode_display, self._torque_raw = self._unpack_t1(data)
+        except struct.error:
+            self.stats["bad_tpdo"] += 1
+            return
+        self.stats["tpdo1"] += 1
+        want = self._want
+        if want & 1:
+            want &= 2
+            self._want = want
+            if not want:
+                self._release()
+        else:
+            self.stats["unexpected_tpdo"] += 1
+
+    def _on_tpdo2(self, can_id, data, timestamp) -> None:
+        try:
+            self._velocity_raw, self._position_raw = self._unpack_t2(data)
+        except struct.error:
+            self.stats["bad_tpdo"] += 1
+            return
+        self.stats["tpdo2"] += 1
+        want = self._want
+        if want & 2:
+            want &= 1
+            self._want = want
+            if not want:
+                self._release()
+        else:
+            self.stats["unexpected_tpdo"] += 1
+
+    def _release(self) -> None:
+        try:
+            self._rx_done.release()
+        except RuntimeError:  # already released (cannot happen with the _want bookkeeping)
+            pass
+
+    # ------------------------------------------------------------------ one cycle
+    def send(self, msg: can.Message) -> None:
+        try:
+            self._bus_send(msg)
+        except can.CanError as e:
+            raise BusError(f"CAN bus failed on send: {e}") from e
+        if self._log is not None:
+            self._log.tx(msg)
+
+    def send_without_waiting(self) -> None:
+        """RPDO1, RPDO2, SYNC, not waiting for an answer (a drive that no longer answers)."""
+        self.send(self.rpdo1)
+        self.send(self.rpdo2)
+        self.send(self.sync)
+
+    def restart_clock(self) -> None:
+        """Realtime pacing starts a new SYNC grid at the next cycle."""
+        self._next_sync = None
+
+    def exchange(self, rpdo2: bool, timeout_s: float) -> None:
+        """RPDO1 (and RPDO2), SYNC, wait for TPDO1 and TPDO2 (:class:`NoTpdo` if not)."""
+        if self.pacing == "realtime":
+            self._pace()
+        done = self._rx_done
+        done.acquire(False)  # re-take it if a late pair of a timed-out cycle released it
+        self._want = 3
+        send = self.send
+        send(self.rpdo1)
+        if rpdo2:
+            send(self.rpdo2)
+        send(self.sync)
+        self.stats["sync"] += 1
+        if not done.acquire(True, timeout_s):
+            raise NoTpdo()
+
+    def missing(self) -> list[str]:
+        """The TPDOs the last cycle still waits for."""
+        return [name for bit, name in ((1, "TPDO1"), (2, "TPDO2")) if self._want & bit]
+
+    def _pace(self) -> None:
+        ts = self.sample_time_s
+        now = time.perf_counter()
+        if self._next_sync is None:
+            self._next_sync = now
+        delay = self._next_sync - now
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -ts:
+            self.overruns += 1
+            self._next_sync = now
+        self._next_sync += ts
+
+    def cycle(self, mode: Mode, rpdo2: bool, timeout_s: float) -> None:
+        """One cycle and its check (the only one): :class:`CycleFailure` when it fails."""
+        try:
+            self.exchange(rpdo2, timeout_s)
+        except NoTpdo:
+            raise CycleFailure("timeout", self.snapshot()) from None
+        except BusError as e:
+            raise CycleFailure("bus", self.snapshot(), e) from None
+        watch = self.watch
+        if (watch.alarm or (self.statusword & SW_OPERATION_ENABLED_MASK) != SW_OPERATION_ENABLED
+                or self.mode_display != mode):
+            raise CycleFailure("state", self.snapshot())
+        if self.heartbeat_timeout_s and watch.age_s() > self.heartbeat_timeout_s:
+            raise CycleFailure("heartbeat", self.snapshot())
+
+    def snapshot(self) -> dict:
+        return {"statusword": self.statusword, "mode_display": self.mode_display, "emcy": self.watch.emcy,
+                "nmt_state": self.watch.state, "missing": self.missing(), "sync": self.stats["sync"],
+                "heartbeat_age_s": self.watch.age_s()}
+
+
+def cycle_error(failure: CycleFailure, node_id: int, stop_note: str, *, timeout_s: float,
+                heartbeat_period_s: float | None, notifier_exception=None, read_error_code=None):
+    """The tool's exception for a failed cycle (raised by the caller after the safe stop).
+
+    Parameters
+    ----------
+    failure : CycleFailure
+    node_id : int
+    stop_note : str
+        Whether the drive confirmed the safe stop, for the message.
+    timeout_s : float
+        The TPDO wait of the cycle, s.
+    heartbeat_period_s : float or None
+        0x1017, s.
+    notifier_exception : BaseException or None
+        Why canopen's Notifier stopped receiving, if it did.
+    read_error_code : callable or None
+        Reads 0x603F (the drive's error code) when no EMCY said it.
+    """
+    s = failure.snapshot
+    if failure.kind == "bus":
+        return failure.cause
+    if failure.kind == "timeout":
+        if notifier_exception is not None:
+            err = BusError(f"CAN reception stopped: {notifier_exception}")
+            err.__cause__ = notifier_exception
+            return err
+        return CommunicationTimeoutError(
+            f"{' and '.join(s['missing']) or 'TPDO'} of node {node_id} missing {timeout_s * 1e3:g} ms "
+            f"after SYNC {s['sync']}; {stop_note}")
+    if failure.kind == "heartbeat":
+        return DriveNotFoundError(
+            f"heartbeat of node {node_id} lost (none for {s['heartbeat_age_s']:.2f} s, expected every "
+            f"{heartbeat_period_s:g} s); {stop_note}")
+    sw, emcy, hb_state = s["statusword"], s["emcy"], s["nmt_state"]
+    try:
+        state = cia402.decode_state(sw).value
+    except cia402.UnknownStatusword:
+        state = f"unknown (statusword 0x{sw:04X})"
+    if emcy is not None or sw & cia402.SW_FAULT:
+        code = emcy.code if emcy is not None else (read_error_code() if read_error_code else None)
+        what = describe_emcy(emcy) if emcy is not None else _code_text(code)
+        return DriveFaultError(f"drive fault: {what}; state {state}; {stop_note}", emcy_code=code)
+    if hb_state is not None and hb_state != NMT_OPERATIONAL:
+        return DriveFaultError(f"the drive left NMT OPERATIONAL (heartbeat says "
+                               f"{nmt_state_name(hb_state)}); {stop_note}")
+    if (sw & SW_OPERATION_ENABLED_MASK) != SW_OPERATION_ENABLED:
+        return DriveFaultError(f"the drive left OPERATION ENABLED (now {state}); {stop_note}")
+    return DriveFaultError(f"the drive left the commanded mode (mode display {s['mode_display']}); {stop_note}")
+
+
+def _code_text(code: int | None) -> str:
+    return "statusword fault bit set" + (f" (error code 0x{code:04X})" if code is not None else "")

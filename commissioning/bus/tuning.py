@@ -1,0 +1,136 @@
+"""The tuning writer: velocity-loop PI and biquads into the drive by SDO, verified and stored.
+
+Tuning objects (docs/drive-interface.md): PI 0x2100 sub 1 Kp, sub 2 Ti; biquads 0x2101..0x2104,
+each REAL64 b0, b1, b2, a1, a2. Every value is read back and compared bit for bit before the
+store (0x1010:1 "save"); on any failure the previous values are written back and the error says
+whether that worked.
+"""
+
+from __future__ import annotations
+
+import struct
+
+from canopen.sdo.exceptions import SdoAbortedError
+
+from ..errors import BusError, CommissioningError, CommunicationTimeoutError, ParameterWriteError, UsageError
+from .sdo import SdoAccess, abort_text, od_name
+
+PI_INDEX = 0x2100
+BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
+BIQUAD_FIELDS = ("b0", "b1", "b2", "a1", "a2")
+PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
+#: Order in which a biquad's sub-indices are written: a1 to 0 first, then a2, a1, the b's.
+#: Every intermediate denominator z^2 + a1 z + a2 is then stable when the old and the new one
+#: are ((0, a2_old) and (0, a2_new) lie inside the stability triangle), so a drive that checks
+#: stability on each write accepts every step of a valid update.
+_BIQUAD_WRITE_ORDER = ((4, "zero"), (5, "new"), (4, "new"), (1, "new"), (2, "new"), (3, "new"))
+
+_REAL64 = struct.Struct("<d")
+
+
+class TuningWriter:
+    """Reads and writes the tuning objects of one drive over :class:`~.sdo.SdoAccess`."""
+
+    def __init__(self, sdo: SdoAccess):
+        self.sdo = sdo
+
+    def read(self) -> dict:
+        """PI and biquads from the drive: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
+        up = self.sdo.upload
+        kp = _REAL64.unpack(up(PI_INDEX, 1))[0]
+        ti = _REAL64.unpack(up(PI_INDEX, 2))[0]
+        biquads = [tuple(_REAL64.unpack(up(index, sub))[0] for sub in range(1, 6)) for index in BIQUAD_INDICES]
+        return {"kp": kp, "ti": ti, "biquads": biquads}
+
+    def write(self, kp: float, ti: float, biquads) -> None:
+        """Write PI and biquads, read each back, compare exactly, store (0x1010 'save').
+
+        Parameters
+        ----------
+        kp : float
+            Velocity loop gain 0x2100:1, Nm/(rad/s).
+        ti : float
+            Integral time 0x2100:2, s (0: no integral action).
+        biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
+            Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
+
+        Raises
+        ------
+        ParameterWriteError
+            On an SDO abort (``abort_code`` set), a read-back mismatch or a failed store. The
+            previous parameters are then written back, and the message says whether that
+            worked (so a partial set is never left unannounced).
+        UsageError
+            Malformed arguments (nothing written).
+        """
+        new = tuning_values(kp, ti, biquads)
+        old = self.read()
+        old_values = tuning_values(old["kp"], old["ti"], old["biquads"])
+        try:
+            self._write_verify(new)
+            try:
+                self.sdo.download(0x1010, 1, b"save")
+            except SdoAbortedError as e:
+                raise ParameterWriteError(
+                    f"storing the parameters (0x1010:1 'save') refused: SDO abort 0x{e.code:08X} "
+                    f"({abort_text(e)})", abort_code=e.code) from e
+            except CommissioningError as e:
+                raise ParameterWriteError(f"storing the parameters (0x1010:1 'save') failed: {e}") from e
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"{e}; {self._roll_back(old_values)}",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+
+    def _write_verify(self, values: dict) -> None:
+        """Write ``values`` ({(index, sub): float}) in a safe order and read each back."""
+        for index, sub, value in write_sequence(values):
+            self._write_real(index, sub, value)
+        for (index, sub), value in values.items():
+            data = self.sdo.upload(index, sub)
+            if bytes(data) != _REAL64.pack(value):
+                got = _REAL64.unpack(data)[0] if len(data) == 8 else data.hex()
+                raise ParameterWriteError(f"read-back of {od_name(index, sub)} gives {got!r}, "
+                                          f"written {value!r}")
+
+    def _write_real(self, index: int, sub: int, value: float) -> None:
+        try:
+            self.sdo.download(index, sub, _REAL64.pack(value))
+        except SdoAbortedError as e:
+            raise ParameterWriteError(f"the drive refused {od_name(index, sub)} = {value!r}: SDO abort "
+                                      f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
+
+    def _roll_back(self, old: dict) -> str:
+        try:
+            self._write_verify(old)
+        except Exception as e:  # report, do not hide the first error
+            return (f"writing back the previous parameters failed too ({e}): the drive may hold a "
+                    f"PARTIAL set; write the parameters again before running it")
+        return "the previous parameters were written back, nothing was stored"
+
+
+def tuning_values(kp, ti, biquads) -> dict:
+    """{(index, sub): float} of every tuning object, unused biquads as pass-through."""
+    try:
+        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
+        kp, ti = float(kp), float(ti)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"tuning values must be numbers: {e}") from e
+    if len(biquads) > len(BIQUAD_INDICES):
+        raise UsageError(f"the drive has {len(BIQUAD_INDICES)} biquads, got {len(biquads)}")
+    for i, bq in enumerate(biquads):
+        if len(bq) != 5:
+            raise UsageError(f"biquad {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
+    biquads += [PASS_THROUGH] * (len(BIQUAD_INDICES) - len(biquads))
+    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
+    for index, bq in zip(BIQUAD_INDICES, biquads):
+        for sub, c in enumerate(bq, start=1):
+            values[(index, sub)] = c
+    return values
+
+
+def write_sequence(values: dict):
+    """(index, sub, value) in write order: the PI, then each biquad as in :data:`_BIQUAD_WRITE_ORDER`."""
+    seq = [(PI_INDEX, 1, values[(PI_INDEX, 1)]), (PI_INDEX, 2, values[(PI_INDEX, 2)])]
+    for index in BIQUAD_INDICES:
+        for sub, which in _BIQUAD_WRITE_ORDER:
+            seq.append((index, sub, 0.0 if which == "zero" else values[(index, sub)]))
+    return seq
