@@ -61,11 +61,12 @@ from .pdo import load_process_data
 from .power import Cia402Power
 from .sdo import SdoAccess, abort_text
 from .tuning import TuningWriter
-from .watch import NodeWatch, describe_emcy
+from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["PACINGS", "CanTorqueAxis", "DriveInfo", "DriveLimits", "DriveSession", "describe_emcy"]
+__all__ = ["EMCY_LIMIT_TRIPS", "PACINGS", "CanTorqueAxis", "DriveInfo", "DriveLimits", "DriveSession",
+           "describe_emcy"]
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ from ..errors import BusError
 #: NMT state number of OPERATIONAL in the heartbeat (canopen's table).
 NMT_OPERATIONAL = next(code for code, name in NMT_STATES.items() if name == "OPERATIONAL")
 
-#: The manufacturer byte of the simulated drive's EMCY that names a limit trip.
-EMCY_LIMIT_TRIPS = {1: "over-speed", 2: "software position limit"}
+#: Byte 3 of the drive's limit-trip EMCY (docs/drive-interface.md, "Drive-side limits").
+EMCY_LIMIT_TRIPS = {1: "over-speed", 2: "software position limit", 3: "SYNC watchdog"}
 
 
 def nmt_state_name(state: int | None) -> str:
