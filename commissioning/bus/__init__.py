@@ -19,8 +19,9 @@ together). No numerics of the method here.
 """
 
 from .cia402 import Command, Mode, State
+from .limits import DriveLimits
 from .network import TrafficLog, open_bus
-from .session import CanTorqueAxis, DriveInfo, DriveLimits, DriveSession
+from .session import CanTorqueAxis, DriveInfo, DriveSession
 
 __all__ = ["CanTorqueAxis", "Command", "DriveInfo", "DriveLimits", "DriveSession", "Mode", "State",
            "TrafficLog", "open_bus"]

@@ -25,6 +25,8 @@ logger = logging.getLogger(__name__)
 
 #: How often an SDO transfer is repeated after an answer that belongs to another transfer.
 SDO_UNEXPECTED_RETRIES = 2
+#: How canopen words an answer that belongs to another master's transfer.
+_OTHER_MASTER = ("Unexpected response", "Node returned a value for")
 
 
 def retry_unexpected(transfer):
@@ -32,14 +34,15 @@ def retry_unexpected(transfer):
 
     Another master on the default SDO channel (a second tool, a test's checking client) makes
     its answers arrive in our queue too; canopen then raises "Unexpected response" (and sends
-    an abort). The transfers the session makes are idempotent, so asking again is correct.
+    an abort), or "Node returned a value for <another object>". The transfers the session makes
+    are idempotent, so asking again is correct.
     Timeouts are not repeated: the SDO timeout bounds them.
     """
     for attempt in range(SDO_UNEXPECTED_RETRIES + 1):
         try:
             return transfer()
         except SdoCommunicationError as e:
-            if not str(e).startswith("Unexpected response") or attempt == SDO_UNEXPECTED_RETRIES:
+            if not str(e).startswith(_OTHER_MASTER) or attempt == SDO_UNEXPECTED_RETRIES:
                 raise
             logger.info("SDO: %s; asking again", e)
 

@@ -7,7 +7,8 @@ The session puts together the protocol's parts, each in its own module:
 * :mod:`.cyclic`: the process data of ``dbc/drive.dbc`` (:mod:`.pdo`) per SYNC cycle, and the
   one per-cycle check;
 * :mod:`.power`: CiA 402 enable into a cyclic mode and the safe stop;
-* :mod:`.tuning`: the tuning writer; :mod:`.parameters`: the parameter list and DCF.
+* :mod:`.tuning`: the tuning writer; :mod:`.limits`: the drive's limits and the session's
+  lowered max torque; :mod:`.parameters`: the parameter list and DCF.
 
 canopen's Notifier is the only one on the bus.
 
@@ -56,6 +57,7 @@ from ..errors import (
 from . import parameters
 from .cia402 import Command, Mode, State
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
+from .limits import DriveLimits, TorqueCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import load_process_data
 from .power import Cia402Power
@@ -67,26 +69,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["EMCY_LIMIT_TRIPS", "PACINGS", "CanTorqueAxis", "DriveInfo", "DriveLimits", "DriveSession",
            "describe_emcy"]
-
-
-@dataclass(frozen=True)
-class DriveLimits:
-    """Limits the drive reports, SI.
-
-    Attributes
-    ----------
-    torque_nm : float
-        0x6072 (per mille of 0x6076) in Nm.
-    speed_rad_s : float
-        0x6080 (rpm) in rad/s.
-    position_min_rad, position_max_rad : float or None
-        0x607D sub 1 and 2 in rad; ``None`` when the drive's software limits are off (min >= max).
-    """
-
-    torque_nm: float
-    speed_rad_s: float
-    position_min_rad: float | None
-    position_max_rad: float | None
 
 
 @dataclass(frozen=True)
@@ -213,6 +195,7 @@ class DriveSession:
         self.power = Cia402Power(self.sdo, self.cyclic, self.watch)
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         self.tuning = TuningWriter(self.sdo)
+        self.torque_cap = TorqueCap(self.sdo)
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -257,7 +240,8 @@ class DriveSession:
         self.close()
 
     def close(self) -> None:
-        """Safe stop if we hold the drive enabled, stop listening, close the log; safe twice.
+        """Safe stop if we hold the drive enabled, write back the drive's own max torque (after
+        :meth:`limit_torque`), stop listening, close the log; safe twice.
 
         The bus is left open (it is the caller's).
         """
@@ -266,6 +250,11 @@ class DriveSession:
         try:
             if self.power.mode is not None or not self.power.safe and self._connected:
                 self.safe_stop()
+            if self.torque_cap.own is not None:
+                try:
+                    self.restore_limits()
+                except Exception:
+                    logger.exception("writing back the drive's own max torque 0x6072 failed")
         finally:
             self._closed = True
             self.power.closed = True
@@ -334,19 +323,7 @@ class DriveSession:
 
     def read_limits(self) -> DriveLimits:
         """0x6072 (with 0x6076), 0x6080, 0x607D in SI (see :class:`DriveLimits`)."""
-        sdo = self.sdo
-        max_torque_permille = sdo.read(0x6072)
-        rated_mnm = sdo.read(0x6076)
-        max_rpm = sdo.read(0x6080)
-        pmin = sdo.read_optional(0x607D, 1)
-        pmax = sdo.read_optional(0x607D, 2)
-        if pmin is None or pmax is None or pmin >= pmax:
-            pmin_rad = pmax_rad = None
-        else:
-            pmin_rad, pmax_rad = pmin * 1e-5, pmax * 1e-5
-        return DriveLimits(torque_nm=max_torque_permille / 1000.0 * rated_mnm * 1e-3,
-                           speed_rad_s=max_rpm * 2.0 * math.pi / 60.0,
-                           position_min_rad=pmin_rad, position_max_rad=pmax_rad)
+        return read_limits(self.sdo)
 
     def _read_sample_time(self) -> float:
         us = self.sdo.read(0x1006)
@@ -470,11 +447,13 @@ class DriveSession:
 
     # ------------------------------------------------------------------ velocity step
     def velocity_step(self, step_rad_s: float, duration_s: float, sample_time_s: float | None = None, *,
-                      hold_s: float | None = None) -> dict[str, np.ndarray]:
+                      hold_s: float | None = None, return_s: float | None = None) -> dict[str, np.ndarray]:
         """Closed-loop step in cyclic synchronous velocity (9) with the drive's own loop.
 
         Holds a zero set-point for ``hold_s`` (default a tenth of ``duration_s``, at least one
-        cycle), then ``step_rad_s`` for ``duration_s``; then safe stop.
+        cycle), then ``step_rad_s`` for ``duration_s``, then zero again for ``return_s``
+        (default ``duration_s``: the loop brings the axis back to rest instead of letting it
+        coast from full speed at zero torque); then safe stop.
 
         Parameters
         ----------
@@ -486,13 +465,15 @@ class DriveSession:
             Cycle Ts, s; written to 0x1006 first when it differs from the drive's.
         hold_s : float or None
             Time at zero set-point before the step, s.
+        return_s : float or None
+            Time at zero set-point after the step, s.
 
         Returns
         -------
         dict of numpy arrays, one value per cycle
             ``time_s`` (k * Ts at the end of cycle k = 1..N; the step starts at
             ``n_hold * Ts``), ``velocity_rad_s`` (0x606C), ``torque_nm`` (0x2011),
-            ``setpoint_rad_s`` (the 0x60FF of that cycle).
+            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064).
 
         Raises
         ------
@@ -509,12 +490,14 @@ class DriveSession:
             self.set_sample_time(sample_time_s)
         ts = self.sample_time_s
         n_hold = max(1, round((0.1 * duration_s if hold_s is None else hold_s) / ts))
-        n_total = n_hold + max(1, round(duration_s / ts))
+        n_step = n_hold + max(1, round(duration_s / ts))
+        n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
         cyclic = self.cyclic
         step_raw = cyclic.velocity_counts(step_rad_s)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
         sp = np.empty(n_total)
+        pos = np.empty(n_total)
         k = 0
         mode = Mode.CYCLIC_SYNCHRONOUS_VELOCITY
         try:
@@ -526,19 +509,20 @@ class DriveSession:
             cyclic.set_command(Command.ENABLE_OPERATION, mode, 0)
             scale = cyclic.velocity_target_scale
             for k in range(n_total):
-                target = 0 if k < n_hold else step_raw
+                target = step_raw if n_hold <= k < n_step else 0
                 cyclic.set_target_velocity(target)
                 self._cycle(mode, True)
                 vel[k] = cyclic.velocity_rad_s
                 tq[k] = cyclic.torque_actual_nm
                 sp[k] = target * scale
+                pos[k] = cyclic.position_rad
             k = n_total
-        except CommissioningError as e:
-            e.record = _step_record(vel, tq, sp, k, ts)
+        except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
+            e.record = _step_record(vel, tq, sp, pos, k, ts)
             self.safe_stop()
             raise
         self.safe_stop()
-        return _step_record(vel, tq, sp, n_total, ts)
+        return _step_record(vel, tq, sp, pos, n_total, ts)
 
     # ------------------------------------------------------------------ tuning
     def read_tuning(self) -> dict:
@@ -546,16 +530,49 @@ class DriveSession:
         self._check_open()
         return self.tuning.read()
 
-    def write_tuning(self, kp: float, ti: float, biquads) -> None:
-        """Write PI and biquads by SDO, read each back, compare exactly, store (0x1010 'save').
+    def write_tuning(self, kp: float, ti: float, biquads) -> dict:
+        """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
 
         See :meth:`.tuning.TuningWriter.write`; refused (UsageError) while the drive is enabled.
+        Store with :meth:`store_tuning` once the new loop is checked, or put the previous
+        parameters back with :meth:`restore_tuning`.
+
+        Returns
+        -------
+        dict
+            The parameters the drive held before (as :meth:`read_tuning`).
         """
         self._check_open()
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        self.tuning.write(kp, ti, biquads)
+        return self.tuning.write(kp, ti, biquads)
+
+    def restore_tuning(self, previous: dict) -> None:
+        """Write back what :meth:`write_tuning` returned (:meth:`.tuning.TuningWriter.restore`)."""
+        self._check_open()
+        self.tuning.restore(previous)
+
+    def store_tuning(self, previous: dict | None = None) -> None:
+        """Store the parameters the drive holds (0x1010:1 'save'; :meth:`.tuning.TuningWriter.store`)."""
+        self._check_open()
+        self.tuning.store(previous)
+
+    # ------------------------------------------------------------------ session torque limit
+    def limit_torque(self, torque_nm: float) -> float:
+        """Lower the drive's max torque 0x6072 to at most ``torque_nm`` for this session.
+
+        The drive's own loop (cyclic synchronous velocity) and its torque mode clip at 0x6072,
+        so the operator's limit then holds in every phase. Never raises 0x6072. The drive's own
+        value is written back by :meth:`restore_limits` (and by :meth:`close`). Returns the
+        torque the drive now clips at, Nm (:meth:`.limits.TorqueCap.lower`).
+        """
+        self._ensure_connected()
+        return self.torque_cap.lower(torque_nm)
+
+    def restore_limits(self) -> None:
+        """Write back the drive's own 0x6072 after :meth:`limit_torque`, read it back; safe twice."""
+        self.torque_cap.restore()
 
     # ------------------------------------------------------------------ parameters / DCF
     def read_parameters(self) -> list[dict]:
@@ -569,6 +586,6 @@ class DriveSession:
         return parameters.export_dcf(self.sdo, self.eds_path, self.node_id, path)
 
 
-def _step_record(vel, tq, sp, n, ts) -> dict[str, np.ndarray]:
+def _step_record(vel, tq, sp, pos, n, ts) -> dict[str, np.ndarray]:
     return {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
-            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy()}
+            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}

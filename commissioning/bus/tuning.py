@@ -1,9 +1,9 @@
 """The tuning writer: velocity-loop PI and biquads into the drive by SDO, verified and stored.
 
 Tuning objects (docs/drive-interface.md): PI 0x2100 sub 1 Kp, sub 2 Ti; biquads 0x2101..0x2104,
-each REAL64 b0, b1, b2, a1, a2. Every value is read back and compared bit for bit before the
-store (0x1010:1 "save"); on any failure the previous values are written back and the error says
-whether that worked.
+each REAL64 b0, b1, b2, a1, a2. Every value is read back and compared bit for bit; the store
+(0x1010:1 "save") is a separate step, made once the new loop is checked. On a failed write or
+store the previous values are written back and the error says whether that worked.
 """
 
 from __future__ import annotations
@@ -42,8 +42,11 @@ class TuningWriter:
         biquads = [tuple(_REAL64.unpack(up(index, sub))[0] for sub in range(1, 6)) for index in BIQUAD_INDICES]
         return {"kp": kp, "ti": ti, "biquads": biquads}
 
-    def write(self, kp: float, ti: float, biquads) -> None:
-        """Write PI and biquads, read each back, compare exactly, store (0x1010 'save').
+    def write(self, kp: float, ti: float, biquads) -> dict:
+        """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
+
+        Store with :meth:`store` once the new loop is checked, or put the previous parameters
+        back with :meth:`restore`.
 
         Parameters
         ----------
@@ -54,20 +57,61 @@ class TuningWriter:
         biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
             Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
 
+        Returns
+        -------
+        dict
+            The parameters the drive held before (as :meth:`read`), for :meth:`restore` and
+            :meth:`store`.
+
         Raises
         ------
         ParameterWriteError
-            On an SDO abort (``abort_code`` set), a read-back mismatch or a failed store. The
-            previous parameters are then written back, and the message says whether that
-            worked (so a partial set is never left unannounced).
+            On an SDO abort (``abort_code`` set) or a read-back mismatch. The previous
+            parameters are then written back, and the message says whether that worked (so a
+            partial set is never left unannounced).
         UsageError
             Malformed arguments (nothing written).
         """
         new = tuning_values(kp, ti, biquads)
         old = self.read()
-        old_values = tuning_values(old["kp"], old["ti"], old["biquads"])
         try:
             self._write_verify(new)
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"{e}; {self._roll_back(_values_of(old))}",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+        return old
+
+    def restore(self, previous: dict) -> None:
+        """Write back parameters read by :meth:`read` (returned by :meth:`write`) and read each
+        back; nothing is stored.
+
+        Raises
+        ------
+        ParameterWriteError
+            The write-back failed: the message says the drive may hold a partial set.
+        """
+        try:
+            self._write_verify(_values_of(previous))
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"writing back the previous parameters failed ({e}): the drive may "
+                                      f"hold a PARTIAL set; write the parameters again before running it",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+
+    def store(self, previous: dict | None = None) -> None:
+        """Store the parameters the drive holds (0x1010:1 'save').
+
+        Parameters
+        ----------
+        previous : dict or None
+            What :meth:`write` returned: when the store fails these are written back.
+
+        Raises
+        ------
+        ParameterWriteError
+            The store was refused (``abort_code`` set) or got no answer; the message says
+            whether the previous parameters were written back.
+        """
+        try:
             try:
                 self.sdo.download(0x1010, 1, b"save")
             except SdoAbortedError as e:
@@ -76,9 +120,10 @@ class TuningWriter:
                     f"({abort_text(e)})", abort_code=e.code) from e
             except CommissioningError as e:
                 raise ParameterWriteError(f"storing the parameters (0x1010:1 'save') failed: {e}") from e
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"{e}; {self._roll_back(old_values)}",
-                                      abort_code=getattr(e, "abort_code", None)) from e
+        except ParameterWriteError as e:
+            if previous is None:
+                raise
+            raise ParameterWriteError(f"{e}; {self._roll_back(_values_of(previous))}", abort_code=e.abort_code) from e
 
     def _write_verify(self, values: dict) -> None:
         """Write ``values`` ({(index, sub): float}) in a safe order and read each back."""
@@ -105,6 +150,10 @@ class TuningWriter:
             return (f"writing back the previous parameters failed too ({e}): the drive may hold a "
                     f"PARTIAL set; write the parameters again before running it")
         return "the previous parameters were written back, nothing was stored"
+
+
+def _values_of(tuning: dict) -> dict:
+    return tuning_values(tuning["kp"], tuning["ti"], tuning["biquads"])
 
 
 def tuning_values(kp, ti, biquads) -> dict:
