@@ -15,7 +15,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from commissioning.axis import SimulatedAxis, Trace
-from commissioning.method import Limits, TuningOptions, analyze, run_experiment
+from commissioning.method import Limits, TuningOptions, analyze_trace, run_experiment
 from sim.plant import load_plant
 
 TS = 1e-3
@@ -38,11 +38,11 @@ def main(repeats: int = 20) -> int:
     rows = []
     for plant in ("rigid", "elastic"):
         trace = recorded_trace(plant)
-        analyze(trace, TS, LIMITS)  # warm-up (imports, caches)
+        analyze_trace(trace, TS, LIMITS)  # warm-up (imports, caches)
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            result = analyze(trace, TS, LIMITS)
+            result = analyze_trace(trace, TS, LIMITS)
             times.append(time.perf_counter() - t0)
         rows.append((plant, len(trace), min(times), statistics.median(times), max(times), result.pi))
     print(f"analysis of a recorded trace at 1 kHz to the gains ({repeats} runs, target < {TARGET_S} s)")

@@ -189,7 +189,7 @@ def simulate_verification(plant: PlantParameters, result, sample_time_s: float, 
                                 r["limits"]["torque_nm"])
     measured = dict(time_s=np.arange(1, n + 1) * sample_time_s, velocity_rad_s=vel,
                     torque_nm=torque, setpoint_rad_s=ref)
-    return verify_step(measured, pred, sample_time_s, torque_limit_nm=r["limits"]["torque_nm"])
+    return verify_step(measured, result.prediction, sample_time_s, torque_limit_nm=r["limits"]["torque_nm"])
 
 
 def run_one(index: int, plant: PlantParameters, seed: int, verify: bool = True,

@@ -44,6 +44,7 @@ from .config import merge_tuning_options
 from .errors import CommissioningError, InterruptedByOperator, UsageError, VerificationFailedError
 from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
 from .method import Limits, Result, TuningOptions
+from .method.sections import DriveRecord
 
 #: Relative difference below which a re-analysis "reproduces" the earlier gains.
 REPRODUCE_RTOL = 1e-6
@@ -106,9 +107,9 @@ def _decide(write: WriteDecision, result: Result, console: Any) -> bool:
 
 def _check_verification(result: Result, written: Any, out_dir: Path | None) -> None:
     v = result.verification
-    if v is not None and not v["passed"]:
+    if v is not None and not v.passed:
         where = f" (outputs in {out_dir})" if out_dir is not None else ""
-        exc = VerificationFailedError(f"verification failed: {v['reason']}; {written.drive_holds}{where}")
+        exc = VerificationFailedError(f"verification failed: {v.reason}; {written.drive_holds}{where}")
         exc.result = result
         raise exc
 
@@ -128,7 +129,7 @@ class _Partial:
 
     axis: Any = None
     limits: Any = None
-    data: dict[str, Any] | None = None
+    result: Result | None = None
     step: dict[str, Any] | None = None
     extras: dict[str, Any] = field(default_factory=dict)
 
@@ -224,18 +225,17 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 done()
             drive.safe_stop()
             result.drive = drive_record(od.info, conn.node_id)
-            got.data = data = result.to_dict()
+            got.result = result
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
                         "machine time")
-            show_result(console, data)
+            show_result(console, result)
             onset, written = 0.0, None
             if _decide(write, result, console):
                 offset = _offset_from_start(axis.trace)
-                written = write_and_verify(od, data, limits, ts, console, keep_on_failure, offset)
+                written = write_and_verify(od, result, limits, ts, console, keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s
-                result.verification = data["verification"]
             if out_dir is not None:
-                paths = outputs.write_outputs(out_dir, trace=axis.trace, result=data, step=got.step,
+                paths = outputs.write_outputs(out_dir, trace=axis.trace, result=result, step=got.step,
                                               step_onset_s=onset, drive=drive if written else None,
                                               node_id=conn.node_id)
                 console.say(f"Outputs         {len(paths)} files in {out_dir}")
@@ -260,10 +260,10 @@ def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: An
     if out_dir is None:
         return False
     trace = got.axis.trace if got.axis is not None and len(got.axis.trace) else None
-    if trace is None and got.data is None:
+    if trace is None and got.result is None:
         return False
     try:
-        outputs.write_outputs(out_dir, trace=trace, result=got.data, step=got.step, node_id=node_id,
+        outputs.write_outputs(out_dir, trace=trace, result=got.result, step=got.step, node_id=node_id,
                               limits=limits_dict(got.limits) if got.limits is not None else None)
     except CommissioningError as exc:  # the original failure matters more; say this one too
         console.note(f"also: {exc}")
@@ -307,7 +307,7 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
     """:func:`analyze` with its limits checked; ``out`` may be a function of the source's path
     (the CLI's default folder beside it)."""
     from .axis import Trace
-    from .method import analyze as analyze_trace
+    from .method import analyze_trace
 
     if isinstance(source, Trace):
         trace, earlier, src = source, None, None
@@ -339,14 +339,13 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
         out = out(src)
     out_dir = _prepare_out(out, console)  # after reading: the source may be the output folder itself
     result = analyze_trace(trace, ts, lim, opts)
-    if earlier and earlier.get("drive"):
-        result.drive = earlier["drive"]
-    data = result.to_dict()
-    show_result(console, data)
+    if earlier and isinstance(earlier.get("drive"), dict):
+        result.drive = DriveRecord.from_dict(earlier["drive"])
+    show_result(console, result)
     if earlier and earlier.get("pi"):
-        compare_results(console, earlier, data, REPRODUCE_RTOL)
+        compare_results(console, earlier, result, REPRODUCE_RTOL)
     if out_dir is not None:
-        paths = outputs.write_outputs(out_dir, trace=trace, result=data, node_id=node_id)
+        paths = outputs.write_outputs(out_dir, trace=trace, result=result, node_id=node_id)
         console.say(f"Outputs         {len(paths)} files in {out_dir}")
     return result
 
@@ -407,8 +406,10 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
     if isinstance(result, Result):
         data = result.to_dict()
         check_appliable(data, "the result")
+        where = "the result"
     else:
         data = load_result(result)
+        where = str(result)
     ts_result = float(data["sample_time_s"])
     if sample_time_s is not None and abs(sample_time_s - ts_result) > 1e-9:
         raise UsageError(f"{names['sample_time_s']} {sample_time_s:g} s differs from the result's "
@@ -421,33 +422,32 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
                              "were designed for (eq. 13): commission again for other limits")
     designed = {f: given.get(f) if given.get(f) is not None else lim.get(f) for f in LIMIT_FIELDS}
     data["verification"] = None
+    typed = Result.from_dict(data, where)
     out_dir = _prepare_out(out, console, conn.log_file, names)
-    typed = Result.from_dict(data)
     with open_drive(conn, console) as od:
         show_drive(console, od.info)
-        check_same_model(data, od.info)
-        typed.drive = data["drive"] = drive_record(od.info, conn.node_id)
+        check_same_model(typed, od.info)
+        typed.drive = drive_record(od.info, conn.node_id)
         limits = merge_limits(designed, od.info.limits, od.plant_motor_inertia,
                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
         show_limits(console, limits)
-        check_verification_step(data.get("prediction"), limits)  # before anything is written
+        check_verification_step(typed.prediction, limits)  # before anything is written
         ts = set_sample_time(od, ts_result)
-        show_result(console, data)
+        show_result(console, typed)
         written = None
         if _decide(write, typed, console):
             clip_nm = od.drive.limit_torque(limits.torque_nm)
             console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
             try:
-                written = write_and_verify(od, data, limits, ts, console, keep_on_failure)
+                written = write_and_verify(od, typed, limits, ts, console, keep_on_failure)
             except CommissioningError as exc:
                 if getattr(exc, "record", None) is not None and out_dir is not None:
                     step = {k: [float(x) for x in v] for k, v in exc.record.items()}
-                    outputs.write_outputs(out_dir, result=data, step=step, node_id=conn.node_id)
+                    outputs.write_outputs(out_dir, result=typed, step=step, node_id=conn.node_id)
                     exc.args = (f"{exc} (outputs in {out_dir})",) + exc.args[1:]
                 raise
-            typed.verification = data["verification"]
         if out_dir is not None:
-            paths = outputs.write_outputs(out_dir, result=data, step=written.step if written else None,
+            paths = outputs.write_outputs(out_dir, result=typed, step=written.step if written else None,
                                           step_onset_s=written.onset_s if written else 0.0,
                                           drive=od.drive if written else None, node_id=conn.node_id)
             console.say(f"Outputs         {len(paths)} files in {out_dir}")

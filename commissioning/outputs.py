@@ -1,4 +1,7 @@
-"""What ``commission --out DIR`` writes (the reader of recorded traces is ``trace_io``).
+"""What ``commission --out DIR`` writes, from a :class:`~commissioning.method.Result`.
+
+The parameter files come from ``parameters``, the figures from ``plots``, and the reader of
+recorded traces is ``trace_io``.
 
 Files of an output folder (README.md documents every field of result.json):
 
@@ -31,6 +34,8 @@ import numpy as np
 from .axis import Trace
 from .errors import CommissioningError
 from .method.result import jsonable
+from .parameters import write_dcf_from_eds, write_parameter_list
+from .plots import db, filters_response, plot_bode, plot_traces, plot_verification
 
 RESULT_JSON = "result.json"
 TRACE_CSV = "trace.csv"
@@ -42,80 +47,18 @@ BODE_PNG = "bode.png"
 TRACES_PNG = "traces.png"
 VERIFICATION_PNG = "verification.png"
 
-#: Tuning objects of the drive (docs/drive-interface.md): (index, sub, name, unit).
-TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
-    (0x2100, 1, "velocity loop Kp", "Nm/(rad/s)"),
-    (0x2100, 2, "velocity loop Ti", "s"),
-) + tuple(
-    (0x2101 + n, sub + 1, f"biquad {n + 1} {coef}", "-")
-    for n in range(4) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
-)
-PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
-MAX_BIQUADS = 4
-
-
 class OutputError(CommissioningError, OSError):
     """An output file could not be written."""
 
     exit_code = 11
 
 
-# --- tuned parameters ---------------------------------------------------------------------
+# --- result, trace, FRF, verification ---------------------------------------------------
 
-def tuned_parameters(result: Mapping[str, Any]) -> list[tuple[int, int, str, float, str]]:
-    """The drive parameters of a result: ``(index, sub, name, value, unit)``, all 22 of them.
-
-    Biquads the result does not use are pass-through (1, 0, 0, 0, 0).
-    """
-    pi = result["pi"]
-    quads = [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
-    if len(quads) > MAX_BIQUADS:
-        raise CommissioningError(f"the result has {len(quads)} biquads; the drive has {MAX_BIQUADS}")
-    quads += [PASS_THROUGH] * (MAX_BIQUADS - len(quads))
-    values = [float(pi["kp"]), float(pi["ti"])] + [c for q in quads for c in q]
-    return [(i, s, n, v, u) for (i, s, n, u), v in zip(TUNING_OBJECTS, values)]
-
-
-def biquad_tuples(result: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
-    """The result's discrete biquads as ``(b0, b1, b2, a1, a2)`` tuples (for ``write_tuning``)."""
-    return [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
-
-
-def write_parameter_list(path: Path, result: Mapping[str, Any]) -> None:
-    """``index:sub name value unit``, one parameter a line, plus the cycle time 0x1006."""
-    lines = ["# tuned velocity loop; index:sub name value unit"]
-    for index, sub, name, value, unit in tuned_parameters(result):
-        lines.append(f"0x{index:04X}:{sub:02d} {name.replace(' ', '_')} {value:.17g} {unit}")
-    ts_us = round(float(result["sample_time_s"]) * 1e6)
-    lines.append(f"0x1006:00 communication_cycle_period {ts_us} us")
-    path.write_text("\n".join(lines) + "\n")
-
-
-def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
-                       eds_path: str | Path | None = None) -> None:
-    """The drive's EDS with the tuned values as ParameterValue, exported as a DCF (no drive needed)."""
-    import canopen
-    from canopen.objectdictionary import export_od
-
-    if eds_path is None:
-        from sim import (
-            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
-        )
-    od = canopen.import_od(str(eds_path), node_id)
-    for index, sub, _name, value, _unit in tuned_parameters(result):
-        var = od[index][sub]
-        var.value_raw = None
-        var.value = value
-    cycle = od[0x1006]
-    cycle.value_raw = None
-    cycle.value = int(round(float(result["sample_time_s"]) * 1e6))
-    export_od(od, str(path), doc_type="dcf")
-
-
-# --- result, trace, FRF --------------------------------------------------------------------
-
-def write_result_json(path: Path, result: Mapping[str, Any]) -> None:
-    path.write_text(json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n")
+def write_result_json(path: Path, result: Any) -> None:
+    """``result.to_dict()`` (a :class:`~commissioning.method.Result`), or a partial result's dict."""
+    data = result if isinstance(result, Mapping) else result.to_dict()
+    path.write_text(json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
 
 
 def write_trace_csv(path: Path, trace: Trace) -> None:
@@ -133,54 +76,23 @@ def write_trace_csv(path: Path, trace: Trace) -> None:
                         repr(float(row[3])), row[4]])
 
 
-def model_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray:
-    """The identified first-order model k/(tp s + 1) at ``omega`` rad/s."""
-    k, tp = float(result["model"]["k"]), float(result["model"]["tp"])
-    return k / (1j * omega * tp + 1)
-
-
-def rational_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray | None:
-    """The fitted model with its resonances (``model.rational_fit``) at ``omega``, or None."""
-    from .method.model import Mode, RationalFit
-
-    f = (result.get("model") or {}).get("rational_fit")
-    if not f:
-        return None
-    modes = tuple(Mode(**m) for m in f["modes"])
-    return RationalFit(f["k"], f["tp"], f["tp_pole"], f["te"], modes, f["rms_error"],
-                       f["band_top_rad_s"]).response(omega)
-
-
-def filters_response(result: Mapping[str, Any], omega: np.ndarray) -> np.ndarray:
-    """The result's biquads in series at ``omega`` rad/s (:func:`resonance.cascade_response`)."""
-    from .method.resonance import Biquad, cascade_response
-
-    quads = [Biquad.from_dict(b) for b in result.get("biquads") or []]
-    return cascade_response(quads, omega, float(result["sample_time_s"]))
-
-
-def write_frf_csv(path: Path, result: Mapping[str, Any]) -> None:
+def write_frf_csv(path: Path, result: Any) -> None:
     """The measured FRF (Hv, H1, H2, coherence), |Hv| in dB and its phase, the fit and the filters."""
-    frf = result["frf"]
-    omega = np.asarray(frf["omega_rad_s"], float)
-    hv = np.asarray(frf["hv_re"], float) + 1j * np.asarray(frf["hv_im"], float)
-    fit = model_response(result, omega)
+    frf = result.frf
+    omega = np.asarray(frf.omega_rad_s, float)
+    hv = frf.hv
+    fit = result.model.first_order_response(omega)
     filt = filters_response(result, omega)
     cols = ["omega_rad_s", "hv_re", "hv_im", "h1_re", "h1_im", "h2_re", "h2_im", "coherence"]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols + ["hv_mag_db", "hv_phase_deg", "fit_mag_db", "fit_phase_deg",
                            "filters_mag_db", "filters_phase_deg"])
-        arrays = [np.asarray(frf.get(c, [math.nan] * omega.size), float) for c in cols]
-        extra = [_db(hv), np.degrees(np.unwrap(np.angle(hv))), _db(fit), np.degrees(np.angle(fit)),
-                 _db(filt), np.degrees(np.angle(filt))]
+        arrays = [np.asarray(frf.get(c) or [math.nan] * omega.size, float) for c in cols]
+        extra = [db(hv), np.degrees(np.unwrap(np.angle(hv))), db(fit), np.degrees(np.angle(fit)),
+                 db(filt), np.degrees(np.angle(filt))]
         for row in zip(*arrays, *extra):
             w.writerow([f"{v:.9g}" for v in row])
-
-
-def _db(h: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return 20 * np.log10(np.abs(h))
 
 
 def write_verification_csv(path: Path, step: Mapping[str, Sequence[float]]) -> None:
@@ -190,115 +102,6 @@ def write_verification_csv(path: Path, step: Mapping[str, Sequence[float]]) -> N
         w.writerow(keys)
         for row in zip(*(step[k] for k in keys)):
             w.writerow([f"{float(v):.9g}" for v in row])
-
-
-# --- plots ----------------------------------------------------------------------------------
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def plot_bode(path: Path, result: Mapping[str, Any]) -> None:
-    """Measured Hv (and H1/H2 range), the first-order fit, the biquads, the compensated FRF."""
-    plt = _pyplot()
-    frf = result["frf"]
-    omega = np.asarray(frf["omega_rad_s"], float)
-    hv = np.asarray(frf["hv_re"], float) + 1j * np.asarray(frf["hv_im"], float)
-    fit = model_response(result, omega)
-    filt = filters_response(result, omega)
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5))
-    ax_m.semilogx(omega, _db(hv), color="C0", label="measured Hv")
-    if result.get("biquads"):
-        ax_m.semilogx(omega, _db(hv * filt), color="C1", label="measured x filters", alpha=0.8)
-        ax_m.semilogx(omega, _db(filt), "--", color="C2", label="filters (biquads)")
-    ax_m.semilogx(omega, _db(fit), "k:", label=f"fit k/(tp s+1), k={result['model']['k']:.4g}, "
-                                                  f"tp={result['model']['tp']:.4g} s")
-    full = rational_response(result, omega)
-    if full is not None:
-        ax_m.semilogx(omega, _db(full), "--", color="C3", lw=1.0, label="fit with the resonances")
-    for r in result.get("resonances") or []:
-        ax_m.axvline(r["omega_a"], color="tab:green", lw=0.8, ls="-.")
-        ax_m.axvline(r["omega_r"], color="tab:red", lw=0.8, ls="-.")
-    ax_m.set_ylabel("|velocity / torque| (dB rad/s/Nm)")
-    ax_m.grid(True, which="both", alpha=0.3)
-    ax_m.legend(fontsize=8)
-    ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(hv))), color="C0", label="measured Hv")
-    if result.get("biquads"):
-        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(hv * filt))), color="C1", alpha=0.8,
-                      label="measured x filters")
-        ax_p.semilogx(omega, np.degrees(np.angle(filt)), "--", color="C2", label="filters")
-    ax_p.semilogx(omega, np.degrees(np.angle(fit)), "k:", label="fit")
-    if full is not None:
-        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(full))), "--", color="C3", lw=1.0,
-                      label="fit with the resonances")
-    ax_p.set_ylabel("phase (deg)")
-    ax_p.set_xlabel("angular frequency (rad/s)")
-    ax_p.grid(True, which="both", alpha=0.3)
-    fig.suptitle("Frequency response of the axis (torque to velocity)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def plot_traces(path: Path, trace: Trace, limits: Mapping[str, Any] | None) -> None:
-    """Torque, velocity and position of the experiment, with the operator's limits drawn."""
-    plt = _pyplot()
-    a = trace.arrays()
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
-    pairs = (("torque_nm", "torque (Nm)", "torque_nm"),
-             ("velocity_rad_s", "velocity (rad/s)", "speed_rad_s"),
-             ("position_rad", "position (rad)", "position_rad"))
-    start = a["position_rad"][0] if len(trace) else 0.0
-    for ax, (key, label, lim_key) in zip(axes, pairs):
-        ax.plot(a["time_s"], a[key], lw=0.8)
-        lim = (limits or {}).get(lim_key)
-        if lim is not None:
-            offset = start if key == "position_rad" else 0.0
-            for sign in (1, -1):
-                ax.axhline(offset + sign * float(lim), color="tab:red", ls="--", lw=0.8)
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-    # phase boundaries
-    for k in range(1, len(trace)):
-        if trace.phase[k] != trace.phase[k - 1]:
-            for ax in axes:
-                ax.axvline(trace.time_s[k], color="0.6", lw=0.6)
-            axes[0].annotate(trace.phase[k], (trace.time_s[k], 1.0), xycoords=("data", "axes fraction"),
-                             fontsize=7, rotation=90, va="top")
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle("Experiment (red dashed: the limits)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def plot_verification(path: Path, step: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
-                      onset_s: float, verdict: str) -> None:
-    """The verification step: measured velocity and torque against the prediction."""
-    plt = _pyplot()
-    fig, (ax_v, ax_t) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    t = np.asarray(step["time_s"], float) - onset_s
-    tp = np.concatenate([[0.0], np.asarray(prediction["time_s"], float)])  # time from the step
-    ax_v.plot(t, step["setpoint_rad_s"], color="0.5", lw=0.8, label="set-point")
-    ax_v.plot(t, step["velocity_rad_s"], label="measured")
-    ax_v.plot(tp, np.concatenate([[0.0], prediction["velocity_rad_s"]]), "--", label="predicted")
-    ax_v.set_ylabel("velocity (rad/s)")
-    ax_v.legend(fontsize=8)
-    ax_v.grid(True, alpha=0.3)
-    ax_t.plot(t, step["torque_nm"], label="measured")
-    ax_t.plot(tp[1:], prediction["torque_nm"], "--", label="predicted")
-    ax_t.set_ylabel("torque (Nm)")
-    ax_t.set_xlabel("time from the step (s)")
-    ax_t.grid(True, alpha=0.3)
-    fig.suptitle(f"Verification step: {verdict}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 # --- the whole folder ---------------------------------------------------------------------
@@ -333,7 +136,7 @@ def prepare_out_dir(out_dir: str | Path) -> list[str]:
 
 
 def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
-                  result: Mapping[str, Any] | None = None,
+                  result: Any = None,
                   step: Mapping[str, Sequence[float]] | None = None, step_onset_s: float = 0.0,
                   drive: Any = None, node_id: int = 1, plots: bool = True,
                   limits: Mapping[str, Any] | None = None) -> list[Path]:
@@ -343,8 +146,8 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
     ----------
     trace : Trace, optional
         The experiment as recorded (a partial one after a failure).
-    result : mapping, optional
-        ``Result.to_dict()`` with ``verification`` filled in when the check ran.
+    result : commissioning.method.Result, optional
+        With ``verification`` filled in when the check ran.
     step : mapping, optional
         The verification step as measured (``time_s``, ``setpoint_rad_s``, ``velocity_rad_s``,
         ``torque_nm``).
@@ -352,7 +155,7 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         When given (the parameters were written), the DCF is the drive's own export; else the
         EDS with the tuned values filled in.
     limits : mapping, optional
-        Limits to draw on the trace plot when there is no result (keys of ``result["limits"]``).
+        Limits to draw on the trace plot when there is no result (keys of result.json's ``limits``).
     """
     out = Path(out_dir)
     try:
@@ -373,9 +176,9 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         _do(TRACE_CSV, write_trace_csv, trace)
     if result is not None:
         _do(RESULT_JSON, write_result_json, result)
-        if result.get("frf"):
+        if result.frf.omega_rad_s:
             _do(FRF_CSV, write_frf_csv, result)
-        if result.get("pi"):
+        if result.pi.kp is not None:
             _do(PARAMETERS_TXT, write_parameter_list, result)
             if drive is not None:
                 _do(PARAMETERS_DCF, lambda p: drive.export_dcf(p))
@@ -384,13 +187,13 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
     if step is not None:
         _do(VERIFICATION_CSV, write_verification_csv, step)
     if plots:
-        lim = (result or {}).get("limits") or limits
+        lim = result.limits.to_dict() if result is not None else limits
         if trace is not None and len(trace):
             _do(TRACES_PNG, plot_traces, trace, lim)
-        if result is not None and result.get("frf") and result.get("model"):
+        if result is not None and result.frf.omega_rad_s and result.model.k is not None:
             _do(BODE_PNG, plot_bode, result)
-        if step is not None and result is not None and result.get("prediction"):
-            v = result.get("verification") or {}
-            verdict = ("passed" if v.get("passed") else "failed") + (f": {v['reason']}" if v.get("reason") else "")
-            _do(VERIFICATION_PNG, plot_verification, step, result["prediction"], step_onset_s, verdict)
+        if step is not None and result is not None and result.prediction is not None:
+            v = result.verification
+            verdict = ("passed" if v is not None and v.passed else "failed") + (f": {v.reason}" if v else "")
+            _do(VERIFICATION_PNG, plot_verification, step, result.prediction, step_onset_s, verdict)
     return written

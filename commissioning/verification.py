@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from .method.response import RISE_FRACTION, rise_time_constant_s, step_metrics
+from .method.response import RISE_FRACTION, StepPrediction, rise_time_constant_s, step_metrics
 
 TIME_CONSTANT_RTOL = 0.30
 TIME_CONSTANT_ATOL_SAMPLES = 3
@@ -69,6 +69,15 @@ class Verification:
                        for k, v in d[part].items()}
         return d
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Verification:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def figures(x: Mapping[str, Any]) -> StepFigures:
+            return StepFigures(*(math.nan if x.get(k) is None else float(x[k])
+                                 for k in ("time_constant_s", "overshoot", "peak_torque_nm")))
+        return cls(bool(d["passed"]), str(d["reason"]), float(d["step_rad_s"]), figures(d["measured"]),
+                   figures(d["predicted"]), dict(d.get("tolerances") or {}))
+
 
 def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
                  torque_nm: Sequence[float], step_rad_s: float,
@@ -103,17 +112,17 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
     return StepFigures(tc, overshoot, peak)
 
 
-def predicted_figures(prediction: Mapping[str, Any]) -> StepFigures:
+def predicted_figures(prediction: StepPrediction) -> StepFigures:
     """The prediction's figures: its own ``time_constant_s``, ``overshoot``, ``peak_torque_nm``
-    when it states them, else computed from its arrays as the method does
+    when it states them (finite), else computed from its arrays as the method does
     (:func:`commissioning.method.response.step_metrics`: ``time_s`` is time from the step, the
     response at rest at 0)."""
-    step = float(prediction["step_rad_s"])
-    tc, overshoot = step_metrics(prediction["time_s"], prediction["velocity_rad_s"], step)
-    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction["torque_nm"], float)))))
+    step = float(prediction.step_rad_s)
+    tc, overshoot = step_metrics(prediction.time_s, prediction.velocity_rad_s, step)
+    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction.torque_nm, float)))))
 
     def pick(key: str, fallback: float) -> float:
-        v = prediction.get(key)
+        v = getattr(prediction, key)
         return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else fallback
 
     return StepFigures(pick("time_constant_s", computed.time_constant_s), pick("overshoot", computed.overshoot),
@@ -138,7 +147,7 @@ def _step_end(time_s: np.ndarray, setpoint_rad_s: np.ndarray, step_rad_s: float,
     return int(back[0]) + 1 if back.size else time_s.size
 
 
-def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
+def verify_step(measured: Mapping[str, Sequence[float]], prediction: StepPrediction,
                 sample_time_s: float, torque_limit_nm: float | None = None) -> Verification:
     """Compare a measured velocity step with the predicted one.
 
@@ -148,16 +157,16 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
         ``time_s``, ``velocity_rad_s``, ``torque_nm`` and ``setpoint_rad_s`` arrays, shape (n,),
         as returned by ``DriveSession.velocity_step``; samples after the set-point returned to
         zero are not compared.
-    prediction : mapping
-        ``result["prediction"]``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
-        (``time_s`` is time from the step onset), and optionally its own ``time_constant_s``,
-        ``overshoot`` and ``peak_torque_nm`` (used when given, see :func:`predicted_figures`).
+    prediction : commissioning.method.response.StepPrediction
+        ``result.prediction``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
+        (``time_s`` is time from the step onset), and its own ``time_constant_s``,
+        ``overshoot`` and ``peak_torque_nm`` (used when finite, see :func:`predicted_figures`).
     sample_time_s : float
         Ts, s (the absolute tolerance on the time constant is a few samples).
     torque_limit_nm : float, optional
         The measured peak torque must not exceed it.
     """
-    step = float(prediction["step_rad_s"])
+    step = float(prediction.step_rad_s)
     t = np.asarray(measured["time_s"], float)
     sp = np.asarray(measured["setpoint_rad_s"], float)
     want = predicted_figures(prediction)

@@ -43,18 +43,18 @@ def test_commission_writes_and_verifies_quietly(sim_drive, tmp_path, capsys):
                         out=tmp_path / "out", progress=lambda phase, fraction: seen.append(phase))
     assert isinstance(result, Result)
     assert capsys.readouterr() == ("", "")
-    assert result.model["k"] == pytest.approx(1.0 / sim_drive.plant.Bm, rel=0.02)
-    assert result.verification["passed"] is True
-    assert result.drive["node_id"] == sim_drive.node_id
+    assert result.model.k == pytest.approx(1.0 / sim_drive.plant.Bm, rel=0.02)
+    assert result.verification.passed is True
+    assert result.drive.node_id == sim_drive.node_id
     assert {"noise", "friction+", "excitation1+", "analysis"} <= set(seen)
     tuning = _tuning(sim_drive)
-    assert (tuning["kp"], tuning["ti"]) == (result.pi["kp"], result.pi["ti"])
+    assert (tuning["kp"], tuning["ti"]) == (result.pi.kp, result.pi.ti)
     assert tuning["biquads"] == [PASS_THROUGH] * 4  # rigid: no filter
     on_disk = json.loads((tmp_path / "out" / "result.json").read_text())
     assert on_disk["pi"] == result.to_dict()["pi"] and on_disk["verification"]["passed"] is True
     # the same analysis offline, from the folder: the same gains
     again = analyze(tmp_path / "out")
-    assert again.pi["kp"] == result.pi["kp"] and again.pi["ti"] == pytest.approx(result.pi["ti"], rel=1e-9)
+    assert again.pi.kp == result.pi.kp and again.pi.ti == pytest.approx(result.pi.ti, rel=1e-9)
 
 
 @pytest.mark.sim_drive(plant="rigid", node_id=5, travel_rad=200.0)
@@ -113,9 +113,9 @@ def test_apply_an_earlier_result_to_an_identical_drive(sim_drive_factory, tmp_pa
     with pytest.raises(UsageError, match="sample_time_s 0.002 s differs"):
         apply(result, **second.bus_options, limits=_limits(second), sample_time_s=0.002)
     applied = apply(tmp_path / "first", **second.bus_options, limits=_limits(second), write=True)
-    assert applied.verification["passed"] is True and applied.drive["node_id"] == 2
+    assert applied.verification.passed is True and applied.drive.node_id == 2
     tuning = _tuning(second)
-    assert (tuning["kp"], tuning["ti"]) == (result.pi["kp"], result.pi["ti"])
-    written = [[b[k] for k in ("b0", "b1", "b2", "a1", "a2")] for b in result.biquads]
+    assert (tuning["kp"], tuning["ti"]) == (result.pi.kp, result.pi.ti)
+    written = [[b.b0, b.b1, b.b2, b.a1, b.a2] for b in result.biquads]
     assert tuning["biquads"] == written + [PASS_THROUGH] * (4 - len(written))
     assert _tuning(first)["kp"] == 0.0  # write=False on the first: nothing there

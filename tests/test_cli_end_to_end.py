@@ -35,7 +35,7 @@ def _need(module: str, *names: str) -> None:
 @pytest.fixture(autouse=True)
 def _pieces():
     _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure", "analyze", "Limits", "TuningOptions")
+    _need("commissioning.method", "run_procedure", "analyze_trace", "Limits", "TuningOptions")
     _need("sim.drive", "SimulatedDrive")
 
 
@@ -134,7 +134,7 @@ OUTPUT_FILES = {"result.json", "trace.csv", "frf.csv", "parameters.dcf", "parame
 def elastic_run(tmp_path_factory):
     """One full elastic run shared by the tests that only read its outputs or the drive."""
     _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure", "analyze")
+    _need("commissioning.method", "run_procedure", "analyze_trace")
     _need("sim.drive", "SimulatedDrive")
     channel = _channel("elastic")
     out = tmp_path_factory.mktemp("elastic") / "out"

@@ -171,14 +171,14 @@ def test_resolve_limits_against_the_drive():
      "line 3: torque_nm is not a number"),
 ])
 def test_analyze_bad_trace_file(tmp_path, text, fragment):
-    _need("commissioning.method", "analyze")
+    _need("commissioning.method", "analyze_trace")
     p = tmp_path / "trace.csv"
     p.write_text(text)
     assert fragment in _one_line_error(_invoke(["analyze", str(p), "--out", str(tmp_path / "o")]))
 
 
 def test_analyze_missing_path(tmp_path):
-    _need("commissioning.method", "analyze")
+    _need("commissioning.method", "analyze_trace")
     assert "no trace file or output folder" in _one_line_error(_invoke(["analyze", str(tmp_path / "none")]))
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from commissioning import verification as ver
+from commissioning.method.response import StepPrediction
 from commissioning.verification import step_figures, verify_step
 
 TS = 1e-3
@@ -19,8 +20,9 @@ def _first_order(t, step, tc):
 
 def _prediction(step=100.0, tc=0.01, peak=5.0, n=200):
     t = np.arange(n) * TS
-    return {"step_rad_s": step, "time_s": t.tolist(), "velocity_rad_s": _first_order(t, step, tc).tolist(),
-            "torque_nm": (peak * np.exp(-t / tc)).tolist()}
+    return StepPrediction.from_dict({
+        "step_rad_s": step, "time_s": t.tolist(), "velocity_rad_s": _first_order(t, step, tc).tolist(),
+        "torque_nm": (peak * np.exp(-t / tc)).tolist()})
 
 
 def _measured(step=100.0, tc=0.01, peak=5.0, onset=0.05, n=300, overshoot=0.0):
@@ -96,6 +98,6 @@ def test_figures_from_the_arrays_follow_the_methods_convention():
                          sample_time_s=TS, step_rad_s=10.0).to_dict()
         stated = (p["time_constant_s"], p["overshoot"], p["peak_torque_nm"])
         bare = {k: p[k] for k in ("step_rad_s", "time_s", "velocity_rad_s", "torque_nm")}
-        f = ver.predicted_figures(bare)
+        f = ver.predicted_figures(StepPrediction.from_dict(bare))
         assert (f.time_constant_s, f.overshoot, f.peak_torque_nm) == pytest.approx(stated, rel=1e-12)
         assert 0.0 < f.time_constant_s

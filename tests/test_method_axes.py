@@ -36,20 +36,20 @@ HEAVY_SLOW = dict(Jm=2.9e-4, JL=0.0315, i=5, Kf=0.028, Bm=0.0079, te=2.5e-4, noi
 
 def test_nearly_frictionless_axis_is_tuned_on_its_inertia():
     plant, r = tune(CRASHED)
-    assert r.model["kind"] == MODEL_INERTIA
-    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
-    assert r.model["tp"] / r.model["k"] == pytest.approx(r.model["jtot_kg_m2"])
+    assert r.model.kind == MODEL_INERTIA
+    assert r.model.jtot_kg_m2 == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model.tp / r.model.k == pytest.approx(r.model.jtot_kg_m2)
     assert any("tuned on the inertia" in w for w in r.warnings)
-    assert r.pi["ti"] == r.model["tp"] and r.pi["kp"] == pytest.approx(10.0 / 200.0)
+    assert r.pi.ti == r.model.tp and r.pi.kp == pytest.approx(10.0 / 200.0)
     # the predicted step is a few closed-loop time constants Jtot / Kp, not ten Ti
-    assert r.prediction["time_s"][-1] < 10 * r.pi["ti"]
-    assert r.prediction["time_constant_s"] > 0
+    assert r.prediction.time_s[-1] < 10 * r.pi.ti
+    assert r.prediction.time_constant_s > 0
 
 
 @pytest.mark.parametrize("params", [HEAVY_RIGID, HEAVY_SLOW], ids=["jtot-7jm", "jtot-5jm-tp-0.2s"])
 def test_heavy_rigid_axes_have_k_and_tp(params):
     plant, r = tune(params)
-    assert r.model["kind"] == MODEL_FIRST_ORDER
-    assert r.model["k"] == pytest.approx(1.0 / plant.Bm, rel=0.02)
-    assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.03)
-    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model.kind == MODEL_FIRST_ORDER
+    assert r.model.k == pytest.approx(1.0 / plant.Bm, rel=0.02)
+    assert r.model.tp == pytest.approx(time_constant(plant), rel=0.03)
+    assert r.model.jtot_kg_m2 == pytest.approx(plant.total_inertia, rel=0.02)

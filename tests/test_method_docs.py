@@ -18,7 +18,7 @@ def modules():
 
 
 def test_public_api():
-    assert set(method.__all__) == {"Limits", "TuningOptions", "run_experiment", "analyze",
+    assert set(method.__all__) == {"Limits", "TuningOptions", "run_experiment", "analyze_trace",
                                    "run_procedure", "Result"}
     for name in method.__all__:
         assert getattr(method, name).__doc__

@@ -57,8 +57,8 @@ def closed_loop_on(plant, ts, result, with_filters: bool, seed: int, limits: Lim
     """:func:`closed_loop` on any plant, with the operator's ``limits``."""
     sim = PlantSimulator(plant, ts, seed=seed)
     load_index = 5 if plant.three_mass else 3  # the last mass
-    coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in result.biquads] if with_filters else []
-    loop = response.DriveLoop(result.pi["kp"], result.pi["ti"], coef, limits.torque_nm, ts)
+    coef = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in result.biquads] if with_filters else []
+    loop = response.DriveLoop(result.pi.kp, result.pi.ti, coef, limits.torque_nm, ts)
     load = []
 
     def step(tau):
@@ -109,13 +109,13 @@ def test_the_paper_plant_gets_no_filter_and_rings_little(seed):
     motor, load = motor_and_load("elastic", r, False, seed)
     assert motor < 0.002 * LIMITS.max_step_rad_s and load < 0.002 * LIMITS.max_step_rad_s
     # the prediction on the fitted model agrees with the simulated plant within 20 %
-    assert r.filters["without_filters_rad_s"] == pytest.approx(max(motor, load), rel=0.2)
+    assert r.filters.without_filters_rad_s == pytest.approx(max(motor, load), rel=0.2)
 
 
 def test_paper_filters_drive_the_load_at_its_anti_resonance():
     """Eqs. 6-9 as printed (paper mode): the anti-notch's lightly damped poles at omega_a."""
     r = tuned("elastic", 0, paper_mode=True)
-    assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
+    assert [b.kind for b in r.biquads] == ["notch", "peak"]
     _, load_f = motor_and_load("elastic", r, True, 0)
     _, load_n = motor_and_load("elastic", r, False, 0)
     assert load_f > 5 * load_n
@@ -127,14 +127,14 @@ def test_default_filters_cut_the_ringing_of_a_load_that_rings(name):
     flexible 3.8 / 21.9 and 4.4 / 11.6; three-mass 2.2 / 9.5 and 2.2 / 4.5. The motor's own
     ringing may grow a little: the load's is what the filters are chosen for."""
     r = tuned(name, 1)
-    assert r.biquads and all(b["kind"] in ("notch", "pole-shift") for b in r.biquads)
+    assert r.biquads and all(b.kind in ("notch", "pole-shift") for b in r.biquads)
     t, v_f, vl_f, u_f = closed_loop(name, r, True, 1)
     _, v_n, vl_n, _ = closed_loop(name, r, False, 1)
     load_f, load_n = ringing(r, t, vl_f), ringing(r, t, vl_n)
     assert load_f < 0.75 * load_n
     assert ringing(r, t, v_f) < 1.25 * ringing(r, t, v_n)
     # within the margins and the overshoot the choice allows, measured on the plant
-    assert r.margins["gain_margin_db"] >= 12 and r.margins["phase_margin_deg"] >= 45
+    assert r.margins.gain_margin_db >= 12 and r.margins.phase_margin_deg >= 45
     assert response.step_metrics(t, v_f, LIMITS.max_step_rad_s)[1] <= \
         response.step_metrics(t, v_n, LIMITS.max_step_rad_s)[1] + 0.1
     assert np.max(np.abs(u_f)) <= LIMITS.torque_nm
@@ -162,11 +162,11 @@ def test_random_plants_once_wrong(params, seed):
     plant = PlantParameters(**params)
     limits = Limits(10.0, 300.0, 500.0, 200.0, plant.Jm)
     r = run_procedure(SimulatedAxis(plant, 1e-3, seed=seed), limits)
-    assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.02)
+    assert r.model.tp == pytest.approx(time_constant(plant), rel=0.02)
     sim_ring = {}
     for filt in (True, False):
         t, v, load, _ = closed_loop_on(plant, 1e-3, r, filt, 0, limits)
         sim_ring[filt] = max(ringing(r, t, v), ringing(r, t, load))
     assert sim_ring[True] <= 1.05 * sim_ring[False] + 1e-3  # never worse with the filters
     # the prediction the choice rests on matches the plant
-    assert r.filters["without_filters_rad_s"] == pytest.approx(sim_ring[False], rel=0.35, abs=0.005)
+    assert r.filters.without_filters_rad_s == pytest.approx(sim_ring[False], rel=0.35, abs=0.005)

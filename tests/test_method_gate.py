@@ -22,7 +22,7 @@ from commissioning.errors import IdentificationError
 from commissioning.method import (
     Limits,
     TuningOptions,
-    analyze,
+    analyze_trace,
     frf,
     run_experiment,
     run_procedure,
@@ -43,8 +43,8 @@ def tune(name, seed):
 
 
 def assert_true_model(bp, r):
-    assert r.model["k"] == pytest.approx(dc_gain(bp.plant), rel=0.02)
-    assert r.model["tp"] == pytest.approx(time_constant(bp.plant), rel=0.05)
+    assert r.model.k == pytest.approx(dc_gain(bp.plant), rel=0.02)
+    assert r.model.tp == pytest.approx(time_constant(bp.plant), rel=0.05)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -53,8 +53,8 @@ def test_tuned_despite_the_excitation_notch(name, seed):
     bp, r = tune(name, seed)
     assert_true_model(bp, r)
     # the point the old gate stopped at is still there, and it is the notch
-    w = np.array(r.frf["omega_rad_s"])
-    c = np.array(r.frf["coherence"])
+    w = np.array(r.frf.omega_rad_s)
+    c = np.array(r.frf.coherence)
     i = int(np.argmin(np.abs(w - NOTCH_RAD_S)))
     assert abs(w[i] / NOTCH_RAD_S - 1) < 1e-3
     assert c[i] < 0.9 and np.min(np.delete(c[w <= 2 * NOTCH_RAD_S], i)) > 0.9
@@ -70,7 +70,7 @@ def test_flexible_is_tuned_by_the_rational_fit(seed):
     bp = by_name("flexible")
     _, r = tune("flexible", seed)
     assert_true_model(bp, r)
-    assert r.model["tp"] == pytest.approx(time_constant(bp.plant), rel=0.01)
+    assert r.model.tp == pytest.approx(time_constant(bp.plant), rel=0.01)
 
 
 def spoiled(trace, label, seed):
@@ -91,13 +91,13 @@ def spoiled(trace, label, seed):
 def test_a_record_with_a_noise_torque_is_refused(name, label, seed):
     bp = by_name(name)
     trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed), LIMITS)
-    analyze(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)  # the intact trace is tuned
+    analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)  # the intact trace is tuned
     bad = spoiled(trace, label, seed)
     with pytest.raises(IdentificationError, match=REFUSED):
-        analyze(bad, bp.sample_time_s, LIMITS, TuningOptions(), info)
+        analyze_trace(bad, bp.sample_time_s, LIMITS, TuningOptions(), info)
     # and by the FRF gate alone, without the time-domain replay
     with pytest.raises(IdentificationError, match="trustworthy model"):
-        analyze(bad, bp.sample_time_s, LIMITS, NO_REPLAY, info)
+        analyze_trace(bad, bp.sample_time_s, LIMITS, NO_REPLAY, info)
 
 
 class DisturbedAxis(SimulatedAxis):
@@ -125,9 +125,9 @@ def test_a_random_torque_disturbance_is_refused(name, rms, seed):
     ax = DisturbedAxis(bp.plant, bp.sample_time_s, seed=seed, rms=rms)
     trace, info = run_experiment(ax, LIMITS)
     with pytest.raises(IdentificationError, match=REFUSED):
-        analyze(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
+        analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
     with pytest.raises(IdentificationError, match="trustworthy model"):
-        analyze(trace, bp.sample_time_s, LIMITS, NO_REPLAY, info)
+        analyze_trace(trace, bp.sample_time_s, LIMITS, NO_REPLAY, info)
 
 
 def test_reference_ignores_unreliable_points_and_weights_by_uncertainty():
@@ -154,16 +154,16 @@ def test_reference_ignores_unreliable_points_and_weights_by_uncertainty():
 def test_input_notches_finds_the_zero_of_the_three_traits_law():
     bp = by_name("rigid")
     trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=0), LIMITS)
-    r = analyze(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
-    w = np.array(r.frf["omega_rad_s"])
+    r = analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
+    w = np.array(r.frf.omega_rad_s)
     # the input power is not in the result: recompute it from the records the way analyze does
     records = []
     for label in ("excitation1+", "excitation1-", "excitation2+", "excitation2-"):
         s = trace.arrays(label)
-        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], r.friction["kf"],
-                                    r.friction["load_torque_nm"], r.noise["motion_threshold_rad_s"])
+        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], r.friction.kf,
+                                    r.friction.load_torque_nm, r.noise.motion_threshold_rad_s)
         records.append((u, s["velocity_rad_s"], frf.busy_segments(u, s["velocity_rad_s"],
-                                                                  r.noise["motion_threshold_rad_s"])))
+                                                                  r.noise.motion_threshold_rad_s)))
     est = frf.estimate(records, w, bp.sample_time_s)
     notch = frf.input_notches(est.input_power)
     assert notch[int(np.argmin(np.abs(w - NOTCH_RAD_S)))]

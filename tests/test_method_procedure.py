@@ -13,7 +13,7 @@ from commissioning.method import (
     Limits,
     Result,
     TuningOptions,
-    analyze,
+    analyze_trace,
     run_experiment,
     run_procedure,
 )
@@ -43,26 +43,26 @@ def test_rigid_targets(seed):
     r = tuned("rigid", seed)
     p = load_plant("rigid")
     assert r.resonances == [] and r.biquads == []
-    assert r.model["k"] == pytest.approx(dc_gain(p), rel=0.003)
-    assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.005)
-    assert r.friction["kf"] == pytest.approx(p.Kf, rel=0.02)
-    assert abs(r.friction["load_torque_nm"]) < 0.02 * p.Kf
-    assert r.pi["kp"] == pytest.approx(0.05) and r.pi["ti"] == r.model["tp"]
-    assert not r.supervisor["acted"]
-    assert r.peaks["speed_rad_s"] < LIMITS.speed_rad_s and r.peaks["travel_rad"] < LIMITS.position_rad
-    assert r.margins["phase_margin_deg"] > 60 and r.margins["gain_margin_db"] > 10
+    assert r.model.k == pytest.approx(dc_gain(p), rel=0.003)
+    assert r.model.tp == pytest.approx(time_constant(p), rel=0.005)
+    assert r.friction.kf == pytest.approx(p.Kf, rel=0.02)
+    assert abs(r.friction.load_torque_nm) < 0.02 * p.Kf
+    assert r.pi.kp == pytest.approx(0.05) and r.pi.ti == r.model.tp
+    assert not r.supervisor.acted
+    assert r.peaks.speed_rad_s < LIMITS.speed_rad_s and r.peaks.travel_rad < LIMITS.position_rad
+    assert r.margins.phase_margin_deg > 60 and r.margins.gain_margin_db > 10
 
 
 @pytest.mark.parametrize("seed", range(8))
 def test_paper_mode_reproduces_kf_0052(seed):
     r = tuned("rigid", seed, paper_mode=True)
-    assert r.friction["kf"] == r.friction["kf_paper"]
+    assert r.friction.kf == r.friction.kf_paper
     # detection late by the time the speed needs to exceed 1.5 x noise: 0.052 +- one 0.5 mNm step
-    assert 0.0515 <= r.friction["kf"] <= 0.053
+    assert 0.0515 <= r.friction.kf <= 0.053
 
 
 def test_paper_mode_median_is_0052():
-    assert round(float(np.median([tuned("rigid", s, paper_mode=True).friction["kf"] for s in range(8)])), 3) == 0.052
+    assert round(float(np.median([tuned("rigid", s, paper_mode=True).friction.kf for s in range(8)])), 3) == 0.052
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -71,19 +71,19 @@ def test_elastic_targets(seed):
     p = load_plant("elastic")
     (wa, wr), = frf_extrema(p)
     assert len(r.resonances) == 1
-    assert r.resonances[0]["omega_a"] == pytest.approx(wa, rel=0.01)
-    assert r.resonances[0]["omega_r"] == pytest.approx(wr, rel=0.01)
+    assert r.resonances[0].omega_a == pytest.approx(wa, rel=0.01)
+    assert r.resonances[0].omega_r == pytest.approx(wr, rel=0.01)
     # the compensated fit: the two-mass factor divided out, te fitted apart (measured +0.1 %
     # on k, +0.2 .. +0.33 % on tp over these seeds; the issue asks 2 %)
-    assert r.model["k"] == pytest.approx(dc_gain(p), rel=0.01)
-    assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.01)
-    assert r.model["rational_fit"]["te"] == pytest.approx(p.te, rel=0.1)
+    assert r.model.k == pytest.approx(dc_gain(p), rel=0.01)
+    assert r.model.tp == pytest.approx(time_constant(p), rel=0.01)
+    assert r.model.rational_fit.te == pytest.approx(p.te, rel=0.1)
     # the modes themselves: the coupled pole (157 rad/s, zeta 0.43) lies well below the peak
     a, _, _, _ = linear_model(p)
     pole = [x for x in np.linalg.eigvals(a) if x.imag > 1][0]
-    assert r.resonances[0]["omega_pole"] == pytest.approx(abs(pole), rel=0.01)
-    assert r.resonances[0]["zeta_pole"] == pytest.approx(-pole.real / abs(pole), rel=0.05)
-    assert r.model["tp_raw"] == pytest.approx(0.0196, rel=0.03)  # the paper's own elastic fit
+    assert r.resonances[0].omega_pole == pytest.approx(abs(pole), rel=0.01)
+    assert r.resonances[0].zeta_pole == pytest.approx(-pole.real / abs(pole), rel=0.05)
+    assert r.model.tp_raw == pytest.approx(0.0196, rel=0.03)  # the paper's own elastic fit
     # filters only when the predicted ringing drops by a fifth at the margins allowed: on this
     # plant every candidate rings more than no filter (the best, a pole shift of 1.4, +9 %)
     f = r.filters
@@ -94,26 +94,26 @@ def test_elastic_targets(seed):
 
 def test_paper_mode_keeps_eqs_6_to_9():
     r = tuned("elastic", 0, paper_mode=True)
-    assert [b["kind"] for b in r.biquads] == ["notch", "peak"]
-    assert r.model["tp"] == r.model["tp_raw"] == pytest.approx(0.0196, rel=0.03)
+    assert [b.kind for b in r.biquads] == ["notch", "peak"]
+    assert r.model.tp == r.model.tp_raw == pytest.approx(0.0196, rel=0.03)
 
 
 def test_friction_detection_ignores_a_single_spike():
     r = tuned("rigid", 0)
-    assert r.friction["kf_positive"] == pytest.approx(0.05, rel=0.02)
-    assert r.friction["kf_negative"] == pytest.approx(0.05, rel=0.02)
+    assert r.friction.kf_positive == pytest.approx(0.05, rel=0.02)
+    assert r.friction.kf_negative == pytest.approx(0.05, rel=0.02)
 
 
 @pytest.mark.parametrize("plant,load", [("rigid", 0.03), ("rigid", -0.04), ("elastic", 0.02)])
 def test_constant_load_torque_is_separated_and_compensated(plant, load):
     r = tuned(plant, 1, extra=(("tau_load", load),))
     p = load_plant(dict(PRESETS[plant], tau_load=load))
-    assert r.friction["kf_positive"] == pytest.approx(p.Kf + load, abs=0.002)
-    assert r.friction["kf_negative"] == pytest.approx(p.Kf - load, abs=0.002)
-    assert r.friction["load_torque_nm"] == pytest.approx(load, abs=0.001)
-    assert r.friction["kf"] == pytest.approx(p.Kf, rel=0.02)
-    assert r.model["k"] == pytest.approx(dc_gain(p), rel=0.01)
-    assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.05 if plant == "elastic" else 0.01)
+    assert r.friction.kf_positive == pytest.approx(p.Kf + load, abs=0.002)
+    assert r.friction.kf_negative == pytest.approx(p.Kf - load, abs=0.002)
+    assert r.friction.load_torque_nm == pytest.approx(load, abs=0.001)
+    assert r.friction.kf == pytest.approx(p.Kf, rel=0.02)
+    assert r.model.k == pytest.approx(dc_gain(p), rel=0.01)
+    assert r.model.tp == pytest.approx(time_constant(p), rel=0.05 if plant == "elastic" else 0.01)
 
 
 NO_LOAD = dict(PRESETS["rigid"], JL=0.0, Kf=0.005, Bm=0.0005)
@@ -126,13 +126,13 @@ def test_supervisor_keeps_the_limits_on_a_no_load_plant(seed):
     r = run_procedure(ax, LIMITS)
     v = np.abs(ax.trace.arrays()["velocity_rad_s"])
     assert v.max() < LIMITS.speed_rad_s
-    assert r.peaks["speed_rad_s"] < LIMITS.speed_rad_s
-    assert r.peaks["travel_rad"] < LIMITS.position_rad
-    assert r.supervisor["acted"] and {e["kind"] for e in r.supervisor["events"]} >= {"speed"}
+    assert r.peaks.speed_rad_s < LIMITS.speed_rad_s
+    assert r.peaks.travel_rad < LIMITS.position_rad
+    assert r.supervisor.acted and {e["kind"] for e in r.supervisor.events} >= {"speed"}
     assert any("supervisor" in w for w in r.warnings)
     # the identification still uses the data
-    assert r.model["k"] == pytest.approx(1 / NO_LOAD["Bm"], rel=0.02)
-    assert r.model["tp"] == pytest.approx(NO_LOAD["Jm"] / NO_LOAD["Bm"], rel=0.02)
+    assert r.model.k == pytest.approx(1 / NO_LOAD["Bm"], rel=0.02)
+    assert r.model.tp == pytest.approx(NO_LOAD["Jm"] / NO_LOAD["Bm"], rel=0.02)
 
 
 def test_supervisor_brakes_before_the_travel_limit():
@@ -159,14 +159,14 @@ def test_experiment_labels_and_reanalysis_from_trace_alone():
     assert labels == ["noise", "friction+", "friction-", "excitation1+", "excitation1-",
                       "excitation2+", "excitation2-"]
     assert 7.0 < len(trace) * TS < 11.0
-    a = analyze(trace, TS, LIMITS, TuningOptions(), info)
+    a = analyze_trace(trace, TS, LIMITS, TuningOptions(), info)
     # rebuilt from the columns only (as from trace.csv)
     copy = Trace()
     for c in Trace.COLUMNS:
         setattr(copy, c, list(getattr(trace, c)))
-    b = analyze(copy, TS, LIMITS)
+    b = analyze_trace(copy, TS, LIMITS)
     assert b.pi == a.pi and b.biquads == a.biquads and b.model == a.model
-    assert b.supervisor["acted"] is False
+    assert b.supervisor.acted is False
 
 
 def test_result_json_round_trip():

@@ -83,8 +83,8 @@ def test_the_supervisor_keeps_the_limits_on_a_two_mass_axis(name, seed):
     v = np.abs(axis.trace.arrays()["velocity_rad_s"])
     assert v.max() < 0.95 * SPEED_LIMIT_RAD_S  # braked in time, well before the limit itself
     if r is not None:
-        assert r.supervisor["acted"]
-        assert "speed-brake" in {e["kind"] for e in r.supervisor["events"]}
+        assert r.supervisor.acted
+        assert "speed-brake" in {e["kind"] for e in r.supervisor.events}
 
 
 def test_a_speed_rising_at_zero_torque_is_braked():

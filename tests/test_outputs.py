@@ -18,6 +18,8 @@ from scipy import signal
 from commissioning import outputs, trace_io
 from commissioning.axis import Trace
 from commissioning.errors import UsageError
+from commissioning.method import Result
+from commissioning.method.response import StepPrediction
 from commissioning.verification import verify_step
 
 TS = 1e-3
@@ -87,17 +89,29 @@ def make_trace(n: int = 500) -> Trace:
     return tr
 
 
+def _holds(written, given) -> bool:
+    """Every key of ``given`` is in ``written`` with the same value (the file may add keys,
+    null for the fields this synthetic result leaves out)."""
+    if isinstance(given, dict):
+        return isinstance(written, dict) and all(k in written and _holds(written[k], v) for k, v in given.items())
+    if isinstance(given, list):
+        return isinstance(written, list) and len(written) == len(given) and all(map(_holds, written, given))
+    return written == given
+
+
 def test_outputs_complete(tmp_path):
     result = make_result()
     trace = make_trace()
-    written = outputs.write_outputs(tmp_path / "out", trace=trace, result=result)
+    written = outputs.write_outputs(tmp_path / "out", trace=trace, result=Result.from_dict(result))
     names = {p.name for p in written}
     assert names == {"trace.csv", "result.json", "frf.csv", "parameters.txt", "parameters.dcf",
                      "traces.png", "bode.png"}
     for p in written:
         assert p.stat().st_size > 0
-    # result.json round-trips every figure
-    assert json.loads((tmp_path / "out" / "result.json").read_text()) == json.loads(json.dumps(result))
+    # result.json holds every figure given, and reads back to the same Result
+    on_disk = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert _holds(on_disk, json.loads(json.dumps(result)))
+    assert Result.from_dict(on_disk).to_dict() == on_disk
     # trace.csv: the columns of the issue, every sample
     with open(tmp_path / "out" / "trace.csv") as fh:
         rows = list(csv.reader(fh))
@@ -115,7 +129,7 @@ def test_outputs_complete(tmp_path):
 
 def test_parameter_list_and_dcf_hold_the_tuned_values(tmp_path):
     result = make_result()
-    outputs.write_outputs(tmp_path, result=result, plots=False)
+    outputs.write_outputs(tmp_path, result=Result.from_dict(result), plots=False)
     lines = [l.split() for l in (tmp_path / "parameters.txt").read_text().splitlines() if not l.startswith("#")]
     table = {l[0]: (l[1], float(l[2]), l[3]) for l in lines}
     assert table["0x2100:01"] == ("velocity_loop_Kp", 0.05, "Nm/(rad/s)")
@@ -148,16 +162,17 @@ def test_partial_outputs_after_a_failure(tmp_path):
 
 def test_verification_outputs(tmp_path):
     result = make_result(with_biquads=False)
-    pred = result["prediction"]
+    pred = StepPrediction.from_dict(result["prediction"])
     t = np.arange(0, 0.15, TS)
     sp = np.where(t > 0.02 + TS / 2, 200.0, 0.0)  # commanded during the cycle ending at t
-    v = np.interp(t - 0.02, pred["time_s"], pred["velocity_rad_s"], left=0.0)
-    tau = np.interp(t - 0.02, pred["time_s"], pred["torque_nm"], left=0.0)
+    v = np.interp(t - 0.02, pred.time_s, pred.velocity_rad_s, left=0.0)
+    tau = np.interp(t - 0.02, pred.time_s, pred.torque_nm, left=0.0)
     step = {"time_s": t.tolist(), "setpoint_rad_s": sp.tolist(), "velocity_rad_s": v.tolist(),
             "torque_nm": tau.tolist()}
-    result["verification"] = verify_step(step, pred, TS, 10.0).to_dict()
-    assert result["verification"]["passed"]
-    written = outputs.write_outputs(tmp_path, result=result, step=step, step_onset_s=0.019)
+    typed = Result.from_dict(result)
+    typed.verification = verify_step(step, pred, TS, 10.0)
+    assert typed.verification.passed
+    written = outputs.write_outputs(tmp_path, result=typed, step=step, step_onset_s=0.019)
     assert {"verification.png", "verification.csv", "result.json"} <= {p.name for p in written}
 
 
@@ -173,9 +188,9 @@ def test_output_folder_not_writable(tmp_path):
 def test_read_trace_round_trip_folder_and_csv(tmp_path):
     trace = make_trace()
     result = make_result()
-    outputs.write_outputs(tmp_path, trace=trace, result=result, plots=False)
+    outputs.write_outputs(tmp_path, trace=trace, result=Result.from_dict(result), plots=False)
     back, earlier = trace_io.read_trace(tmp_path)
-    assert earlier["pi"] == result["pi"]
+    assert _holds(earlier["pi"], result["pi"])
     assert back.phase == trace.phase
     assert back.torque_nm == trace.torque_nm  # exact: analyze must see what the run saw
     assert back.velocity_rad_s == trace.velocity_rad_s and back.time_s == trace.time_s

@@ -2,7 +2,7 @@
 
 The experiment runs through :func:`commissioning.method.run_procedure` on a
 :class:`commissioning.axis.SimulatedAxis` (the direct physics, no bus); the analysis wall time
-is that of :func:`commissioning.method.analyze` re-run on the recorded trace.
+is that of :func:`commissioning.method.analyze_trace` re-run on the recorded trace.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def _tuning(d: dict) -> Tuning:
 
 
 def run(bp, limits: BenchLimits = LIMITS, seed: int = 0, paper_mode: bool = False) -> Outcome:
-    from commissioning.method import Limits, TuningOptions, analyze, run_procedure
+    from commissioning.method import Limits, TuningOptions, analyze_trace, run_procedure
 
     name = "this tool (paper mode)" if paper_mode else "this tool (default)"
     lim = Limits(torque_nm=limits.torque_nm, speed_rad_s=limits.speed_rad_s,
@@ -43,7 +43,7 @@ def run(bp, limits: BenchLimits = LIMITS, seed: int = 0, paper_mode: bool = Fals
                        error=f"{type(exc).__name__}: {exc}")
     duration, pt, ps, pp = trace_peaks(axis.trace, limits)
     t0 = time.perf_counter()
-    analyze(axis.trace, bp.sample_time_s, lim, options)
+    analyze_trace(axis.trace, bp.sample_time_s, lim, options)
     analysis_s = time.perf_counter() - t0
     d = result.to_dict()
     f = d["frf"]

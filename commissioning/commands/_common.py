@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from .. import outputs
+from ..parameters import biquad_tuples
 from ..config import Settings
 from ..errors import CommissioningError, ParameterWriteError, UsageError
 
@@ -235,70 +236,73 @@ def set_sample_time(od: OpenDrive, want: float | None) -> float:
     return float(want)
 
 
-def show_result(console: Console, r: Mapping[str, Any]) -> None:
-    """The plan, the identified model, the filters, the gains, the margins, the peaks seen."""
-    f = r.get("friction") or {}
-    if f:
-        console.say(f"Friction        Kf {f.get('kf', math.nan):.4g} Nm"
-                    + (f" (paper rule {f['kf_paper']:.4g} Nm)" if f.get("kf_paper") is not None else ""))
-    levels = (r.get("excitation") or {}).get("levels") or []
-    if levels:
+def _num(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def show_result(console: Console, r: Any) -> None:
+    """The plan, the identified model, the filters, the gains, the margins, the peaks seen, of a
+    :class:`~commissioning.method.Result`."""
+    f = r.friction
+    if f.kf is not None:
+        console.say(f"Friction        Kf {f.kf:.4g} Nm"
+                    + (f" (paper rule {f.kf_paper:.4g} Nm)" if f.kf_paper is not None else ""))
+    if r.excitation.levels:
         console.say("Plan (three-trait torque steps)")
-        for lv in levels:
-            console.say(f"  amplitude {lv['amplitude_nm']:.4g} Nm, accel bound {lv['accel_bound_rad_s2']:.5g} "
-                        f"rad/s^2: t_tot {lv['t_tot']:.4f} s, alpha {lv['alpha']:.4f}, t_a {lv['t_a']:.4g} s")
-    m = r.get("model") or {}
-    if m:
-        console.say(f"Model           k/(tp s + 1): k {m['k']:.5g} rad/s/Nm, tp {m['tp']:.5g} s")
-    res = r.get("resonances") or []
+        for lv in r.excitation.levels:
+            console.say(f"  amplitude {lv.amplitude_nm:.4g} Nm, accel bound {lv.accel_bound_rad_s2:.5g} "
+                        f"rad/s^2: t_tot {lv.t_tot:.4f} s, alpha {lv.alpha:.4f}, t_a {lv.t_a:.4g} s")
+    m = r.model
+    has_model = m.k is not None
+    if has_model:
+        console.say(f"Model           k/(tp s + 1): k {m.k:.5g} rad/s/Nm, tp {_num(m.tp):.5g} s")
+    res = r.resonances
     for x in res:
-        console.say(f"Resonance       anti-resonance {x['omega_a']:.5g} rad/s, resonance {x['omega_r']:.5g} "
-                    f"rad/s, R {x['R']:.4g}, F {x['F']:.4g}")
-        if "omega_pole" in x:
-            console.say(f"  fitted modes  load (zero) {x['omega_zero']:.5g} rad/s, damping {x['zeta_zero']:.3g}; "
-                        f"coupled (pole) {x['omega_pole']:.5g} rad/s, damping {x['zeta_pole']:.3g}")
-    quads = r.get("biquads") or []
-    choice = r.get("filters") or {}
-    bare, filtered = choice.get("without_filters_rad_s"), choice.get("with_filters_rad_s")
+        console.say(f"Resonance       anti-resonance {_num(x.omega_a):.5g} rad/s, resonance {_num(x.omega_r):.5g} "
+                    f"rad/s, R {_num(x.R):.4g}, F {_num(x.F):.4g}")
+        if x.omega_pole is not None:
+            console.say(f"  fitted modes  load (zero) {_num(x.omega_zero):.5g} rad/s, damping {_num(x.zeta_zero):.3g}; "
+                        f"coupled (pole) {x.omega_pole:.5g} rad/s, damping {_num(x.zeta_pole):.3g}")
+    quads = r.biquads
+    choice = r.filters
+    bare = choice.without_filters_rad_s if choice is not None else None
+    filtered = choice.with_filters_rad_s if choice is not None else None
     if quads:
         console.say("Filters" + (f"         predicted ringing of motor and load {bare:.3g} rad/s without, "
-                                 f"{filtered:.3g} with" if bare is not None else ""))
+                                 f"{_num(filtered):.3g} with" if bare is not None else ""))
         for b in quads:
-            console.say(f"  {b['kind']:<10} {b['omega_rad_s']:.5g} rad/s: b {b['b0']:.6g} {b['b1']:.6g} "
-                        f"{b['b2']:.6g}, a 1 {b['a1']:.6g} {b['a2']:.6g}")
-    elif res == [] and m:
+            console.say(f"  {b.kind:<10} {b.omega_rad_s:.5g} rad/s: b {b.b0:.6g} {b.b1:.6g} "
+                        f"{b.b2:.6g}, a 1 {b.a1:.6g} {b.a2:.6g}")
+    elif not res and has_model:
         console.say("Filters         none (no resonance found)")
     elif res and bare is not None:
         console.say(f"Filters         none: predicted ringing of motor and load {bare:.3g} rad/s, "
                     "and no filter within the margins lowers it by a fifth")
     elif res:
         console.say("Filters         none (the two-mass model did not fit: see the warnings)")
-    pi = r.get("pi") or {}
-    if pi:
-        console.say(f"Gains           Kp {pi['kp']:.6g} Nm/(rad/s), Ti {pi['ti']:.6g} s")
-    mg = r.get("margins") or {}
-    if mg:
+    if r.pi.kp is not None:
+        console.say(f"Gains           Kp {r.pi.kp:.6g} Nm/(rad/s), Ti {_num(r.pi.ti):.6g} s")
+    mg = r.margins
+    if mg is not None:
         console.say("Margins         " + _margins_line(mg))
-        if isinstance(mg.get("without_filters"), Mapping):
-            console.say("  without filters " + _margins_line(mg["without_filters"]))
-    pk = r.get("peaks") or {}
-    lim = r.get("limits") or {}
-    if pk:
-        console.say(f"Peaks seen      |torque| {pk.get('torque_nm', math.nan):.4g} of {lim.get('torque_nm', math.nan):g} Nm, "
-                    f"|speed| {pk.get('speed_rad_s', math.nan):.4g} of {lim.get('speed_rad_s', math.nan):g} rad/s, "
-                    f"|travel| {pk.get('travel_rad', math.nan):.4g} of {lim.get('position_rad', math.nan):g} rad")
-    for w in r.get("warnings") or []:
+        if mg.without_filters is not None:
+            console.say("  without filters " + _margins_line(mg.without_filters))
+    pk, lim = r.peaks, r.limits
+    if pk.torque_nm is not None:
+        console.say(f"Peaks seen      |torque| {pk.torque_nm:.4g} of {lim.torque_nm:g} Nm, "
+                    f"|speed| {_num(pk.speed_rad_s):.4g} of {lim.speed_rad_s:g} rad/s, "
+                    f"|travel| {_num(pk.travel_rad):.4g} of {lim.position_rad:g} rad")
+    for w in r.warnings:
         console.say(f"Warning         {w}")
 
 
-def _margins_line(mg: Mapping[str, Any]) -> str:
-    def num(key: str, fmt: str) -> str:
-        v = mg.get(key)
-        return format(v, fmt) if isinstance(v, (int, float)) else "n/a"
+def _margins_line(mg: Any) -> str:
+    def num(value: Any, fmt: str) -> str:
+        return format(value, fmt) if isinstance(value, (int, float)) and math.isfinite(value) else "n/a"
 
-    return (f"gain {num('gain_margin_db', '.3g')} dB, phase {num('phase_margin_deg', '.3g')} deg, "
-            f"crossover {num('crossover_rad_s', '.4g')} rad/s, phase crossover "
-            f"{num('phase_crossover_rad_s', '.4g')} rad/s, delay {num('delay_s', '.3g')} s")
+    return (f"gain {num(mg.gain_margin_db, '.3g')} dB, phase {num(mg.phase_margin_deg, '.3g')} deg, "
+            f"crossover {num(mg.crossover_rad_s, '.4g')} rad/s, phase crossover "
+            f"{num(mg.phase_crossover_rad_s, '.4g')} rad/s, delay {num(mg.delay_s, '.3g')} s")
 
 
 def may_write(s: Settings, console: Console, stdin: TextIO | None = None) -> bool:
@@ -320,22 +324,20 @@ def may_write(s: Settings, console: Console, stdin: TextIO | None = None) -> boo
         raise KeyboardInterrupt from None
 
 
-def drive_record(info: Any, node_id: int) -> dict[str, Any]:
-    """``result["drive"]``: which drive the result was made on (for ``commission apply``)."""
+def drive_record(info: Any, node_id: int):
+    """``result.drive``: which drive the result was made on (for ``commission apply``)."""
+    from ..method.sections import DriveRecord
+
     limits = getattr(info, "limits", None)
-    return {
-        "node_id": node_id,
-        "device_name": getattr(info, "device_name", ""),
-        "identity": dict(getattr(info, "identity", {}) or {}),
-        "limits": limits_dict(limits) if limits is not None else None,
-        "sample_time_s": getattr(info, "sample_time_s", None),
-    }
+    return DriveRecord(node_id=node_id, device_name=getattr(info, "device_name", ""),
+                       identity=dict(getattr(info, "identity", {}) or {}),
+                       limits=limits_dict(limits) if limits is not None else None,
+                       sample_time_s=getattr(info, "sample_time_s", None))
 
 
-def check_same_model(result: Mapping[str, Any], info: Any) -> None:
+def check_same_model(result: Any, info: Any) -> None:
     """``commission apply``: the drive must be the same model (vendor, product) as the result's."""
-    rec = result.get("drive") or {}
-    had = rec.get("identity") or {}
+    had = result.drive.identity if result.drive is not None else {}
     now = dict(getattr(info, "identity", {}) or {})
     for key in ("vendor_id", "product_code"):
         if key in had and key in now and had[key] != now[key]:
@@ -365,7 +367,7 @@ class Written:
     drive_holds: str
 
 
-def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.0) -> dict[str, Any]:
+def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.0) -> Any:
     """The prediction of the verification step, checked before anything is written.
 
     The step must keep the operator's limits: its predicted peak speed plus the verification's
@@ -380,14 +382,14 @@ def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.
     """
     from ..verification import OVERSHOOT_ATOL
 
-    if not isinstance(prediction, Mapping):
+    if prediction is None:
         raise UsageError("the result has no predicted step to verify against ('prediction')")
     try:
-        step = float(prediction["step_rad_s"])
-        time_s = [float(x) for x in prediction["time_s"]]
-        velocity = [float(x) for x in prediction["velocity_rad_s"]]
-        [float(x) for x in prediction["torque_nm"]]
-    except (KeyError, TypeError, ValueError) as exc:
+        step = float(prediction.step_rad_s)
+        time_s = [float(x) for x in prediction.time_s]
+        velocity = [float(x) for x in prediction.velocity_rad_s]
+        [float(x) for x in prediction.torque_nm]
+    except (AttributeError, TypeError, ValueError) as exc:
         raise UsageError(f"the result's 'prediction' is incomplete or not numbers ({exc})") from exc
     if not (math.isfinite(step) and step != 0):
         raise UsageError(f"the result's prediction.step_rad_s must be a non-zero finite speed, got {step!r}")
@@ -409,10 +411,10 @@ def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.
         raise UsageError(f"the verification step of {step:g} rad/s for {duration:g} s may travel {travel:.4g} rad, "
                          f"more than the {room:.4g} rad left of the travel limit {float(limits.position_rad):g} "
                          "rad: lower --max-step or give more travel")
-    return dict(prediction)
+    return prediction
 
 
-def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_time_s: float,
+def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: float,
                      console: Console, keep_on_failure: bool = False, offset_rad: float = 0.0) -> Written:
     """Write PI and biquads and read them back, run the closed-loop velocity step, and store only
     when it passes (or ``keep_on_failure``); else write the previous parameters back.
@@ -420,7 +422,7 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     The step's prediction is checked against the limits first (:func:`check_verification_step`),
     before anything is written. The drive's max torque 0x6072 should already be lowered to the
     torque limit (``DriveSession.limit_torque``): its own loop then clips there; it is written
-    back before the store (0x1010 stores 0x6072 too). Fills ``result["verification"]``.
+    back before the store (0x1010 stores 0x6072 too). Sets ``result.verification``.
 
     Raises
     ------
@@ -433,14 +435,14 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     """
     from ..verification import step_onset, verify_step
 
-    pred = check_verification_step(result.get("prediction"), limits, offset_rad)
-    pi = result["pi"]
+    pred = check_verification_step(result.prediction, limits, offset_rad)
     drive = od.drive
-    previous = drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result))
+    previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti),
+                                  biquads=biquad_tuples(result))
     console.say("Written and read back (not stored yet).")
-    duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
+    duration = float(pred.time_s[-1]) - float(pred.time_s[0])
     try:
-        step = drive.velocity_step(float(pred["step_rad_s"]), duration, sample_time_s)
+        step = drive.velocity_step(float(pred.step_rad_s), duration, sample_time_s)
     except BaseException as exc:  # a fault or Ctrl-C during the step: the new loop is not checked
         note = _put_back(drive, previous)
         if isinstance(exc, CommissioningError):
@@ -450,9 +452,9 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
         raise
     step = {k: [float(x) for x in v] for k, v in step.items()}
     v = verify_step(step, pred, sample_time_s, torque_limit_nm=float(limits.torque_nm))
-    result["verification"] = v.to_dict()
+    result.verification = v
     try:
-        onset = step_onset(step["time_s"], step["setpoint_rad_s"], float(pred["step_rad_s"]))
+        onset = step_onset(step["time_s"], step["setpoint_rad_s"], float(pred.step_rad_s))
     except ValueError:
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
@@ -487,12 +489,13 @@ def _put_back(drive: Any, previous: dict) -> str:
     return "the previous parameters were written back and read back, nothing was stored"
 
 
-def compare_results(console: Console, earlier: Mapping[str, Any], now: Mapping[str, Any], rtol: float) -> None:
-    """Say whether a re-analysis reproduced the earlier gains and model (within ``rtol``)."""
+def compare_results(console: Console, earlier: Mapping[str, Any], now: Any, rtol: float) -> None:
+    """Say whether a re-analysis (a Result) reproduced the earlier gains and model (result.json's
+    dict) within ``rtol``."""
     pairs = [("pi", "kp"), ("pi", "ti"), ("model", "k"), ("model", "tp")]
     diffs = []
     for part, key in pairs:
-        a, b = (earlier.get(part) or {}).get(key), (now.get(part) or {}).get(key)
+        a, b = (earlier.get(part) or {}).get(key), getattr(getattr(now, part), key)
         if a is None or b is None:
             continue
         rel = abs(a - b) / max(abs(a), 1e-300)

@@ -2,7 +2,7 @@
 
 Public API::
 
-    from commissioning.method import Limits, TuningOptions, run_experiment, analyze, run_procedure, Result
+    from commissioning.method import Limits, TuningOptions, run_experiment, analyze_trace, run_procedure, Result
 
 The numerics live in pure modules (``friction``, ``excitation``, ``frf``, ``resonance``,
 ``model``, ``pi``, ``margins``, ``response``); ``supervisor`` guards the experiment and
@@ -11,7 +11,7 @@ The numerics live in pure modules (``friction``, ``excitation``, ``frf``, ``reso
 
 from .experiment import run_experiment
 from .limits import Limits, TuningOptions
-from .procedure import analyze, run_procedure
+from .procedure import analyze_trace, run_procedure
 from .result import Result
 
-__all__ = ["Limits", "Result", "TuningOptions", "analyze", "run_experiment", "run_procedure"]
+__all__ = ["Limits", "Result", "TuningOptions", "analyze_trace", "run_experiment", "run_procedure"]

@@ -40,6 +40,10 @@ class LevelPlan:
         return dict(amplitude_nm=self.amplitude_nm, accel_bound_rad_s2=self.accel_bound_rad_s2,
                     t_tot=self.t_tot, alpha=self.alpha, t_a=self.t_a)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> LevelPlan:
+        return cls(d["amplitude_nm"], d["accel_bound_rad_s2"], d["t_tot"], d["alpha"], d["t_a"])
+
 
 def three_traits(accel_bound_rad_s2: float, speed_rad_s: float, position_rad: float
                  ) -> tuple[float, float]:

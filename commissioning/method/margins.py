@@ -21,13 +21,27 @@ class Margins:
     crossover_rad_s: float | None
     phase_crossover_rad_s: float | None
     delay_s: float
+    without_filters: Margins | None = None  # the same loop without the biquads (when there are some)
 
     def to_dict(self) -> dict:
         def num(x):
             return None if x is None or not math.isfinite(x) else float(x)
-        return dict(gain_margin_db=num(self.gain_margin_db), phase_margin_deg=num(self.phase_margin_deg),
-                    crossover_rad_s=num(self.crossover_rad_s),
-                    phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s)
+        d = dict(gain_margin_db=num(self.gain_margin_db), phase_margin_deg=num(self.phase_margin_deg),
+                 crossover_rad_s=num(self.crossover_rad_s),
+                 phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s)
+        if self.without_filters is not None:
+            d["without_filters"] = self.without_filters.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Margins:
+        """Read ``to_dict``'s layout back (null margins: infinite, as computed)."""
+        def margin(x):
+            return math.inf if x is None else float(x)
+        bare = d.get("without_filters")
+        return cls(margin(d.get("gain_margin_db")), margin(d.get("phase_margin_deg")),
+                   d.get("crossover_rad_s"), d.get("phase_crossover_rad_s"), d.get("delay_s"),
+                   cls.from_dict(bare) if isinstance(bare, dict) else None)
 
 
 def extension_grid(omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:

@@ -168,6 +168,11 @@ class RationalFit:
                     modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
                     band_top_rad_s=self.band_top_rad_s)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> RationalFit:
+        return cls(d["k"], d["tp"], d["tp_pole"], d["te"], tuple(Mode(**m) for m in d["modes"]),
+                   d["rms_error"], d["band_top_rad_s"])
+
 
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
                  k0: float, tp0: float, sample_time_s: float,

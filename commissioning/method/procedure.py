@@ -1,12 +1,14 @@
 """The whole procedure: the experiment (phases i-ii) and the analysis (phases i-iv).
 
-:func:`analyze` needs only the trace, its labels and the limits, so ``commission analyze``
+:func:`analyze_trace` needs only the trace, its labels and the limits, so ``commission analyze``
 re-runs it on a recorded trace.csv; :func:`run_procedure` does both on an axis.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,6 +29,18 @@ from . import (
 from .experiment import Progress, run_experiment
 from .limits import Limits, TuningOptions
 from .result import Result
+from .sections import (
+    Excitation,
+    Filters,
+    FrfRecord,
+    Friction,
+    Model,
+    Noise,
+    Peaks,
+    PiGains,
+    Resonance,
+    SupervisorRecord,
+)
 
 
 def _blocks(phases: list[str]) -> dict[str, tuple[int, int]]:
@@ -143,45 +157,74 @@ def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> Non
             f"{options.max_fit_uncertainty:.0%}: the data do not give a trustworthy model")
 
 
-def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
-            experiment_info: dict[str, Any] | None = None) -> Result:
-    """Phases (i)-(iv) from a recorded trace and its phase labels.
+class Segments:
+    """A recorded trace cut by its phase labels: the first contiguous block of each label."""
 
-    Raises
-    ------
-    IdentificationError
-        With a one-line reason when the data do not give a trustworthy model.
+    def __init__(self, trace: Trace):
+        self.trace = trace
+        self.columns = trace.arrays()
+        self.blocks = _blocks(list(trace.phase))
+
+    def __contains__(self, label: str) -> bool:
+        return label in self.blocks
+
+    def __getitem__(self, label: str) -> dict[str, np.ndarray]:
+        a, b = self.blocks[label]
+        return {k: v[a:b] for k, v in self.columns.items()}
+
+
+@dataclass
+class FrfMeasurement:
+    """Phase (ii)'s frequency response and what it was estimated from.
+
+    ``grid_rad_s`` the grid; ``estimate`` Hv, H1, H2, coherence (discrete); ``continuous`` Hv
+    over the zero-order hold and the cycle-mean speed; ``records`` the friction-compensated
+    ``(torque, speed, busy)`` moves; ``evaluate(omega)`` Hv at any frequency, ``evaluate_continuous``
+    the continuous one; ``sigma_db`` the magnitude's uncertainty.
     """
-    options = options or TuningOptions()
-    ts = float(sample_time_s)
-    warnings: list[str] = list((experiment_info or {}).get("warnings", []))
-    cols = trace.arrays()
-    blocks = _blocks(list(trace.phase))
-    res = Result(sample_time_s=ts, limits=limits, options=options, trace=trace)
 
-    def seg(label: str) -> dict[str, np.ndarray]:
-        a, b = blocks[label]
-        return {k: v[a:b] for k, v in cols.items()}
+    grid_rad_s: np.ndarray
+    estimate: frf.FrequencyResponse
+    continuous: np.ndarray
+    records: list
+    sigma_db: np.ndarray
+    evaluate: Any
+    evaluate_continuous: Any
 
-    # (i) noise
-    if excitation.NOISE not in blocks:
+    def record(self) -> FrfRecord:
+        est = self.estimate
+        return FrfRecord(omega_rad_s=self.grid_rad_s.tolist(), hv_re=est.hv.real.tolist(),
+                         hv_im=est.hv.imag.tolist(), h1_re=est.h1.real.tolist(), h1_im=est.h1.imag.tolist(),
+                         h2_re=est.h2.real.tolist(), h2_im=est.h2.imag.tolist(),
+                         coherence=est.coherence.tolist(), snr=[float(min(x, 1e300)) for x in est.snr],
+                         n_records=len(self.records))
+
+
+def measure_noise(segs: Segments) -> Noise:
+    """(i) The velocity noise at standstill and the motion threshold 1.5 x its peak."""
+    if excitation.NOISE not in segs:
         raise IdentificationError("the trace has no 'noise' phase: cannot measure the velocity noise")
-    if friction.moving_at_rest(seg(excitation.NOISE)["velocity_rad_s"]):
+    v = segs[excitation.NOISE]["velocity_rad_s"]
+    if friction.moving_at_rest(v):
         raise IdentificationError(
             "the axis moves at zero torque (a load beyond the stiction?): no standstill noise")
-    peak, rms = friction.velocity_noise(seg(excitation.NOISE)["velocity_rad_s"])
-    thr = friction.motion_threshold(peak)
-    res.noise = dict(velocity_peak_rad_s=peak, velocity_rms_rad_s=rms, motion_threshold_rad_s=thr)
+    peak, rms = friction.velocity_noise(v)
+    return Noise(velocity_peak_rad_s=peak, velocity_rms_rad_s=rms,
+                 motion_threshold_rad_s=friction.motion_threshold(peak))
 
-    # (i) friction, both ways
-    if excitation.FRICTION_POS not in blocks:
+
+def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOptions,
+                     warnings: list[str]) -> Friction:
+    """(i) Static friction from the staircases, both ways, and the load torque separated."""
+    thr = noise.motion_threshold_rad_s
+    if excitation.FRICTION_POS not in segs:
         raise IdentificationError("the trace has no 'friction+' phase")
     onsets = {}
     paper = {}
     for label in (excitation.FRICTION_POS, excitation.FRICTION_NEG):
-        if label not in blocks:
+        if label not in segs:
             continue
-        s = seg(label)
+        s = segs[label]
         n = friction.staircase_end(s["torque_nm"])
         paper[label] = friction.paper_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], thr)[0]
         onsets[label] = friction.onset_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], ts, thr)
@@ -199,22 +242,28 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         method = "onset back-extrapolated, both directions, load separated"
     if kf < 0:
         raise IdentificationError(f"negative friction estimate {kf:.4g} Nm: the breakaways are inconsistent")
-    res.friction = dict(kf=kf, kf_paper=kf_paper, kf_positive=kf_pos, kf_negative=kf_neg,
-                        load_torque_nm=load, method=method,
-                        kf_paper_negative=paper.get(excitation.FRICTION_NEG))
+    return Friction(kf=kf, kf_paper=kf_paper, kf_positive=kf_pos, kf_negative=kf_neg,
+                    load_torque_nm=load, method=method, kf_paper_negative=paper.get(excitation.FRICTION_NEG))
 
-    # (ii) plan and FRF
+
+def plan_record(segs: Segments, ts: float, limits: Limits) -> Excitation:
+    """(ii) The three-trait plan of eq. 2 for the limits, and the phases recorded."""
     levels = excitation.plan_levels(limits.torque_nm, limits.speed_rad_s, limits.position_rad,
                                     limits.motor_inertia_kg_m2)
-    res.excitation = dict(levels=[lv.to_dict() for lv in levels],
-                          duration_s=float(len(trace) * ts),
-                          phases=[p for p in excitation.EXCITATION_PHASES if p in blocks])
+    return Excitation(levels=list(levels), duration_s=float(len(segs.trace) * ts),
+                      phases=[p for p in excitation.EXCITATION_PHASES if p in segs])
+
+
+def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: TuningOptions,
+                warnings: list[str]) -> FrfMeasurement:
+    """(ii) The frequency response of the friction-compensated moves on the grid, eqs. 3-5."""
+    thr, rms = noise.motion_threshold_rad_s, noise.velocity_rms_rad_s
     records = []
     for label in excitation.EXCITATION_PHASES:
-        if label not in blocks:
+        if label not in segs:
             continue
-        s = seg(label)
-        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], kf, load, thr)
+        s = segs[label]
+        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], fr.kf, fr.load_torque_nm, thr)
         v = s["velocity_rad_s"]
         records.append((u, v, frf.busy_segments(u, v, thr)))
         if abs(s["velocity_rad_s"][-1]) > 10 * thr:
@@ -228,31 +277,31 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     # the continuous-time FRF of the plant: the discrete one over the zero-order hold and the
     # cycle-mean speed, sinc^2(omega Ts / 2) (no phase: see frf's module docstring)
     zoh = np.sinc(w * ts / (2 * math.pi)) ** 2
-    h_cont = est.hv / zoh
 
     def evaluate(omega):
         return frf.hv(frf.spectral_sums(records, np.asarray(omega, float), ts, rms))
-
-    res.frf = dict(omega_rad_s=w.tolist(), hv_re=est.hv.real.tolist(), hv_im=est.hv.imag.tolist(),
-                   h1_re=est.h1.real.tolist(), h1_im=est.h1.imag.tolist(),
-                   h2_re=est.h2.real.tolist(), h2_im=est.h2.imag.tolist(),
-                   coherence=est.coherence.tolist(), snr=[float(min(x, 1e300)) for x in est.snr],
-                   n_records=len(records))
-
-    # (iii)-(iv) resonances, biquads, first-order model, PI
-    sigma = resonance.magnitude_uncertainty_db(est.coherence, est.snr, len(records))
 
     def evaluate_cont(omega):
         omega = np.asarray(omega, float)
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
+    sigma = resonance.magnitude_uncertainty_db(est.coherence, est.snr, len(records))
+    return FrfMeasurement(w, est, est.hv / zoh, records, sigma, evaluate, evaluate_cont)
+
+
+def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, options: TuningOptions,
+                warnings: list[str]) -> tuple[design.Design, str, frf.InertiaReference]:
+    """(iii)-(iv) Resonances, filters, the first-order model and the PI from the FRF; the model's
+    kind (first-order, or the inertia alone) and the inertia reference."""
+    w, est, h_cont, sigma = m.grid_rad_s, m.estimate, m.continuous, m.sigma_db
     d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
-                               options.paper_mode, evaluate_cont,
+                               options.paper_mode, m.evaluate_continuous,
                                unreliable=frf.input_notches(est.input_power))
     # which model the data give: k and tp (eq. 10), or, where the moves are too short for the
     # viscous friction to show (tp beyond a fraction of a move), only the inertia Jtot = tp/k
     reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
-    tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in levels)
+    longest = max(lv.t_tot for lv in plan.levels)
+    tp_measurable = TP_MEASURABLE_FRACTION * longest
     inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                     _inertia_band_top(w, d, tp_measurable))
     kind = MODEL_FIRST_ORDER
@@ -264,7 +313,7 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         if not inertia.jtot > 0:
             raise IdentificationError(
                 f"the time constant ({d.tp:.3g} s) is beyond what moves of "
-                f"{max(lv.t_tot for lv in levels):.3g} s measure, and the FRF up to "
+                f"{longest:.3g} s measure, and the FRF up to "
                 f"{inertia.omega_top_rad_s:.4g} rad/s has only {inertia.n_points} reliable points "
                 "for the inertia: the data do not give a trustworthy model")
         # the viscous friction is too small to measure: the model keeps the FRF's tp (at least
@@ -273,19 +322,29 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
         d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, limits.max_step_rad_s)
         warnings.append(
-            f"the viscous friction is too small for moves of {max(lv.t_tot for lv in levels):.3g} s "
+            f"the viscous friction is too small for moves of {longest:.3g} s "
             f"to measure (tp {tp_model:.3g} s or more): tuned on the inertia Jtot "
             f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
-    pairs, biquads = d.pairs, d.biquads
-    res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
-                      for p in pairs]
-    if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
-        for entry, mode in zip(res.resonances, d.fit.modes):
-            entry.update(mode.to_dict())
-    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else "default")
     warnings.extend(d.warnings)
-    res.biquads = [bq.to_dict() for bq in biquads]
-    k, tp, wp = d.k, d.tp, d.omega_p
+    return d, kind, inertia
+
+
+def resonance_records(d: design.Design) -> list[Resonance]:
+    """(iii) The dip/peak pairs found, with the fitted modes in default mode."""
+    out = [Resonance(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db) for p in d.pairs]
+    if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
+        for entry, mode in zip(out, d.fit.modes):
+            entry.omega_zero, entry.zeta_zero = mode.omega_zero, mode.zeta_zero
+            entry.omega_pole, entry.zeta_pole = mode.omega_pole, mode.zeta_pole
+    return out
+
+
+def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Friction, d: design.Design,
+                           kind: str, inertia: frf.InertiaReference, tp_measurable_s: float,
+                           options: TuningOptions) -> Model:
+    """(iv) The model, checked in the time domain (replay) and against the FRF's reliable points."""
+    w, est = m.grid_rad_s, m.estimate
+    k, tp = d.k, d.tp
     band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
     coh_min = float(np.min(est.coherence[band]))
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
@@ -293,15 +352,15 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
     # how a friction-dominated plant's distorted FRF is caught
     replay_lowpass = None
-    if pairs and (d.fit is not None or options.paper_mode):
-        replay_lowpass = 0.5 * min(p.omega_a for p in pairs)
+    if d.pairs and (d.fit is not None or options.paper_mode):
+        replay_lowpass = 0.5 * min(p.omega_a for p in d.pairs)
     replay = validation.replay_error(
-        [(seg(label)["torque_nm"], seg(label)["velocity_rad_s"])
-         for label in excitation.EXCITATION_PHASES if label in blocks],
-        k, tp, kf, load, ts, lowpass_rad_s=replay_lowpass)
+        [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
+         for label in excitation.EXCITATION_PHASES if label in segs],
+        k, tp, fr.kf, fr.load_torque_nm, ts, lowpass_rad_s=replay_lowpass)
     if not replay <= options.max_replay_error:
         raise IdentificationError(
-            f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {kf:.4g} Nm) does not "
+            f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {fr.kf:.4g} Nm) does not "
             f"explain the recorded motion: replay error {replay:.0%} above "
             f"{options.max_replay_error:.0%}")
     # the FRF must support the model: a rigid-body reference from its reliable points (after the
@@ -312,59 +371,102 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                                          f"reliable points {inertia.omega_low_rad_s:.3g}.."
                                          f"{inertia.omega_top_rad_s:.4g} rad/s")
     else:
-        _check_model(w, h_cont, est, sigma, d, options)
+        _check_model(w, m.continuous, est, m.sigma_db, d, options)
         jtot, fitted_on = tp / k, d.fitted_on
-    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=jtot, omega_p_rad_s=wp,
-                     inertia_reference_kg_m2=inertia.jtot,
-                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
-                     tp_measurable_s=tp_measurable, fitted_on=fitted_on, k_raw=d.k_raw,
-                     tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
-                     min_coherence=coh_min, replay_error=replay,
-                     rational_fit=None if d.fit is None else d.fit.to_dict())
-    kp, ti = pi.pi_gains(tp, limits.torque_nm, limits.max_step_rad_s)
-    b, a = pi.pi_discrete(kp, ti, ts)
-    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
+    return Model(kind=kind, k=k, tp=tp, jtot_kg_m2=jtot, omega_p_rad_s=d.omega_p,
+                 inertia_reference_kg_m2=inertia.jtot, inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
+                 tp_measurable_s=tp_measurable_s, fitted_on=fitted_on, k_raw=d.k_raw,
+                 tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
+                 min_coherence=coh_min, replay_error=replay, rational_fit=d.fit)
 
-    # margins from the measured FRF, the filters, the PI and the delay of one cycle
+
+def pi_gains(model: Model, ts: float, limits: Limits) -> PiGains:
+    """(iv) The PI of eqs. 11-13 and its discrete form at Ts."""
+    kp, ti = pi.pi_gains(model.tp, limits.torque_nm, limits.max_step_rad_s)
+    b, a = pi.pi_discrete(kp, ti, ts)
+    return PiGains(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
+
+
+def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) -> margins.Margins:
+    """Margins from the measured FRF, the filters, the PI and the delay of one cycle (and the
+    same loop without the filters when there are some)."""
+    w = m.grid_rad_s
     ext = margins.extension_grid(w, ts)
     wm = np.concatenate([w, ext])
-    hm = np.concatenate([est.hv, evaluate(ext)]) if ext.size else est.hv
-    loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts),
-                             resonance.cascade_response(biquads, wm, ts), ts)
-    res.margins = margins.margins(wm, loop, ts).to_dict()
+    hm = np.concatenate([m.estimate.hv, m.evaluate(ext)]) if ext.size else m.estimate.hv
+    c = pi.pi_response(gains.kp, gains.ti, wm, ts)
+    out = margins.margins(wm, margins.loop_gain(wm, hm, c, resonance.cascade_response(biquads, wm, ts), ts), ts)
     if biquads:
-        bare = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts), np.ones(wm.size), ts)
-        res.margins["without_filters"] = margins.margins(wm, bare, ts).to_dict()
+        bare = margins.margins(wm, margins.loop_gain(wm, hm, c, np.ones(wm.size), ts), ts)
+        out = dataclasses.replace(out, without_filters=bare)
+    return out
 
-    # predicted step of the drive's discrete loop on the model
+
+def predict_step(model: Model, gains: PiGains, biquads: list, ts: float,
+                 limits: Limits) -> response.StepPrediction:
+    """The closed-loop step of the drive's discrete loop on the model (the rational fit with
+    its resonances and the filters when there is one)."""
+    kp, ti = gains.kp, gains.ti
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
     # the window: ten Ti (the integral settles), but on an inertia model Ti is a lower bound of
     # a long tp and the step is over in a few closed-loop time constants Jtot / Kp
-    window = None if kind != MODEL_INERTIA else max(0.2, min(10.0 * ti, 30.0 * jtot / kp))
-    if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
-        num, den = d.fit.polynomials()
-        pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
+    window = None if model.kind != MODEL_INERTIA else max(0.2, min(10.0 * ti, 30.0 * model.jtot_kg_m2 / kp))
+    if model.rational_fit is not None:
+        num, den = model.rational_fit.polynomials()
+        return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
                                               limits.max_step_rad_s, duration_s=window)
-    else:
-        pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
-                                     limits.max_step_rad_s, fit_on_compensated=True,
-                                     duration_s=window)
-    res.prediction = pred.to_dict()
+    return response.predict_step(model.k, model.tp, kp, ti, coef, limits.torque_nm, ts,
+                                 limits.max_step_rad_s, fit_on_compensated=True, duration_s=window)
 
-    # supervisor and peaks
+
+def supervision(segs: Segments, ts: float, limits: Limits, options: TuningOptions,
+                experiment_info: dict[str, Any] | None) -> tuple[SupervisorRecord, Peaks]:
+    """What the supervisor did (as the experiment reported it, or inferred from where the
+    recorded torque departs from the plan) and the peaks the experiment reached."""
+    cols = segs.columns
     events = list((experiment_info or {}).get("supervisor", {}).get("events", []))
     if experiment_info is None:
-        events = _plan_deviations(cols, blocks, limits, options, ts)
-    res.supervisor = dict(acted=bool(events), events=events)
-    start = cols["position_rad"][0] if len(trace) else 0.0
-    res.peaks = dict(torque_nm=float(np.max(np.abs(cols["torque_nm"]))),
-                     speed_rad_s=float(np.max(np.abs(cols["velocity_rad_s"]))),
-                     travel_rad=float(np.max(np.abs(cols["position_rad"] - start))))
-    if res.supervisor["acted"]:
+        events = _plan_deviations(cols, segs.blocks, limits, options, ts)
+    start = cols["position_rad"][0] if len(segs.trace) else 0.0
+    peaks = Peaks(torque_nm=float(np.max(np.abs(cols["torque_nm"]))),
+                  speed_rad_s=float(np.max(np.abs(cols["velocity_rad_s"]))),
+                  travel_rad=float(np.max(np.abs(cols["position_rad"] - start))))
+    return SupervisorRecord(acted=bool(events), events=events), peaks
+
+
+def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
+                  experiment_info: dict[str, Any] | None = None) -> Result:
+    """Phases (i)-(iv) from a recorded trace and its phase labels, one function per phase.
+
+    Raises
+    ------
+    IdentificationError
+        With a one-line reason when the data do not give a trustworthy model.
+    """
+    options = options or TuningOptions()
+    ts = float(sample_time_s)
+    warnings: list[str] = list((experiment_info or {}).get("warnings", []))
+    segs = Segments(trace)
+    noise = measure_noise(segs)
+    fr = measure_friction(segs, ts, noise, options, warnings)
+    plan = plan_record(segs, ts, limits)
+    m = measure_frf(segs, ts, noise, fr, options, warnings)
+    d, kind, inertia = design_loop(m, ts, limits, plan, options, warnings)
+    tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
+    model = check_identified_model(segs, m, ts, fr, d, kind, inertia, tp_measurable, options)
+    gains = pi_gains(model, ts, limits)
+    supervisor, peaks = supervision(segs, ts, limits, options, experiment_info)
+    if supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
                         "the identification used the torque actually commanded")
-    res.warnings = warnings
-    return res
+    return Result(sample_time_s=ts, limits=limits, options=options, trace=trace, noise=noise,
+                  friction=fr, excitation=plan, frf=m.record(), resonances=resonance_records(d),
+                  biquads=list(d.biquads),
+                  filters=Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
+                                                 else "default")),
+                  model=model, pi=gains, margins=loop_margins(m, ts, gains, d.biquads),
+                  prediction=predict_step(model, gains, d.biquads, ts, limits),
+                  supervisor=supervisor, peaks=peaks, warnings=warnings)
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
@@ -375,8 +477,8 @@ def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = No
     trace, info = run_experiment(axis, limits, options, progress)
     if progress is not None:
         progress("analysis", 0.0)
-    result = analyze(trace, axis.sample_time_s, limits, options, info)
-    result.supervisor["inertia_estimate_kg_m2"] = info["supervisor"].get("inertia_estimate_kg_m2")
+    result = analyze_trace(trace, axis.sample_time_s, limits, options, info)
+    result.supervisor.inertia_estimate_kg_m2 = info["supervisor"].get("inertia_estimate_kg_m2")
     if progress is not None:
         progress("analysis", 1.0)
     return result

@@ -165,6 +165,15 @@ class StepPrediction:
                     time_constant_s=self.time_constant_s, overshoot=self.overshoot,
                     peak_torque_nm=self.peak_torque_nm)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> StepPrediction:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def num(x):
+            return math.nan if x is None else float(x)
+        return cls(float(d["step_rad_s"]), np.asarray(d["time_s"], float),
+                   np.asarray(d["velocity_rad_s"], float), np.asarray(d["torque_nm"], float),
+                   num(d.get("time_constant_s")), num(d.get("overshoot")), num(d.get("peak_torque_nm")))
+
 
 #: The level that defines a step response's time constant: 1 - 1/e = 63.2 % of the step.
 RISE_FRACTION = 1.0 - math.exp(-1.0)

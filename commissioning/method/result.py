@@ -1,5 +1,5 @@
 """The result of a tuning: every estimate, the plan, the FRF, filters, gains, margins, the
-predicted response, the supervisor's actions; JSON both ways (schema 1)."""
+predicted response, the supervisor's actions, typed; JSON both ways (schema 1)."""
 
 from __future__ import annotations
 
@@ -8,13 +8,33 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..axis import Trace
 from ..errors import UsageError
 from .limits import Limits, TuningOptions
+from .margins import Margins
+from .resonance import Biquad
+from .response import StepPrediction
+from .sections import (
+    DriveRecord,
+    Excitation,
+    Filters,
+    FrfRecord,
+    Friction,
+    Model,
+    Noise,
+    Peaks,
+    PiGains,
+    Resonance,
+    SupervisorRecord,
+    _plain,
+)
+
+if TYPE_CHECKING:
+    from ..verification import Verification
 
 SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
@@ -46,49 +66,56 @@ def jsonable(obj: Any) -> Any:
 
 @dataclass
 class Result:
-    """Every estimate of one tuning (see ``to_dict`` for the layout).
+    """Every estimate of one tuning: ``result.model.k``, ``result.pi.kp``,
+    ``result.verification.passed``, ``result.friction.kf`` ...
 
-    The sections are plain dicts as written to result.json; ``trace`` is the recorded
+    Each section is a dataclass (:mod:`commissioning.method.sections`, or the type the method
+    computes it as); ``to_dict()`` / ``to_json()`` give result.json (schema 1, the layout of
+    README.md) and ``from_dict()`` / ``from_json()`` read it back, older files included (a
+    section or key they lack is None) and newer ones (keys this version does not know are kept
+    in the sections' ``extra`` and :attr:`extra`, and written back). ``trace`` is the recorded
     experiment (not in ``to_dict`` unless asked: the CLI writes it as trace.csv).
     """
 
     sample_time_s: float
     limits: Limits
     options: TuningOptions
-    noise: dict = field(default_factory=dict)
-    friction: dict = field(default_factory=dict)
-    excitation: dict = field(default_factory=dict)
-    frf: dict = field(default_factory=dict)
-    resonances: list = field(default_factory=list)
-    biquads: list = field(default_factory=list)
-    filters: dict = field(default_factory=dict)  # how the filters were chosen (default mode)
-    model: dict = field(default_factory=dict)
-    pi: dict = field(default_factory=dict)
-    margins: dict = field(default_factory=dict)
-    prediction: dict = field(default_factory=dict)
-    supervisor: dict = field(default_factory=lambda: dict(acted=False, events=[]))
-    peaks: dict = field(default_factory=dict)
-    verification: Any = None
-    warnings: list = field(default_factory=list)
-    drive: dict | None = None  # which drive the result was made on (None: offline)
+    noise: Noise = field(default_factory=Noise)
+    friction: Friction = field(default_factory=Friction)
+    excitation: Excitation = field(default_factory=Excitation)
+    frf: FrfRecord = field(default_factory=FrfRecord)
+    resonances: list[Resonance] = field(default_factory=list)
+    biquads: list[Biquad] = field(default_factory=list)
+    filters: Filters | None = None  # how the filters were chosen (absent in older files)
+    model: Model = field(default_factory=Model)
+    pi: PiGains = field(default_factory=PiGains)
+    margins: Margins | None = None
+    prediction: StepPrediction | None = None
+    supervisor: SupervisorRecord = field(default_factory=SupervisorRecord)
+    peaks: Peaks = field(default_factory=Peaks)
+    verification: Verification | None = None  # None until the parameters were written and checked
+    warnings: list[str] = field(default_factory=list)
+    drive: DriveRecord | None = None  # which drive the result was made on (None: offline)
     trace: Trace | None = None
+    extra: dict[str, Any] = field(default_factory=dict, repr=False)  # top-level keys not known here
 
     # convenience
     @property
     def kp(self) -> float:
-        return self.pi["kp"]
+        return self.pi.kp
 
     @property
     def ti(self) -> float:
-        return self.pi["ti"]
+        return self.pi.ti
 
     def to_dict(self, include_trace: bool = False) -> dict[str, Any]:
         d: dict[str, Any] = {"schema": SCHEMA}
         for k in _KEYS + _OPTIONAL_KEYS:
             v = getattr(self, k)
-            if isinstance(v, (Limits, TuningOptions)):
-                v = v.to_dict()
-            d[k] = copy.deepcopy(v)
+            if v is None and k in _OPTIONAL_KEYS:
+                continue
+            d[k] = _plain(copy.deepcopy(v))
+        d.update(copy.deepcopy(self.extra))
         if include_trace and self.trace is not None:
             d["trace"] = {c: list(getattr(self.trace, c)) for c in Trace.COLUMNS}
         return jsonable(d)
@@ -97,29 +124,64 @@ class Result:
         return json.dumps(self.to_dict(include_trace), indent=indent, allow_nan=False)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Result:
+    def from_dict(cls, d: dict[str, Any], where: str = "result") -> Result:
+        """Read result.json's object back. Raises UsageError (one line naming the key) when it
+        is not a schema-1 result."""
+        if not isinstance(d, dict):
+            raise UsageError(f"{where}: expected a JSON object")
         if d.get("schema") != SCHEMA:
-            raise UsageError(f"result: unsupported schema {d.get('schema')!r} (expected {SCHEMA})")
+            raise UsageError(f"{where}: unsupported schema {d.get('schema')!r} (expected {SCHEMA})")
         missing = [k for k in _KEYS if k not in d]
         if missing:
-            raise UsageError(f"result: missing key {missing[0]!r}")
-        kw = {k: copy.deepcopy(d[k]) for k in _KEYS}
-        kw.update({k: copy.deepcopy(d[k]) for k in _OPTIONAL_KEYS if k in d})
-        kw["limits"] = Limits.from_dict(d["limits"])
-        kw["options"] = TuningOptions.from_dict(d["options"])
+            raise UsageError(f"{where}: missing key {missing[0]!r}")
+        d = copy.deepcopy(d)
+        try:
+            kw: dict[str, Any] = {
+                "sample_time_s": float(d["sample_time_s"]),
+                "limits": Limits.from_dict(d["limits"]),
+                "options": TuningOptions.from_dict(d["options"]),
+                "noise": Noise.from_dict(d["noise"] or {}, f"{where}: noise"),
+                "friction": Friction.from_dict(d["friction"] or {}, f"{where}: friction"),
+                "excitation": Excitation.from_dict(d["excitation"] or {}, f"{where}: excitation"),
+                "frf": FrfRecord.from_dict(d["frf"] or {}, f"{where}: frf"),
+                "resonances": [Resonance.from_dict(x, f"{where}: resonances") for x in d["resonances"] or []],
+                "biquads": [Biquad.from_dict(x) for x in d["biquads"] or []],
+                "model": Model.from_dict(d["model"] or {}, f"{where}: model"),
+                "pi": PiGains.from_dict(d["pi"] or {}, f"{where}: pi"),
+                "margins": Margins.from_dict(d["margins"]) if d["margins"] else None,
+                "prediction": StepPrediction.from_dict(d["prediction"]) if d["prediction"] else None,
+                "supervisor": SupervisorRecord.from_dict(d["supervisor"] or {}, f"{where}: supervisor"),
+                "peaks": Peaks.from_dict(d["peaks"] or {}, f"{where}: peaks"),
+                "verification": _verification(d["verification"]),
+                "warnings": list(d["warnings"] or []),
+            }
+            if d.get("filters") is not None:
+                kw["filters"] = Filters.from_dict(d["filters"], f"{where}: filters")
+            if d.get("drive") is not None:
+                kw["drive"] = DriveRecord.from_dict(d["drive"], f"{where}: drive")
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, UsageError):
+                raise
+            raise UsageError(f"{where}: a section does not have the layout of schema {SCHEMA} "
+                             f"({type(exc).__name__}: {exc})") from exc
         trace = None
         if "trace" in d:
             trace = Trace()
             for c in Trace.COLUMNS:
                 setattr(trace, c, list(d["trace"][c]))
-        return cls(trace=trace, **kw)
+        known = set(_KEYS + _OPTIONAL_KEYS) | {"schema", "trace"}
+        return cls(trace=trace, extra={k: v for k, v in d.items() if k not in known}, **kw)
 
     @classmethod
-    def from_json(cls, text: str) -> Result:
+    def from_json(cls, text: str, where: str = "result") -> Result:
         try:
             d = json.loads(text)
         except ValueError as exc:
-            raise UsageError(f"result: not JSON: {exc}") from exc
-        if not isinstance(d, dict):
-            raise UsageError("result: expected a JSON object")
-        return cls.from_dict(d)
+            raise UsageError(f"{where}: not JSON: {exc}") from exc
+        return cls.from_dict(d, where)
+
+
+def _verification(d: Any) -> Verification | None:
+    from ..verification import Verification  # not at the top: verification imports the method
+
+    return None if d is None else Verification.from_dict(d)

@@ -138,8 +138,8 @@ def test_analyze_a_bad_trace(tmp_path, text, fragment):
     from commissioning.cli import main
 
     method = pytest.importorskip("commissioning.method")
-    if not hasattr(method, "analyze"):
-        pytest.skip("commissioning.method.analyze has not landed yet")
+    if not hasattr(method, "analyze_trace"):
+        pytest.skip("commissioning.method.analyze_trace has not landed yet")
     path = tmp_path / "trace.csv"
     path.write_text(text)
     result = CliRunner().invoke(main, ["analyze", str(path), "--torque-limit", "10", "--speed-limit", "300",

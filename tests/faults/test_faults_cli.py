@@ -33,7 +33,7 @@ MID_EXPERIMENT = Trigger(after_frames=3000, frame_id=SYNC_ID)  # in phase (ii), 
 @pytest.fixture(autouse=True)
 def _pieces(patient_session):
     _need("commissioning.bus", "DriveSession", "open_bus")
-    _need("commissioning.method", "run_procedure", "analyze")
+    _need("commissioning.method", "run_procedure", "analyze_trace")
 
 
 def _mid():

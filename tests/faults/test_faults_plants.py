@@ -20,7 +20,7 @@ DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, positio
 @pytest.fixture(autouse=True)
 def _pieces(patient_session):
     _need("commissioning.bus", "DriveSession", "open_bus")
-    _need("commissioning.method", "run_procedure", "analyze")
+    _need("commissioning.method", "run_procedure", "analyze_trace")
 
 
 def test_stiction_above_the_torque_limit(rig_factory):

@@ -1,0 +1,67 @@
+"""The tuned parameters of a result as the drive holds them: the tuning-object map, the
+parameter list (parameters.txt) and the DCF filled in from the drive's EDS (parameters.dcf)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .errors import CommissioningError
+
+#: Tuning objects of the drive (docs/drive-interface.md): (index, sub, name, unit).
+TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
+    (0x2100, 1, "velocity loop Kp", "Nm/(rad/s)"),
+    (0x2100, 2, "velocity loop Ti", "s"),
+) + tuple(
+    (0x2101 + n, sub + 1, f"biquad {n + 1} {coef}", "-")
+    for n in range(4) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
+)
+PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
+MAX_BIQUADS = 4
+
+
+def biquad_tuples(result: Any) -> list[tuple[float, float, float, float, float]]:
+    """The result's discrete biquads as ``(b0, b1, b2, a1, a2)`` tuples (for ``write_tuning``)."""
+    return [(float(b.b0), float(b.b1), float(b.b2), float(b.a1), float(b.a2)) for b in result.biquads]
+
+
+def tuned_parameters(result: Any) -> list[tuple[int, int, str, float, str]]:
+    """The drive parameters of a :class:`~commissioning.method.Result`: ``(index, sub, name,
+    value, unit)``, all 22 of them. Biquads the result does not use are pass-through (1, 0, 0, 0, 0).
+    """
+    quads: list[tuple[float, ...]] = list(biquad_tuples(result))
+    if len(quads) > MAX_BIQUADS:
+        raise CommissioningError(f"the result has {len(quads)} biquads; the drive has {MAX_BIQUADS}")
+    quads += [PASS_THROUGH] * (MAX_BIQUADS - len(quads))
+    values = [float(result.pi.kp), float(result.pi.ti)] + [c for q in quads for c in q]
+    return [(i, s, n, v, u) for (i, s, n, u), v in zip(TUNING_OBJECTS, values)]
+
+
+def write_parameter_list(path: Path, result: Any) -> None:
+    """``index:sub name value unit``, one parameter a line, plus the cycle time 0x1006."""
+    lines = ["# tuned velocity loop; index:sub name value unit"]
+    for index, sub, name, value, unit in tuned_parameters(result):
+        lines.append(f"0x{index:04X}:{sub:02d} {name.replace(' ', '_')} {value:.17g} {unit}")
+    ts_us = round(float(result.sample_time_s) * 1e6)
+    lines.append(f"0x1006:00 communication_cycle_period {ts_us} us")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_dcf_from_eds(path: Path, result: Any, node_id: int = 1, eds_path: str | Path | None = None) -> None:
+    """The drive's EDS with the tuned values as ParameterValue, exported as a DCF (no drive needed)."""
+    import canopen
+    from canopen.objectdictionary import export_od
+
+    if eds_path is None:
+        from sim import (
+            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
+        )
+    od = canopen.import_od(str(eds_path), node_id)
+    for index, sub, _name, value, _unit in tuned_parameters(result):
+        var = od[index][sub]
+        var.value_raw = None
+        var.value = value
+    cycle = od[0x1006]
+    cycle.value_raw = None
+    cycle.value = int(round(float(result.sample_time_s) * 1e6))
+    export_od(od, str(path), doc_type="dcf")
