@@ -411,9 +411,9 @@ def test_pdo_frames_are_the_dbc_frames(session):
 
 def test_heartbeat_lost_mid_run(channel, drive, sdo):
     """TPDOs still flow, the heartbeat stops (a master-side FaultyBus drops 0x701 from then on)."""
-    from sim.faults import FaultyBus, Trigger
+    from tests.support.faultybus import FaultyBus, Trigger
 
-    with FaultyBus(channel, silent_node=1, silent_ids={0x701},
+    with FaultyBus(channel, silent_ids={0x701},
                    silent_at=Trigger(after_frames=100, frame_id=0x080)) as faulty:
         with DriveSession(faulty) as s:
             s.connect()
@@ -436,7 +436,7 @@ def test_no_tuning_write_while_enabled(session, sdo):
 
 
 def test_pacing_default_sees_through_a_wrapper(channel, drive):
-    from sim.faults import FaultyBus
+    from tests.support.faultybus import FaultyBus
 
     with FaultyBus(channel) as faulty, DriveSession(faulty) as s:
         assert s.pacing == "lockstep"

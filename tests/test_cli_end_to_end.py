@@ -1,8 +1,5 @@
 """END-TO-END: `commission` over a python-can virtual bus against the simulated drive.
 
-These need every piece: the bus bridge (commissioning.bus), the method (commissioning.method)
-and the simulated drive (sim.drive). Until a piece has landed they are skipped, saying which.
-
 Each test serves a SimulatedDrive on its own virtual channel, runs `commission` through click's
 test runner, and checks afterwards with a separate SDO client (a canopen RemoteNode on a second
 python-can Bus on the same channel) what was written into the drive.
@@ -23,20 +20,6 @@ import pytest
 from click.testing import CliRunner
 
 from commissioning.cli import main
-
-
-def _need(module: str, *names: str) -> None:
-    mod = pytest.importorskip(module)
-    for name in names:
-        if not hasattr(mod, name):
-            pytest.skip(f"end-to-end: {module}.{name} has not landed yet")
-
-
-@pytest.fixture(autouse=True)
-def _pieces():
-    _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure", "analyze", "Limits", "TuningOptions")
-    _need("sim.drive", "SimulatedDrive")
 
 
 PASS_THROUGH = [1.0, 0.0, 0.0, 0.0, 0.0]
@@ -133,9 +116,6 @@ OUTPUT_FILES = {"result.json", "trace.csv", "frf.csv", "parameters.dcf", "parame
 @pytest.fixture(scope="module")
 def elastic_run(tmp_path_factory):
     """One full elastic run shared by the tests that only read its outputs or the drive."""
-    _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure", "analyze")
-    _need("sim.drive", "SimulatedDrive")
     channel = _channel("elastic")
     out = tmp_path_factory.mktemp("elastic") / "out"
     log = out.parent / "bus.log"

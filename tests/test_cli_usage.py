@@ -21,14 +21,6 @@ from commissioning.config import (
 from commissioning.errors import UsageError
 
 
-def _need(module: str, *names: str) -> None:
-    """Skip until a teammate's piece has landed (the bus bridge, the method)."""
-    mod = pytest.importorskip(module)
-    for name in names:
-        if not hasattr(mod, name):
-            pytest.skip(f"{module}.{name} has not landed yet")
-
-
 def _invoke(args):
     return CliRunner().invoke(main, args)
 
@@ -77,8 +69,6 @@ def test_bad_options(args, fragment):
 def test_bad_plant(tmp_path):
     bad = tmp_path / "plant.toml"
     bad.write_text("Jm = -1\n")
-    _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure")
     assert "--plant" in _one_line_error(_invoke(["--plant", str(bad), "--out", str(tmp_path / "o")]))
 
 
@@ -144,7 +134,6 @@ class _DriveLimits:
 
 
 def test_resolve_limits_against_the_drive():
-    _need("commissioning.method", "Limits")
     lim = resolve_limits(Settings(), _DriveLimits(), plant_motor_inertia=2.8e-4)
     assert (lim.torque_nm, lim.speed_rad_s, lim.position_rad) == (10.0, 300.0, 500.0)
     assert lim.max_step_rad_s == pytest.approx(200.0) and lim.motor_inertia_kg_m2 == 2.8e-4
@@ -171,14 +160,12 @@ def test_resolve_limits_against_the_drive():
      "line 3: torque_nm is not a number"),
 ])
 def test_analyze_bad_trace_file(tmp_path, text, fragment):
-    _need("commissioning.method", "analyze")
     p = tmp_path / "trace.csv"
     p.write_text(text)
     assert fragment in _one_line_error(_invoke(["analyze", str(p), "--out", str(tmp_path / "o")]))
 
 
 def test_analyze_missing_path(tmp_path):
-    _need("commissioning.method", "analyze")
     assert "no trace file or output folder" in _one_line_error(_invoke(["analyze", str(tmp_path / "none")]))
 
 
@@ -192,15 +179,12 @@ def test_apply_without_a_result(tmp_path):
 
 def test_no_such_can_channel(tmp_path):
     """A bus that cannot be opened: exit 4 (BusError), one line."""
-    _need("commissioning.bus", "open_bus", "DriveSession")
-    _need("commissioning.method", "run_procedure")
     r = _invoke(["--interface", "socketcan", "--channel", "nosuchcan7", "--motor-inertia", "1e-3",
                  "--position-limit", "10", "--out", str(tmp_path / "o")])
     assert "cannot open the CAN bus" in _one_line_error(r, code=4)
 
 
 def test_tuning_options_from_an_earlier_result_overridden():
-    _need("commissioning.method", "TuningOptions")
     from commissioning.config import tuning_options
 
     o = tuning_options(Settings(tuning={"n_grid": 100}), base={"n_steps": 500, "n_grid": 200})
@@ -214,7 +198,6 @@ def test_tuning_options_from_an_earlier_result_overridden():
 
 def test_output_folder_in_the_way_fails_before_the_bus(tmp_path):
     """--out naming a file: exit 11 at once, before any drive is looked for."""
-    _need("commissioning.method", "run_procedure")
     blocker = tmp_path / "file"
     blocker.write_text("x")
     r = _invoke(["--interface", "socketcan", "--channel", "nosuchcan7", "--motor-inertia", "1e-3",

@@ -67,7 +67,7 @@ def bus_channel_name(bus: can.BusABC):
 
 def is_virtual(bus: can.BusABC) -> bool:
     """True for python-can's in-process virtual bus (also behind a wrapper with ``_inner``)."""
-    for _ in range(4):  # unwrap test wrappers such as sim.faults.FaultyBus
+    for _ in range(4):  # unwrap wrappers such as the tests' FaultyBus
         if isinstance(bus, can.interfaces.virtual.VirtualBus):
             return True
         bus = getattr(bus, "_inner", None)

@@ -1,7 +1,7 @@
 """The fault campaign's rig (fixtures in conftest.py): a simulated drive behind a FaultyBus, a separate SDO checker.
 
 A :class:`Rig` serves a :class:`sim.drive.SimulatedDrive` on its own virtual channel, with the
-faults of the case injected by a :class:`sim.faults.FaultyBus` on the drive side (or on the
+faults of the case injected by a :class:`tests.support.faultybus.FaultyBus` on the drive side (or on the
 master side, for the session-level cases that build their own :class:`DriveSession`). After
 the case, :meth:`Rig.check` heals the faults and reads, with a *separate* canopen SDO client
 (a ``RemoteNode`` from the EDS on its own virtual ``Bus`` of the same channel), what the drive
@@ -22,21 +22,20 @@ from typing import Any
 
 import can
 import canopen
-import pytest
+from click.testing import CliRunner
+
+from commissioning.cli import main
+from commissioning.trace_io import read_trace
+from sim import EDS_PATH
+from sim.drive import SimulatedDrive
+from sim.plant import load_plant
+from tests.support.faultybus import FaultyBus
 
 TUNING = [(0x2100, 1), (0x2100, 2)] + [(i, s) for i in range(0x2101, 0x2105) for s in range(1, 6)]
 OPERATION_ENABLED = 0x27  # statusword & 0x6F
 SETTLE_SYNCS = 10  # drive cycles given to the torque lag before reading the torque actual
 
 JM = 2.8e-4  # Table 1's motor inertia: the nameplate the operator gives
-
-
-def _need(module: str, *names: str) -> Any:
-    mod = pytest.importorskip(module)
-    for name in names:
-        if not hasattr(mod, name):
-            pytest.skip(f"{module}.{name} has not landed yet")
-    return mod
 
 
 @dataclass
@@ -65,10 +64,6 @@ class Rig:
 
     def __init__(self, tmp_path: Path, plant: Any = "elastic", *, faults: dict | None = None,
                  seed: int = 1, node_id: int = 1, tag: str = "case"):
-        from sim.drive import SimulatedDrive
-        from sim.faults import FaultyBus
-        from sim.plant import load_plant
-
         self.tmp_path = tmp_path
         self.channel = f"fault-{tag}-{uuid.uuid4().hex[:10]}"
         self.node_id = node_id
@@ -88,17 +83,11 @@ class Rig:
 
     def commission(self, *args: Any, env: dict | None = None):
         """``commission`` in-process through click's test runner, against this drive."""
-        from click.testing import CliRunner
-
-        from commissioning.cli import main
-
         return CliRunner().invoke(main, self.bus_args() + [str(a) for a in args], env=env)
 
     # --- checking the drive ---------------------------------------------------------------
     def check(self) -> DriveReport:
         """Heal the faults, give the drive a few cycles, read its state by a separate client."""
-        from sim import EDS_PATH
-
         self.faulty.heal()
         bus = can.Bus(interface="virtual", channel=self.channel)
         network = canopen.Network(bus)
@@ -157,8 +146,6 @@ def one_line_error(result, code: int) -> str:
 
 def read_partial_trace(out: Path):
     """The trace the failed run left on disk (it must be there and readable)."""
-    from commissioning.trace_io import read_trace
-
     path = out / "trace.csv"
     assert path.is_file(), f"no partial trace in {out}: {sorted(p.name for p in out.glob('*'))}"
     trace, _ = read_trace(path)

@@ -5,13 +5,14 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from campaign import Rig, _need
+from campaign import Rig
+
+import commissioning.bus
 
 
 @pytest.fixture
 def rig_factory(tmp_path):
     """``rig_factory(plant=..., faults=..., ...)`` -> :class:`Rig`; closed at the end of the test."""
-    _need("sim.drive", "SimulatedDrive")
     rigs: list[Rig] = []
 
     def make(plant: Any = "elastic", **kw) -> Rig:
@@ -45,8 +46,7 @@ def patient_session(monkeypatch):
     lockstep pacing (where the deadline has no physical meaning). The class is the real one;
     only its timeouts (attributes and arguments meant to be tuned) change.
     """
-    bus = _need("commissioning.bus", "DriveSession")
-    base = bus.DriveSession
+    base = commissioning.bus.DriveSession
 
     class PatientSession(base):
         heartbeat_timeout_min_s = 1.0
@@ -54,5 +54,5 @@ def patient_session(monkeypatch):
         def __init__(self, *args, tpdo_timeout_s=1.0, sdo_timeout_s=1.0, **kwargs):
             super().__init__(*args, tpdo_timeout_s=tpdo_timeout_s, sdo_timeout_s=sdo_timeout_s, **kwargs)
 
-    monkeypatch.setattr(bus, "DriveSession", PatientSession)
+    monkeypatch.setattr(commissioning.bus, "DriveSession", PatientSession)
     return PatientSession

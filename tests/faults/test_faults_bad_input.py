@@ -11,6 +11,11 @@ from pathlib import Path
 
 import pytest
 
+from click.testing import CliRunner
+
+from commissioning.bus import pdo
+from commissioning.cli import main
+from commissioning.errors import UsageError
 from dbc import DBC_PATH
 from sim.plant import PlantError, load_plant
 
@@ -68,9 +73,6 @@ def test_plant_file_that_is_a_folder(tmp_path):
 
 
 # --- the DBC ------------------------------------------------------------------------------
-pdo = pytest.importorskip("commissioning.bus.pdo")
-from commissioning.errors import UsageError
-
 
 def _dbc(tmp_path: Path, old: str, new: str) -> Path:
     text = DBC_PATH.read_text()
@@ -133,13 +135,6 @@ HEADER = "time_s,torque_nm,velocity_rad_s,position_rad,phase\n"
     ("", "is empty"),
 ])
 def test_analyze_a_bad_trace(tmp_path, text, fragment):
-    from click.testing import CliRunner
-
-    from commissioning.cli import main
-
-    method = pytest.importorskip("commissioning.method")
-    if not hasattr(method, "analyze"):
-        pytest.skip("commissioning.method.analyze has not landed yet")
     path = tmp_path / "trace.csv"
     path.write_text(text)
     result = CliRunner().invoke(main, ["analyze", str(path), "--torque-limit", "10", "--speed-limit", "300",

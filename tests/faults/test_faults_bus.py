@@ -1,4 +1,5 @@
-"""sim.faults.FaultyBus by itself, over the virtual bus: each fault, counted frame by frame."""
+"""The fault layer by itself (tests/support: FaultyBus and its CANopen hooks), over the virtual
+bus: each fault, counted frame by frame."""
 
 import struct
 import threading
@@ -9,15 +10,17 @@ import canopen
 import pytest
 from canopen.objectdictionary import REAL64, UNSIGNED16, UNSIGNED32, ODVariable
 
-from sim.faults import (
+from tests.support.canopen_faults import (
     ABORT_CANNOT_STORE,
     SYNC_ID,
-    FaultRates,
-    FaultyBus,
-    Trigger,
+    CorruptUploads,
+    RefuseTransitions,
+    SdoAborts,
+    TripDrive,
     frame_node,
-    register_interface,
+    frames_from_node,
 )
+from tests.support.faultybus import FaultRates, FaultyBus, Trigger, register_interface
 
 WAIT_S = 5.0  # generous: only bounds a failing test, never measured
 
@@ -60,7 +63,7 @@ def test_no_faults_pass_everything_both_ways():
 def test_loss_rate_is_seeded_and_counted(direction):
     def run(seed):
         ch = channel()
-        with FaultyBus(ch, loss=0.2, seed=seed, directions=direction) as faulty, plain(ch) as other:
+        with FaultyBus(ch, rates=FaultRates(loss=0.2), seed=seed, directions=direction) as faulty, plain(ch) as other:
             sender, receiver = (faulty, other) if direction == "tx" else (other, faulty)
             for k in range(1000):
                 sender.send(frame(0x181, struct.pack("<H", k)))
@@ -76,7 +79,7 @@ def test_loss_rate_is_seeded_and_counted(direction):
 
 def test_duplicates_arrive_twice_in_order():
     ch = channel()
-    with FaultyBus(ch, duplicate=0.3, seed=3) as faulty, plain(ch) as other:
+    with FaultyBus(ch, rates=FaultRates(duplicate=0.3), seed=3) as faulty, plain(ch) as other:
         for k in range(300):
             faulty.send(frame(0x281, struct.pack("<H", k)))
         got = [struct.unpack("<H", m.data[:2])[0] for m in drain(other, 300)]
@@ -88,7 +91,7 @@ def test_duplicates_arrive_twice_in_order():
 def test_corruption_flips_exactly_one_bit():
     ch = channel()
     payload = bytes(8)
-    with FaultyBus(ch, corrupt=0.5, seed=4) as faulty, plain(ch) as other:
+    with FaultyBus(ch, rates=FaultRates(corrupt=0.5), seed=4) as faulty, plain(ch) as other:
         for _ in range(200):
             faulty.send(frame(0x181, payload))
         got = drain(other, 200)
@@ -101,7 +104,7 @@ def test_corruption_flips_exactly_one_bit():
 @pytest.mark.parametrize("direction", ["tx", "rx"])
 def test_delayed_frames_are_all_delivered(direction):
     ch = channel()
-    with FaultyBus(ch, delay=0.3, delay_s=0.02, seed=5, directions=direction) as faulty, \
+    with FaultyBus(ch, rates=FaultRates(delay=0.3, delay_s=0.02), seed=5, directions=direction) as faulty, \
             plain(ch) as other:
         sender, receiver = (faulty, other) if direction == "tx" else (other, faulty)
         for k in range(100):
@@ -131,12 +134,14 @@ def test_rates_are_validated():
 def test_frame_node_follows_the_predefined_connection_set():
     assert [frame_node(c) for c in (0x081, 0x181, 0x281, 0x581, 0x701, 0x705)] == [1, 1, 1, 1, 1, 5]
     assert [frame_node(c) for c in (0x000, 0x080, 0x201, 0x601)] == [None] * 4
+    assert frames_from_node(1) == {0x081, 0x181, 0x281, 0x381, 0x481, 0x581, 0x701}
+    assert all(frame_node(c) == 5 for c in frames_from_node(5))
 
 
 def test_node_goes_silent_after_a_number_of_syncs():
     ch = channel()
     trigger = Trigger(after_frames=10, frame_id=SYNC_ID)
-    with FaultyBus(ch, silent_node=1, silent_at=trigger) as drive, plain(ch) as master:
+    with FaultyBus(ch, silent_ids=frames_from_node(1), silent_at=trigger) as drive, plain(ch) as master:
         for k in range(20):
             master.send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
             assert drive.recv(WAIT_S).arbitration_id == SYNC_ID
@@ -187,7 +192,7 @@ def test_close_under_wakes_a_blocked_receiver():
 def test_register_interface_opens_a_faulty_bus():
     register_interface("faulty")
     ch = channel()
-    with can.Bus(interface="faulty", channel=ch, loss=1.0) as bus, plain(ch) as other:
+    with can.Bus(interface="faulty", channel=ch, rates={"loss": 1.0}) as bus, plain(ch) as other:
         assert isinstance(bus, FaultyBus)
         bus.send(frame(0x181))
         assert other.recv(0.1) is None
@@ -220,9 +225,9 @@ def _add_record(od, index, var):
 class Pair:
     """A canopen LocalNode (the "drive") and a RemoteNode client, one of them on a FaultyBus."""
 
-    def __init__(self, faulty_side, **faults):
+    def __init__(self, faulty_side, *hooks):
         ch = channel()
-        self.faulty = FaultyBus(ch, **faults)
+        self.faulty = FaultyBus(ch, hooks=hooks)
         plain_bus = plain(ch)
         drive_bus, master_bus = ((self.faulty, plain_bus) if faulty_side == "drive"
                                  else (plain_bus, self.faulty))
@@ -256,7 +261,7 @@ def side(request):
 
 
 def test_sdo_write_answered_with_abort(side):
-    pair = Pair(side, sdo_aborts={(0x1010, 1): ABORT_CANNOT_STORE, 0x2100: 0x06090030})
+    pair = Pair(side, SdoAborts({(0x1010, 1): ABORT_CANNOT_STORE, 0x2100: 0x06090030}))
     try:
         with pytest.raises(canopen.SdoAbortedError) as info:
             pair.client.sdo[0x1010][1].raw = 0x65766173
@@ -272,7 +277,7 @@ def test_sdo_write_answered_with_abort(side):
 
 
 def test_upload_answer_corrupted(side):
-    pair = Pair(side, corrupt_uploads={(0x2100, 1), (0x6080, 0)})
+    pair = Pair(side, CorruptUploads({(0x2100, 1), (0x6080, 0)}))
     try:
         pair.client.sdo[0x2100][1].raw = 0.05
         value = pair.client.sdo[0x2100][1].raw
@@ -286,7 +291,7 @@ def test_upload_answer_corrupted(side):
 
 
 def test_refused_transition_keeps_the_controlword(side):
-    pair = Pair(side, refuse_transitions={"enable_operation"})
+    pair = Pair(side, RefuseTransitions({"enable_operation"}))
     try:
         for cw in (0x06, 0x07, 0x0F):
             pair.client.sdo[0x6040].raw = cw
@@ -300,7 +305,7 @@ def test_refused_transition_keeps_the_controlword(side):
 
 def test_refused_transition_in_rpdo1():
     ch = channel()
-    with FaultyBus(ch, refuse_transitions={"switch_on"}) as drive, plain(ch) as master:
+    with FaultyBus(ch, hooks=[RefuseTransitions({"switch_on"})]) as drive, plain(ch) as master:
         master.send(frame(0x201, struct.pack("<HbI", 0x07, 10, 1234)[:7]))
         master.send(frame(0x201, struct.pack("<HbI", 0x06, 10, 1234)[:7]))
         got = drain(drive, 2)
@@ -309,7 +314,7 @@ def test_refused_transition_in_rpdo1():
 
 
 def test_fault_drive_writes_max_speed_zero(side):
-    pair = Pair(side, fault_drive=(Trigger(after_frames=1, frame_id=SYNC_ID), 1))
+    pair = Pair(side, TripDrive(Trigger(after_frames=1, frame_id=SYNC_ID), node_id=1))
     try:
         pair.client.sdo[0x6080].raw = 2865
         pair.written.clear()
@@ -323,7 +328,7 @@ def test_fault_drive_writes_max_speed_zero(side):
 
 
 def test_upload_corrupted_only_on_given_reads():
-    pair = Pair("drive", corrupt_uploads={(0x2100, 1): {2}})
+    pair = Pair("drive", CorruptUploads({(0x2100, 1): {2}}))
     try:
         pair.client.sdo[0x2100][1].raw = 0.05
         reads = [pair.client.sdo[0x2100][1].raw for _ in range(3)]
@@ -334,7 +339,7 @@ def test_upload_corrupted_only_on_given_reads():
 
 def test_only_the_heartbeat_goes_silent():
     ch = channel()
-    with FaultyBus(ch, silent_node=1, silent_ids={0x701}) as drive, plain(ch) as master:
+    with FaultyBus(ch, silent_ids={0x701}) as drive, plain(ch) as master:
         drive.send(frame(0x701, b"\x05"))
         drive.send(frame(0x181))
         assert [m.arbitration_id for m in drain(master, 1)] == [0x181]

@@ -14,16 +14,20 @@ import json
 import math
 
 import pytest
-from campaign import _need, assert_trace_within, one_line_error, read_partial_trace
+from campaign import assert_trace_within, one_line_error, read_partial_trace
 
-from sim.faults import (
+from tests.support.canopen_faults import (
     ABORT_CANNOT_STORE,
     ABORT_HARDWARE,
     ABORT_VALUE_RANGE,
     SYNC_ID,
-    FaultRates,
-    Trigger,
+    CorruptUploads,
+    RefuseTransitions,
+    SdoAborts,
+    TripDrive,
+    frames_from_node,
 )
+from tests.support.faultybus import FaultRates, Trigger
 
 TPDOS = {0x181, 0x281}
 DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, position_rad=500.0)
@@ -31,9 +35,8 @@ MID_EXPERIMENT = Trigger(after_frames=3000, frame_id=SYNC_ID)  # in phase (ii), 
 
 
 @pytest.fixture(autouse=True)
-def _pieces(patient_session):
-    _need("commissioning.bus", "DriveSession", "open_bus")
-    _need("commissioning.method", "run_procedure", "analyze")
+def _patient(patient_session):
+    """Every case runs the tool with the patient session (conftest.py)."""
 
 
 def _mid():
@@ -102,7 +105,7 @@ def test_corrupted_statusword(rig_factory):
 
 
 def test_drive_silent_mid_experiment(rig_factory):
-    rig = rig_factory("rigid", faults=dict(silent_node=1, silent_at=_mid()))
+    rig = rig_factory("rigid", faults=dict(silent_ids=frames_from_node(1), silent_at=_mid()))
     result = rig.commission("--yes")
     assert result.exit_code in (3, 5), result.output
     assert_failed_safely(rig, result, result.exit_code, "node 1")
@@ -110,7 +113,7 @@ def test_drive_silent_mid_experiment(rig_factory):
 
 def test_bus_closed_under_us(rig_factory):
     """`--interface faulty`: the tool's own bus is a FaultyBus (options from CAN_CONFIG) that closes."""
-    from sim.faults import register_interface
+    from tests.support.faultybus import register_interface
 
     register_interface("faulty")
     rig = rig_factory("rigid")
@@ -129,24 +132,24 @@ def test_bus_closed_under_us(rig_factory):
 
 # --- the drive ----------------------------------------------------------------------------
 def test_drive_faults_mid_experiment(rig_factory):
-    rig = rig_factory("rigid", faults=dict(fault_drive=(_mid(), 1)))
+    rig = rig_factory("rigid", faults=dict(hooks=[TripDrive(_mid(), node_id=1)]))
     line = assert_failed_safely(rig, rig.commission("--yes"), 6, "drive fault")
     assert "8400" in line or "over-speed" in line.lower()
 
 
 def test_drive_refuses_enable_operation(rig_factory):
-    rig = rig_factory("rigid", faults=dict(refuse_transitions={"enable_operation"}))
+    rig = rig_factory("rigid", faults=dict(hooks=[RefuseTransitions({"enable_operation"})]))
     assert_failed_safely(rig, rig.commission("--yes"), 6, "OPERATION ENABLED", moved=False)
     assert not (rig.out / "trace.csv").exists() or len(read_partial_trace(rig.out)) == 0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("faults,fragment", [
-    (dict(sdo_aborts={(0x2100, 1): (ABORT_VALUE_RANGE, {1})}), "0x2100:1"),
-    (dict(sdo_aborts={(0x2101, 4): (ABORT_VALUE_RANGE, {1})}), "0x2101"),
-    (dict(sdo_aborts={(0x1010, 1): ABORT_HARDWARE}), "0x1010"),
-    (dict(sdo_aborts={(0x1010, 1): ABORT_CANNOT_STORE}), "0x1010"),
-    (dict(corrupt_uploads={(0x2100, 1): {2}}), "read-back"),
+    (dict(hooks=[SdoAborts({(0x2100, 1): (ABORT_VALUE_RANGE, {1})})]), "0x2100:1"),
+    (dict(hooks=[SdoAborts({(0x2101, 4): (ABORT_VALUE_RANGE, {1})})]), "0x2101"),
+    (dict(hooks=[SdoAborts({(0x1010, 1): ABORT_HARDWARE})]), "0x1010"),
+    (dict(hooks=[SdoAborts({(0x1010, 1): ABORT_CANNOT_STORE})]), "0x1010"),
+    (dict(hooks=[CorruptUploads({(0x2100, 1): {2}})]), "read-back"),
 ], ids=["abort-kp", "abort-biquad", "store-hw", "store-refused", "read-back"])
 def test_parameter_write_fails(rig_factory, faults, fragment):
     """Approved, but the write fails: exit 10, the old parameters back, nothing stored.

@@ -10,7 +10,7 @@ import json
 import math
 
 import pytest
-from campaign import _need, assert_trace_within, one_line_error, read_partial_trace
+from campaign import assert_trace_within, one_line_error, read_partial_trace
 
 from sim.plant import PRESETS
 
@@ -18,9 +18,8 @@ DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, positio
 
 
 @pytest.fixture(autouse=True)
-def _pieces(patient_session):
-    _need("commissioning.bus", "DriveSession", "open_bus")
-    _need("commissioning.method", "run_procedure", "analyze")
+def _patient(patient_session):
+    """Every case runs the tool with the patient session (conftest.py)."""
 
 
 def test_stiction_above_the_torque_limit(rig_factory):

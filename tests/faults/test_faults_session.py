@@ -18,7 +18,7 @@ import time
 
 import can
 import pytest
-from campaign import _need, assert_trace_within
+from campaign import assert_trace_within
 
 from commissioning.errors import (
     BusError,
@@ -30,26 +30,24 @@ from commissioning.errors import (
     UsageError,
 )
 from sim.cia402 import State
-from sim.faults import (
+from tests.support.canopen_faults import (
     ABORT_CANNOT_STORE,
     ABORT_HARDWARE,
     ABORT_VALUE_RANGE,
     SYNC_ID,
-    FaultRates,
-    FaultyBus,
-    Trigger,
+    CorruptUploads,
+    RefuseTransitions,
+    SdoAborts,
+    TripDrive,
+    frames_from_node,
 )
+from tests.support.faultybus import FaultRates, FaultyBus, Trigger
 
 TPDOS = {0x181, 0x281}
 TORQUE_NM = 0.5
 CYCLES = 1200  # a square wave of +-TORQUE_NM, 200 cycles a half period
 LIMITS = dict(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0)
 NEW_TUNING = dict(kp=0.05, ti=0.0175, biquads=[(0.9, -1.7, 0.85, -1.7, 0.75)])
-
-
-@pytest.fixture(autouse=True)
-def _bus_bridge():
-    _need("commissioning.bus", "DriveSession", "open_bus")
 
 
 class Session:
@@ -176,7 +174,7 @@ def test_corrupted_statusword_stops_the_axis(rig_factory):
 
 # --- the drive going silent, the bus closing --------------------------------------------------
 def test_drive_silent_mid_experiment(rig_factory):
-    rig = rig_factory("rigid", faults=dict(silent_node=1, silent_at=Trigger(after_frames=500, frame_id=SYNC_ID)))
+    rig = rig_factory("rigid", faults=dict(silent_ids=frames_from_node(1), silent_at=Trigger(after_frames=500, frame_id=SYNC_ID)))
     exc, s = run_expecting(rig, (CommunicationTimeoutError, DriveNotFoundError), "node 1")
     assert exc.exit_code in (3, 5)
     assert rig.faulty.stats["silenced"] >= 1
@@ -188,7 +186,7 @@ def test_drive_silent_mid_experiment(rig_factory):
 @pytest.mark.slow
 def test_heartbeat_lost_mid_experiment(rig_factory):
     """Process data still flow, the heartbeat stops: the session notices within its timeout."""
-    rig = rig_factory("rigid", faults=dict(silent_node=1, silent_ids={0x701},
+    rig = rig_factory("rigid", faults=dict(silent_ids={0x701},
                                            silent_at=Trigger(after_frames=200, frame_id=SYNC_ID)))
     with Session(rig) as s:
         s.session.connect()
@@ -225,7 +223,7 @@ def test_bus_closed_under_the_session_leaves_the_drive_safe(rig_factory):
 
 # --- the drive faulting, refusing -------------------------------------------------------------
 def test_drive_faults_mid_experiment(rig_factory):
-    rig = rig_factory("rigid", faults=dict(fault_drive=(Trigger(after_frames=500, frame_id=SYNC_ID), 1)))
+    rig = rig_factory("rigid", faults=dict(hooks=[TripDrive(Trigger(after_frames=500, frame_id=SYNC_ID), node_id=1)]))
     exc, s = run_expecting(rig, DriveFaultError, "drive fault: .*8400|over-speed")
     assert exc.exit_code == 6 and exc.emcy_code == 0x8400
     assert_kept_within_limits(s, 400)
@@ -236,7 +234,7 @@ def test_drive_faults_mid_experiment(rig_factory):
 
 @pytest.mark.parametrize("refused", ["shutdown", "switch_on", "enable_operation"])
 def test_drive_refuses_a_transition(rig_factory, refused):
-    rig = rig_factory("rigid", faults=dict(refuse_transitions={refused}))
+    rig = rig_factory("rigid", faults=dict(hooks=[RefuseTransitions({refused})]))
     exc, s = run_expecting(rig, DriveFaultError, "OPERATION ENABLED|refus|did not")
     assert exc.exit_code == 6
     assert s.axis is None  # never enabled: nothing moved
@@ -245,9 +243,9 @@ def test_drive_refuses_a_transition(rig_factory, refused):
 
 
 # --- writing the parameters -----------------------------------------------------------------
-def write(rig_factory, **faults):
-    """Connect and write NEW_TUNING into a drive behind ``faults``; return (error, rig)."""
-    rig = rig_factory("rigid", faults=faults)
+def write(rig_factory, *hooks):
+    """Connect and write NEW_TUNING into a drive behind ``hooks``; return (error, rig)."""
+    rig = rig_factory("rigid", faults=dict(hooks=list(hooks)))
     with Session(rig) as s:
         s.session.connect()
         with pytest.raises(ParameterWriteError) as info:
@@ -258,7 +256,7 @@ def write(rig_factory, **faults):
 @pytest.mark.parametrize("index,sub", [(0x2100, 1), (0x2100, 2), (0x2101, 4)])
 def test_sdo_abort_on_write(rig_factory, index, sub):
     """The drive refuses the new value (its first write), takes the old one back."""
-    exc, rig = write(rig_factory, sdo_aborts={(index, sub): (ABORT_VALUE_RANGE, {1})})
+    exc, rig = write(rig_factory, SdoAborts({(index, sub): (ABORT_VALUE_RANGE, {1})}))
     assert exc.exit_code == 10 and exc.abort_code == ABORT_VALUE_RANGE
     assert f"0x{index:04X}" in str(exc) and "06090030" in str(exc)
     assert "written back" in str(exc)
@@ -267,7 +265,7 @@ def test_sdo_abort_on_write(rig_factory, index, sub):
 
 def test_sdo_abort_on_every_write(rig_factory):
     """A write-protected object: the roll-back is refused too, and the message says so."""
-    exc, rig = write(rig_factory, sdo_aborts={(0x2100, 2): ABORT_VALUE_RANGE})
+    exc, rig = write(rig_factory, SdoAborts({(0x2100, 2): ABORT_VALUE_RANGE}))
     assert exc.exit_code == 10 and exc.abort_code == ABORT_VALUE_RANGE
     assert "PARTIAL" in str(exc)
     rig.assert_untouched(rig.assert_safe())  # the refused object never changed: nothing did
@@ -275,7 +273,7 @@ def test_sdo_abort_on_every_write(rig_factory):
 
 @pytest.mark.parametrize("code", [ABORT_HARDWARE, ABORT_CANNOT_STORE])
 def test_store_fails(rig_factory, code):
-    exc, rig = write(rig_factory, sdo_aborts={(0x1010, 1): code})
+    exc, rig = write(rig_factory, SdoAborts({(0x1010, 1): code}))
     assert exc.exit_code == 10 and exc.abort_code == code
     assert "0x1010" in str(exc) and "written back" in str(exc)
     rig.assert_untouched(rig.assert_safe())
@@ -283,14 +281,14 @@ def test_store_fails(rig_factory, code):
 
 def test_read_back_mismatch(rig_factory):
     # read 1 is the old value, read 2 the read-back after writing, read 3 the roll-back's check
-    exc, rig = write(rig_factory, corrupt_uploads={(0x2100, 1): frozenset({2})})
+    exc, rig = write(rig_factory, CorruptUploads({(0x2100, 1): frozenset({2})}))
     assert exc.exit_code == 10 and "read-back" in str(exc) and "written back" in str(exc)
     assert rig.faulty.stats["upload_corrupted"] == 1
     rig.assert_untouched(rig.assert_safe())
 
 
 def test_read_back_mismatch_that_persists_is_announced(rig_factory):
-    exc, rig = write(rig_factory, corrupt_uploads={(0x2100, 1): frozenset(range(2, 10))})
+    exc, rig = write(rig_factory, CorruptUploads({(0x2100, 1): frozenset(range(2, 10))}))
     assert exc.exit_code == 10 and "PARTIAL" in str(exc)
     assert not rig.check().stored
 

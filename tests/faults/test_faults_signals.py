@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from campaign import _need, assert_trace_within, read_partial_trace
+from campaign import assert_trace_within, read_partial_trace
 
 LIMITS = dict(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0)
 WAIT_S = 120  # bounds a hung process only
@@ -31,13 +31,6 @@ PHASES = [
     ("analysis", "stderr", "(ii-iv) FRF"),
     ("verification", "stdout", "Written, read back and stored"),
 ]
-
-
-@pytest.fixture(autouse=True)
-def _pieces():
-    _need("commissioning.bus", "DriveSession", "open_bus")
-    _need("commissioning.method", "run_procedure")
-    _need("sim.drive", "SimulatedDrive")
 
 
 def run_and_signal(out: Path, signum: int, stream: str, text: str):
