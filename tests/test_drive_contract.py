@@ -11,7 +11,7 @@ from pathlib import Path
 
 import canopen
 
-from commissioning.bus import session
+from commissioning.bus import watch
 from sim import drive
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "drive-interface.md"
@@ -37,10 +37,10 @@ def test_the_document_lists_three_trips():
 
 def test_the_session_names_every_trip_byte_of_the_document():
     table = _trip_table()
-    assert sorted(session.EMCY_LIMIT_TRIPS) == sorted(table)
+    assert sorted(watch.EMCY_LIMIT_TRIPS) == sorted(table)
     for byte, (name, _code) in table.items():
         # the table's first column starts with the session's name (it adds the sim's parameter)
-        assert name.lower().startswith(session.EMCY_LIMIT_TRIPS[byte].lower()), (byte, name)
+        assert name.lower().startswith(watch.EMCY_LIMIT_TRIPS[byte].lower()), (byte, name)
 
 
 def test_the_simulator_sends_the_documents_codes_and_bytes():
@@ -54,6 +54,6 @@ def test_the_simulator_sends_the_documents_codes_and_bytes():
 def test_each_trip_emcy_is_described_with_its_name():
     for byte, (_name, code) in _trip_table().items():
         entry = canopen.emcy.EmcyError(code, 0x01, bytes([byte, 0, 0, 0, 0]), 0.0)
-        text = session.describe_emcy(entry)
+        text = watch.describe_emcy(entry)
         assert text.startswith(f"EMCY 0x{code:04X}")
-        assert text.endswith(f", {session.EMCY_LIMIT_TRIPS[byte]} trip"), text
+        assert text.endswith(f", {watch.EMCY_LIMIT_TRIPS[byte]} trip"), text
