@@ -1,5 +1,7 @@
 """Property: over random realistic plants the experiment keeps the limits and the answer is
-either right (within the tolerances below of sim/plant.py's truth) or an IdentificationError.
+either right (within the tolerances below of sim/plant.py's truth) or an IdentificationError,
+and most plants are identified: at least ``MIN_IDENTIFIED`` of the ``N_PLANTS`` drawn (a method
+that refused every plant would keep the first two promises and fail this one).
 
 Never a silent wrong answer. The procedure runs on ``commissioning.axis.SimulatedAxis`` (the
 plant's physics, no bus). The plant class and the operator's limits: test_property_plants.py.
@@ -31,19 +33,21 @@ from test_property_plants import (
     realistic_plants,
 )
 
+from commissioning import method
 from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
-from sim.plant import dc_gain, frf_extrema, time_constant
-
-method = pytest.importorskip("commissioning.method")
-if not hasattr(method, "run_procedure"):  # pragma: no cover - until the method lands
-    pytest.skip("commissioning.method.run_procedure has not landed yet", allow_module_level=True)
+from sim.plant import PlantParameters, dc_gain, frf_extrema, load_plant, time_constant
 
 K_TOL = 0.10
 TP_TOL = 0.15
 KF_TOL, KF_ABS_NM = 0.25, 5e-3
 OMEGA_TOL = 0.10
 NEGLIGIBLE_DB = 1.0
+#: Plants drawn, and how many of them must be identified within the tolerances (the method
+#: identified 20 of 20 of this draw, and 40 of 40 of a longer one, when the bound was set; a
+#: refusal is allowed, not the rule).
+N_PLANTS = 20
+MIN_IDENTIFIED = 18
 
 
 def pair_effect_db(res) -> float:
@@ -72,14 +76,20 @@ def rel(estimate, truth):
     return abs(estimate / truth - 1.0)
 
 
+class Refused(str):
+    """The reason an IdentificationError gave (what :func:`check` returns for a refusal)."""
+
+
 def check(plant, seed):
+    """The result's dict when the plant was identified within the tolerances (asserted), or
+    :class:`Refused` with the reason when the method refused it; the limits kept either way."""
     axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=seed)
     try:
         result = method.run_procedure(axis, limits_for(plant), method.TuningOptions())
     except IdentificationError as exc:
         assert str(exc)  # the tool says why
         assert_within_limits(axis.trace)
-        return None
+        return Refused(str(exc))
     assert_within_limits(axis.trace)
     r = result.to_dict()
     k, tp = r["model"]["k"], r["model"]["tp"]
@@ -102,21 +112,31 @@ def check(plant, seed):
     return r
 
 
-@given(plant=realistic_plants(), seed=st.integers(0, 2**16))
-@settings(max_examples=20, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-def test_limits_kept_and_identification_true_or_refused(plant, seed):
-    r = check(plant, seed)
-    event("refused (IdentificationError)" if r is None else
-          f"identified, {'elastic' if plant.elastic else 'rigid'}")
+def test_limits_kept_identification_true_or_refused_and_mostly_identified():
+    outcomes = []
+
+    @given(plant=realistic_plants(), seed=st.integers(0, 2**16))
+    @settings(max_examples=N_PLANTS, deadline=None, derandomize=True, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+    def one_plant(plant, seed):
+        r = check(plant, seed)
+        outcomes.append((plant, r))
+        event("refused (IdentificationError)" if isinstance(r, Refused) else
+              f"identified, {'elastic' if plant.elastic else 'rigid'}")
+
+    one_plant()
+    refusals = [f"{plant}: {r}" for plant, r in outcomes if isinstance(r, Refused)]
+    assert len(outcomes) >= N_PLANTS - 2  # hypothesis drew the plants asked for
+    assert len(outcomes) - len(refusals) >= MIN_IDENTIFIED, (
+        f"{len(outcomes) - len(refusals)} of {len(outcomes)} plants identified; refused:\n"
+        + "\n".join(refusals))
 
 
 @pytest.mark.parametrize("name", ["rigid", "elastic"])
 def test_the_paper_plants_are_identified(name):
     """Anchors of the property: on the paper's own plants the answer is given, not refused."""
-    from sim.plant import load_plant
-
-    assert check(load_plant(name), seed=1) is not None
+    r = check(load_plant(name), seed=1)
+    assert not isinstance(r, Refused), r
 
 
 #: Found by the property before the class was bounded by Kf / Bm <= 5 rad/s, where Coulomb
@@ -137,8 +157,6 @@ MISSED_RESONANCES = [
 
 def test_friction_dominated_plant_is_right_or_refused():
     """Once a silent wrong answer (tp 63 % low): the time-domain replay check now refuses it."""
-    from sim.plant import PlantParameters
-
     plant = PlantParameters(**FRICTION_DOMINATED)
     axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=0)
     with pytest.raises(IdentificationError, match="does not explain the recorded motion"):
@@ -148,6 +166,4 @@ def test_friction_dominated_plant_is_right_or_refused():
 
 @pytest.mark.parametrize("params", MISSED_RESONANCES, ids=["friction-dominated", "kf-over-bm-1"])
 def test_resonances_once_missed_are_found_or_refused(params):
-    from sim.plant import PlantParameters
-
     check(PlantParameters(**params), seed=0)

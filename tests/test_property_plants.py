@@ -8,8 +8,9 @@ The class (all SI, around Table 1 of the paper; the operator's limits are Table 
 - mechanical time constant Jtot / Bm 10..100 ms (Bm follows);
 - Coulomb friction (= stiction) Kf: Kf / Bm (the speed where Coulomb and viscous friction
   are equal) 0.3..5 rad/s (Table 1: 1.6), and at most 2 % of the torque limit. Plants where
-  Coulomb friction dominates further are outside the class: the method gives silently wrong
-  answers there (test_property_method.py, the xfail cases);
+  Coulomb friction dominates further are outside the class: the method may refuse them
+  (test_property_method.py, the friction-dominated case), and the rate of plants identified
+  is asserted over this class only;
 - electrical lag te 0.1..0.5 ms;
 - velocity noise 0..10 mrad/s RMS (the preset has 3);
 - elastic plants: undamped anti-resonance sqrt(K / JL) from max(50, 5 / tp) rad/s up to where
