@@ -96,7 +96,7 @@ def random_plant(rng: np.random.Generator) -> PlantParameters:
 def limits_for(plant: PlantParameters, max_step_rad_s: float | None = None) -> Limits:
     return Limits(torque_nm=TORQUE_LIMIT_NM, speed_rad_s=SPEED_LIMIT_RAD_S,
                   position_rad=POSITION_LIMIT_RAD,
-                  max_step_rad_s=max_step_rad_s if max_step_rad_s is not None else 2 / 3 * SPEED_LIMIT_RAD_S,
+                  max_step_rad_s=max_step_rad_s,
                   motor_inertia_kg_m2=plant.Jm)
 
 

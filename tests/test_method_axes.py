@@ -5,6 +5,8 @@ limits; each once failed (a crash, a tp 6.8 times too long, a refusal)."""
 
 import pytest
 
+from commissioning.errors import IdentificationError
+
 from commissioning.axis import SimulatedAxis
 from commissioning.method import Limits, TuningOptions, run_procedure
 from commissioning.method.procedure import MODEL_FIRST_ORDER, MODEL_INERTIA
@@ -53,3 +55,43 @@ def test_heavy_rigid_axes_have_k_and_tp(params):
     assert r.model["k"] == pytest.approx(1.0 / plant.Bm, rel=0.02)
     assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.03)
     assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
+
+
+# --- the step the axis can make (deliverable 4) ----------------------------------------------
+#: k = 5 rad/s/Nm: within 10 Nm it holds at most 5 (10 - 0.1) = 49.5 rad/s
+WEAK = dict(Jm=3e-4, JL=0.0075, i=5, Kf=0.1, Bm=0.2, te=2.5e-4, noise=3e-3)
+#: Jtot 0.031 kg m^2, tp 1 s: a 200 rad/s step held ten Ti travels 2000 rad (the limit is 500)
+HEAVY_LONG = dict(Jm=1e-3, JL=0.75, i=5, Kf=0.1, Bm=0.031, te=2.5e-4, noise=3e-3)
+
+
+def run_with_step(params, step, seed=2):
+    plant = PlantParameters(**params)
+    limits = Limits(10.0, 300.0, 500.0, step, plant.Jm)
+    return plant, run_procedure(SimulatedAxis(plant, TS, seed=seed), limits, TuningOptions())
+
+
+def test_a_step_beyond_the_torque_limit_is_refused_with_the_figure():
+    with pytest.raises(IdentificationError, match=r"200 rad/s step is beyond what the axis can make"
+                       r".* holds at most 4\d\.\d+ rad/s"):
+        run_with_step(WEAK, 200.0)
+
+
+def test_a_step_beyond_the_travel_is_refused_with_the_figure():
+    with pytest.raises(IdentificationError, match=r"needs \d+ rad of travel .* beyond the 500 rad"):
+        run_with_step(HEAVY_LONG, 200.0)
+
+
+@pytest.mark.parametrize("params", [WEAK, HEAVY_LONG], ids=["torque-bound", "travel-bound"])
+def test_without_max_step_the_step_is_what_the_axis_can_do_and_verifies(params):
+    from benchmarks.campaign import simulate_verification
+
+    plant, r = run_with_step(params, None)
+    req = r.request
+    assert not req["given"] and r.limits.max_step_rad_s == req["step_rad_s"]
+    assert req["step_rad_s"] <= 0.8 * req["torque_bound_rad_s"] * (1 + 1e-9)
+    assert req["step_rad_s"] < 200.0  # the 2/3 of the speed limit it was before
+    assert req["travel_rad"] <= 500.0
+    assert r.pi["kp"] == pytest.approx(10.0 / req["step_rad_s"])
+    assert r.prediction["step_rad_s"] == req["step_rad_s"]
+    v = simulate_verification(plant, r, TS, seed=5)
+    assert v.passed, v.reason

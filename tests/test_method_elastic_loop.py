@@ -160,12 +160,14 @@ def test_random_plants_once_wrong(params, seed):
     from sim.plant import PlantParameters, time_constant
 
     plant = PlantParameters(**params)
-    limits = Limits(10.0, 300.0, 500.0, 200.0, plant.Jm)
+    # no --max-step: the step the axis can make (the second holds 39 rad/s within 10 Nm: a
+    # 200 rad/s step is refused)
+    limits = Limits(10.0, 300.0, 500.0, None, plant.Jm)
     r = run_procedure(SimulatedAxis(plant, 1e-3, seed=seed), limits)
     assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.02)
     sim_ring = {}
     for filt in (True, False):
-        t, v, load, _ = closed_loop_on(plant, 1e-3, r, filt, 0, limits)
+        t, v, load, _ = closed_loop_on(plant, 1e-3, r, filt, 0, r.limits)
         sim_ring[filt] = max(ringing(r, t, v), ringing(r, t, load))
     assert sim_ring[True] <= 1.05 * sim_ring[False] + 1e-3  # never worse with the filters
     # the prediction the choice rests on matches the plant

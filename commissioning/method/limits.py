@@ -38,7 +38,8 @@ class Limits:
         Travel limit from the start point, rad (motor side), both directions.
     max_step_rad_s : float
         Largest velocity set-point step the application commands, rad/s (eq. 13);
-        must not exceed ``speed_rad_s``.
+        must not exceed ``speed_rad_s``. None: not given, the analysis uses what the axis
+        can do (:mod:`commissioning.method.request`) and its result's limits hold that step.
     motor_inertia_kg_m2 : float
         Nameplate motor inertia Jm, kg m^2 (the plan assumes 2 Jm, eq. 2).
     """
@@ -46,13 +47,15 @@ class Limits:
     torque_nm: float
     speed_rad_s: float
     position_rad: float
-    max_step_rad_s: float
+    max_step_rad_s: float | None
     motor_inertia_kg_m2: float
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
+            if f.name == "max_step_rad_s" and self.max_step_rad_s is None:
+                continue  # not given: the analysis uses what the axis can do
             object.__setattr__(self, f.name, _positive(f.name, getattr(self, f.name)))
-        if self.max_step_rad_s > self.speed_rad_s:
+        if self.max_step_rad_s is not None and self.max_step_rad_s > self.speed_rad_s:
             raise UsageError(
                 f"max_step_rad_s ({self.max_step_rad_s:g}) must not exceed speed_rad_s "
                 f"({self.speed_rad_s:g})")

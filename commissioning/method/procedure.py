@@ -6,6 +6,7 @@ re-runs it on a recorded trace.csv; :func:`run_procedure` does both on an axis.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -20,6 +21,7 @@ from . import (
     friction,
     margins,
     pi,
+    request,
     resonance,
     response,
     validation,
@@ -246,21 +248,24 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         omega = np.asarray(omega, float)
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
-    d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
-                               options.paper_mode, evaluate_cont,
-                               unreliable=frf.input_notches(est.input_power))
-    # which model the data give: k and tp (eq. 10), or, where the moves are too short for the
-    # viscous friction to show (tp beyond a fraction of a move), only the inertia Jtot = tp/k
-    reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
+    unreliable = frf.input_notches(est.input_power)
+    reliable = (est.coherence >= options.min_coherence) & ~unreliable
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in levels)
-    inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
-                                    _inertia_band_top(w, d, tp_measurable))
-    kind = MODEL_FIRST_ORDER
-    # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a torque
-    # disturbance that fakes a long tp on a short-tp axis is left to the first-order checks
-    viscous_small = not inertia.bm - 2.0 * inertia.sigma_bm > inertia.jtot / tp_measurable
-    if not options.paper_mode and not d.tp <= tp_measurable and viscous_small:
-        kind = MODEL_INERTIA
+
+    def design_for(step_rad_s: float):
+        """Phases (iii)-(iv) for a step, and which model the data give: k and tp (eq. 10), or,
+        where the moves are too short for the viscous friction to show (tp beyond a fraction
+        of a move), only the inertia Jtot = tp/k."""
+        d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
+                                   options.paper_mode, evaluate_cont, unreliable=unreliable)
+        inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
+                                        _inertia_band_top(w, d, tp_measurable))
+        # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a
+        # torque disturbance that fakes a long tp on a short-tp axis is left to the
+        # first-order checks
+        viscous_small = not inertia.bm - 2.0 * inertia.sigma_bm > inertia.jtot / tp_measurable
+        if options.paper_mode or d.tp <= tp_measurable or not viscous_small:
+            return d, inertia, MODEL_FIRST_ORDER
         if not inertia.jtot > 0:
             raise IdentificationError(
                 f"the time constant ({d.tp:.3g} s) is beyond what moves of "
@@ -271,10 +276,24 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         # tp_measurable) and the measured inertia, k = tp / Jtot
         tp_model = d.tp if math.isfinite(d.tp) and d.tp > tp_measurable else tp_measurable
         d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
-        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, limits.max_step_rad_s)
+        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
+        return d, inertia, MODEL_INERTIA
+
+    # the step: the operator's, or (not given) what the axis can do, from the model
+    given_step = limits.max_step_rad_s
+    provisional = given_step if given_step is not None else request.SPEED_FRACTION * limits.speed_rad_s
+    d, inertia, kind = design_for(provisional)
+    if given_step is None:
+        step = request.resolve_step(None, d.k, d.tp, kf, load, limits.torque_nm,
+                                    limits.speed_rad_s, limits.position_rad).step_rad_s
+        if step != provisional:
+            d, inertia, kind = design_for(step)
+        limits = dataclasses.replace(limits, max_step_rad_s=step)
+        res.limits = limits
+    if kind == MODEL_INERTIA:
         warnings.append(
             f"the viscous friction is too small for moves of {max(lv.t_tot for lv in levels):.3g} s "
-            f"to measure (tp {tp_model:.3g} s or more): tuned on the inertia Jtot "
+            f"to measure (tp {d.tp:.3g} s or more): tuned on the inertia Jtot "
             f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
     pairs, biquads = d.pairs, d.biquads
     res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
@@ -338,9 +357,9 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
 
     # predicted step of the drive's discrete loop on the model
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
-    # the window: ten Ti (the integral settles), but on an inertia model Ti is a lower bound of
-    # a long tp and the step is over in a few closed-loop time constants Jtot / Kp
-    window = None if kind != MODEL_INERTIA else max(0.2, min(10.0 * ti, 30.0 * jtot / kp))
+    # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
+    # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
+    window = None if options.paper_mode else request.window_s(ti, jtot, kp)
     if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
         num, den = d.fit.polynomials()
         pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
@@ -350,6 +369,14 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                                      limits.max_step_rad_s, fit_on_compensated=True,
                                      duration_s=window)
     res.prediction = pred.to_dict()
+    # the step the axis can make (torque), and its travel: refused here, before anything is
+    # written, with the figures
+    req = request.resolve_step(given_step, k, tp, kf, load, limits.torque_nm, limits.speed_rad_s,
+                               limits.position_rad)
+    travel = float(np.sum(np.abs(pred.velocity_rad_s)) * ts)
+    res.request = dict(req.to_dict(), travel_rad=travel, window_s=float(pred.time_s[-1]))
+    request.check_travel(req, travel, float(pred.time_s[-1]), k, tp, limits.torque_nm,
+                         limits.speed_rad_s, limits.position_rad)
 
     # supervisor and peaks
     events = list((experiment_info or {}).get("supervisor", {}).get("events", []))
