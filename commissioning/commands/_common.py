@@ -363,7 +363,8 @@ def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.
     if travel > room:
         raise UsageError(f"the verification step of {step:g} rad/s for {duration:g} s may travel {travel:.4g} rad, "
                          f"more than the {room:.4g} rad left of the travel limit {float(limits.position_rad):g} "
-                         "rad: lower --max-step or give more travel")
+                         f"rad: lower --max-step (to about {max(room, 0.0) / (2.0 * duration) / (1 + OVERSHOOT_ATOL):.3g} "
+                         "rad/s) or give more travel")
     return dict(prediction)
 
 

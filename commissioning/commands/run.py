@@ -49,6 +49,7 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
         On Ctrl-C / SIGTERM (KeyboardInterrupt): the axis stopped, the outputs written.
     """
     from ..method import run_procedure
+    from ..method.experiment import check_feasible
 
     console = console or Console()
     t0 = time.monotonic()
@@ -71,6 +72,7 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
             ts = set_sample_time(od, s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
+            check_feasible(limits, ts, options)  # before the axis is enabled
             clip_nm = drive.limit_torque(limits.torque_nm)
             console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
             got.axis = axis = drive.torque_axis()

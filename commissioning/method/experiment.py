@@ -80,7 +80,7 @@ class _Runner:
         peak, rms = friction.velocity_noise(np.array(vs))
         self.threshold = friction.motion_threshold(peak)
         self.sup = Supervisor(lim, self.ts, start_position_rad=start, speed_margin=opt.speed_margin,
-                              travel_margin=opt.travel_margin)
+                              travel_margin=opt.travel_margin, rest_speed_rad_s=self.threshold)
         # (i) staircases both ways
         breakaway = {}
         for sign, phase in ((1.0, excitation.FRICTION_POS), (-1.0, excitation.FRICTION_NEG)):
@@ -143,7 +143,8 @@ def run_experiment(axis: Axis, limits: Limits, options: TuningOptions | None = N
                    progress: Progress = None) -> tuple[Trace, dict[str, Any]]:
     """Drive ``axis`` through phases (i)-(ii); return ``(trace, experiment_info)``.
 
-    The trace holds only this experiment's samples (``axis.trace`` keeps everything). On any
+    Limits the experiment cannot keep are refused first (:func:`check_feasible`, UsageError),
+    before the first cycle. The trace holds only this experiment's samples (``axis.trace`` keeps everything). On any
     exception (a fault from ``axis.apply``, a LimitTripError, an IdentificationError when the
     axis never moves) ``axis.safe_stop()`` is tried and the exception propagates; the samples
     recorded so far stay in ``axis.trace``.
@@ -152,6 +153,7 @@ def run_experiment(axis: Axis, limits: Limits, options: TuningOptions | None = N
     first = len(axis.trace)
     runner = _Runner(axis, limits, options, progress)
     try:
+        check_feasible(limits, axis.sample_time_s, options)
         info = runner.run()
     except BaseException as exc:
         try:
@@ -164,6 +166,14 @@ def run_experiment(axis: Axis, limits: Limits, options: TuningOptions | None = N
     if first == 0:
         return axis.trace, info
     return _slice(axis.trace, first), info
+
+
+def check_feasible(limits: Limits, sample_time_s: float, options: TuningOptions | None = None) -> None:
+    """UsageError when the experiment cannot proceed within the limits
+    (:meth:`Supervisor.refuse_infeasible`, the figure in the message); call before enabling."""
+    options = options or TuningOptions()
+    Supervisor(limits, sample_time_s, speed_margin=options.speed_margin,
+               travel_margin=options.travel_margin).refuse_infeasible()
 
 
 def _slice(trace: Trace, start: int) -> Trace:

@@ -23,7 +23,15 @@ measurement:
   start point) is within the braking distance v^2 / (2 a_b) + |v| t_latency, with
   a_b = (tau_bar - |L|) / J_brake and J_brake the inertia measured on this move (impulse over
   speed gained while accelerating, which friction only makes larger), it brakes with the full
-  torque until the speed reverses, then holds zero torque for the rest of the move.
+  torque (never more than stops J_brake within a cycle) until the speed reverses or the axis is
+  at rest (``rest_speed_rad_s``), then holds zero torque for the rest of the move. From rest
+  the direction is that of the torque, not the sign of the noise: a push whose reach passes the
+  margin is cut, a resting axis is never braked.
+- from rest the speed guard acts along the torque's direction too.
+
+Limits within which no move can proceed (a full-torque cycle already passes the travel margin,
+or the speed guard would cut the plan's steps below half the torque) are refused before the
+experiment, with the figure (:meth:`Supervisor.refuse_infeasible`, UsageError).
 
 Acting is not an error: each action is recorded as an event. Only a measurement beyond the
 limits themselves is (:meth:`Supervisor.check` raises LimitTripError).
@@ -35,7 +43,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..errors import LimitTripError
+from ..errors import LimitTripError, UsageError
 from .limits import Limits
 
 
@@ -54,6 +62,10 @@ class Supervisor:
     latency_cycles : float
         Cycles between a measurement and the end of the cycle commanded from it (the
         measurement is a cycle mean, the torque has its lag, then a full cycle).
+    rest_speed_rad_s : float
+        At or below this |speed| the axis is at rest (the experiment's motion threshold, from
+        the standstill noise): the supervisor's braking stops there (it never pushes a resting
+        axis), and a torque from rest is guarded along its own direction.
     """
 
     limits: Limits
@@ -64,6 +76,7 @@ class Supervisor:
     latency_cycles: float = 2.5
     speed_cycles: float = 4.0
     load_torque_nm: float = 0.0
+    rest_speed_rad_s: float = 0.0
     events: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -120,12 +133,13 @@ class Supervisor:
             if accel * last_torque_nm > 0:
                 j_inst = min(max(jm, abs(last_torque_nm / accel)), 10.0 * jm)
         self._v_prev = v
+        at_rest = abs(v) <= self.rest_speed_rad_s
         if self.braking:
-            if v * self.braking <= 0.0:
+            if v * self.braking <= 0.0 or at_rest:  # stopped: braking more would push it back
                 self.braking = 0.0
                 self.hold_zero = True
             else:
-                return -self.braking * lim.torque_nm
+                return -self.braking * self._brake_nm(v)
         # speed, whatever else drives it (the spring of a two-mass axis giving back its energy,
         # a load): the measured acceleration beyond the most the torque of the last two cycles
         # (cycle means, the torque's lag) gives the motor alone, extrapolated over the latency
@@ -141,21 +155,29 @@ class Supervisor:
                 return -s * lim.torque_nm
         if self.hold_zero:
             return 0.0
-        # travel: brake when the braking distance reaches the margin
-        if v != 0.0:
-            s = math.copysign(1.0, v)
+        # travel: brake when the braking distance reaches the margin; at rest the direction is
+        # the push's (the sign of the noise is no direction), and a push is cut, never braked
+        s = math.copysign(1.0, v) if not at_rest else (math.copysign(1.0, tau) if tau else 0.0)
+        if s:
             travel = (position_rad - self.start_position_rad) * s  # along the motion
             room = self.travel_margin * lim.position_rad - travel
             decel = max(lim.torque_nm - abs(self.load_torque_nm), 0.1 * lim.torque_nm) / self.j_brake
             latency = (self.latency_cycles + 1.0) * ts
-            reach = v * v / (2.0 * decel) + abs(v) * latency + abs(tau) / lim.motor_inertia_kg_m2 * latency**2
-            if reach >= room:
+            coast = v * v / (2.0 * decel) + abs(v) * latency
+            reach = coast + abs(tau) / lim.motor_inertia_kg_m2 * latency**2
+            if reach >= room and at_rest:
+                allowed = max(0.0, (room - coast) * lim.motor_inertia_kg_m2 / latency**2)
+                self._event("travel", time_s, position_rad=position_rad, velocity_rad_s=v,
+                            braking_distance_rad=reach, planned_nm=planned_nm,
+                            commanded_nm=math.copysign(allowed, tau))
+                tau = math.copysign(min(abs(tau), allowed), tau)
+            elif reach >= room:
                 self.braking = s
                 self._event("travel", time_s, position_rad=position_rad, velocity_rad_s=v,
                             braking_distance_rad=reach, inertia_kg_m2=self.j_brake)
-                return -s * lim.torque_nm
-        # speed: limit a torque along the motion
-        if tau * v > 0:
+                return -s * self._brake_nm(v)
+        # speed: limit a torque along the motion (from rest: along the push)
+        if tau * v > 0 or (at_rest and tau):
             vmax = self.speed_margin * lim.speed_rad_s
             allowed = (vmax - abs(v)) * j_inst / (self.speed_cycles * ts)
             allowed = max(0.0, allowed)
@@ -164,6 +186,50 @@ class Supervisor:
                             commanded_nm=math.copysign(allowed, tau))
                 tau = math.copysign(allowed, tau)
         return tau
+
+    def refuse_infeasible(self) -> None:
+        """Refuse, before anything moves, limits within which the experiment cannot proceed.
+
+        - speed: from rest the speed guard lets through ``speed_margin * speed_limit * Jm /
+          (speed_cycles * Ts)``; when that is under half the torque limit the plan's
+          full-torque moves would be cut to a crawl (and then wait out their coast, 100 s at
+          5 rad/s over 500 rad);
+        - travel: from rest a torque tau moves the motor ``tau / Jm * ((latency_cycles + 1)
+          Ts)^2`` before a brake can act; when that of the torque limit passes the travel
+          margin, not one full-torque cycle fits.
+
+        Raises
+        ------
+        UsageError
+            With the figure and the limit that would do.
+        """
+        lim = self.limits
+        ts, jm, tau = self.sample_time_s, lim.motor_inertia_kg_m2, lim.torque_nm
+        vmax = self.speed_margin * lim.speed_rad_s
+        from_rest = vmax * jm / (self.speed_cycles * ts)
+        if from_rest < tau / 2.0:
+            need = tau / 2.0 * self.speed_cycles * ts / (jm * self.speed_margin)
+            raise UsageError(
+                f"the speed limit {lim.speed_rad_s:g} rad/s is too low for the torque limit {tau:g} Nm: "
+                f"{tau:g} Nm on the motor inertia {jm:g} kg m^2 passes {vmax:.4g} rad/s within "
+                f"{vmax * jm / tau / ts:.2g} cycles of {ts * 1e3:g} ms, so the experiment's moves would be cut "
+                f"to {from_rest:.3g} Nm; give --speed-limit {need:.3g} or more, or --torque-limit "
+                f"{2.0 * from_rest:.3g} or less")
+        latency = (self.latency_cycles + 1.0) * ts
+        reach = tau / jm * latency**2
+        room = self.travel_margin * lim.position_rad
+        if reach > room:
+            raise UsageError(
+                f"the travel limit {lim.position_rad:g} rad is too short for the torque limit {tau:g} Nm: "
+                f"{tau:g} Nm on the motor inertia {jm:g} kg m^2 moves the axis {reach:.3g} rad before "
+                f"a brake can act ({self.latency_cycles + 1.0:g} cycles of {ts * 1e3:g} ms); give "
+                f"--position-limit {reach / self.travel_margin:.3g} or more, or --torque-limit "
+                f"{room * jm / latency**2:.3g} or less")
+
+    def _brake_nm(self, velocity_rad_s: float) -> float:
+        """Braking torque, Nm: the full torque, but no more than stops the inertia of this move
+        within one cycle (more would push the axis back the other way)."""
+        return min(self.limits.torque_nm, self.j_brake * abs(velocity_rad_s) / self.sample_time_s)
 
     def check(self, torque_nm: float, velocity_rad_s: float, position_rad: float) -> None:
         """Raise LimitTripError if a measurement is beyond a limit (the guard failed)."""
