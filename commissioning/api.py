@@ -196,6 +196,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                       names: Mapping[str, str]) -> Result:
     """:func:`commission` with its inputs checked; ``names`` spell them in the messages."""
     from .method import run_procedure
+    from .method.experiment import check_feasible
 
     t0 = time.monotonic()
     out_dir = _prepare_out(out, console, conn.log_file, names)
@@ -215,6 +216,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             ts = set_sample_time(od, sample_time_s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
+            check_feasible(limits, ts, options)  # before the axis is enabled
             clip_nm = drive.limit_torque(limits.torque_nm)
             console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
             got.axis = axis = drive.torque_axis()
