@@ -60,8 +60,11 @@ def pair_effect_db(res) -> float:
 
 
 def limits_for(plant):
+    """Table 1's limits; the set-point step no larger than half what the torque limit holds
+    against the viscous friction (a larger one the tool refuses as the operator's mistake)."""
+    step = min(MAX_STEP_RAD_S, 0.5 * dc_gain(plant) * TORQUE_LIMIT_NM)
     return method.Limits(torque_nm=TORQUE_LIMIT_NM, speed_rad_s=SPEED_LIMIT_RAD_S,
-                         position_rad=POSITION_LIMIT_RAD, max_step_rad_s=MAX_STEP_RAD_S,
+                         position_rad=POSITION_LIMIT_RAD, max_step_rad_s=step,
                          motor_inertia_kg_m2=plant.Jm)
 
 
