@@ -243,15 +243,20 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 console.say(f"Outputs         {len(paths)} files in {out_dir}")
             console.say(f"Wall time       {time.monotonic() - t0:.1f} s for the whole run "
                         f"({len(axis.trace) * ts:.2f} s of experiment machine time)")
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "record", None) is not None:  # interrupted in the verification step
+            got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
         where = (f"data so far in {out_dir}" if _save_partial(out_dir, got, conn.node_id, console)
                  else "nothing was recorded yet")
         raise InterruptedByOperator(f"interrupted: the axis was stopped and disabled; {where}") from None
-    except CommissioningError as exc:
+    except Exception as exc:  # any failure, a bug or a MemoryError too: the data recorded first
         if getattr(exc, "record", None) is not None:  # a failed verification step keeps its data
             got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
         if _save_partial(out_dir, got, conn.node_id, console):
-            exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
+            if isinstance(exc, CommissioningError):
+                exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
+            else:
+                exc.add_note(f"data so far in {out_dir}")
         raise
     _check_verification(result, written, out_dir)
     return result
@@ -267,9 +272,15 @@ def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: An
     try:
         outputs.write_outputs(out_dir, trace=trace, result=got.data, step=got.step, node_id=node_id,
                               limits=limits_dict(got.limits) if got.limits is not None else None)
-    except CommissioningError as exc:  # the original failure matters more; say this one too
+    except Exception as exc:  # the original failure matters more; say this one too
         console.note(f"also: {exc}")
-        return False
+        if trace is None:
+            return False
+        try:  # the trace alone, the one output every failure must leave
+            outputs.write_outputs(out_dir, trace=trace, node_id=node_id)
+        except Exception as again:
+            console.note(f"also: {again}")
+            return False
     return True
 
 

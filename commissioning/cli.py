@@ -4,7 +4,7 @@
 :class:`~commissioning.errors.CommissioningError`: it is printed as one line on stderr and exits
 with the code of its class (``errors.py``); click's own usage errors print one line and exit 2.
 ``--debug`` also prints the traceback. SIGTERM is handled like Ctrl-C: the axis is stopped,
-the outputs written, exit 130.
+the outputs written, exit 130; signals after the first are ignored until that is done.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class _DefaultRunGroup(click.Group):
         argv = list(sys.argv[1:] if args is None else args)
         debug = "--debug" in argv
         try:
-            with _sigterm_as_interrupt(), _library_logging(debug):
+            with _signals_as_one_interrupt(), _library_logging(debug):
                 rv = super().main(argv, prog_name or PROG, complete_var, standalone_mode=False, **extra)
         except click.exceptions.Exit as exc:  # pragma: no cover - click returns it when not standalone
             sys.exit(exc.exit_code)
@@ -50,8 +50,11 @@ class _DefaultRunGroup(click.Group):
                 traceback.print_exc()
             click.echo(f"{PROG}: error: {_one_line(exc.format_message())}", err=True)
             sys.exit(exc.exit_code)
-        except click.Abort:
-            click.echo(f"{PROG}: aborted", err=True)
+        except click.Abort as exc:
+            # click turns a KeyboardInterrupt that leaves a command (one before the command's
+            # own handling, e.g. while importing) into Abort: still the documented line
+            text = EARLY_INTERRUPT if isinstance(exc.__context__, KeyboardInterrupt) else "aborted"
+            click.echo(f"{PROG}: error: {text}", err=True)
             sys.exit(InterruptedByOperator.exit_code)
         except CommissioningError as exc:
             if debug:
@@ -59,12 +62,13 @@ class _DefaultRunGroup(click.Group):
             click.echo(f"{PROG}: error: {_one_line(str(exc)) or type(exc).__name__}", err=True)
             sys.exit(exc.exit_code)
         except KeyboardInterrupt:  # outside a command's own handling (e.g. while parsing)
-            click.echo(f"{PROG}: interrupted", err=True)
+            click.echo(f"{PROG}: error: {EARLY_INTERRUPT}", err=True)
             sys.exit(InterruptedByOperator.exit_code)
         except Exception as exc:  # a bug of ours: still one line, the traceback only on request
             if debug:
                 traceback.print_exc()
-            click.echo(f"{PROG}: internal error: {_one_line(f'{type(exc).__name__}: {exc}')} "
+            notes = "".join(f"; {n}" for n in getattr(exc, "__notes__", ()))
+            click.echo(f"{PROG}: internal error: {_one_line(f'{type(exc).__name__}: {exc}{notes}')} "
                        "(run with --debug for the traceback)", err=True)
             sys.exit(1)
         if standalone_mode:
@@ -101,21 +105,35 @@ def _library_logging(debug: bool):
         root.setLevel(old_level)
 
 
+#: The line for an interrupt that came before any drive was enabled (exit 130).
+EARLY_INTERRUPT = "interrupted: no drive was enabled; nothing was recorded yet"
+
+
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt in the main thread, so it stops the axis like Ctrl-C."""
+def _signals_as_one_interrupt():
+    """SIGINT and SIGTERM raise one KeyboardInterrupt in the main thread; later ones are ignored.
+
+    The first signal starts the stop path (safe stop, disable, write what was recorded, one
+    line); a second Ctrl-C 50 ms later must not break it off half-way, so until the command
+    has ended every further signal is only counted.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    state = {"signals": 0}
 
     def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
+        state["signals"] += 1
+        if state["signals"] == 1:
+            raise KeyboardInterrupt(f"signal {signum}")
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            # after a stop, signals still on their way must not kill the exit (exit 130, not -2)
+            signal.signal(sig, signal.SIG_IGN if state["signals"] else old)
 
 
 # --- options -------------------------------------------------------------------------------

@@ -162,14 +162,22 @@ class Cia402Power:
         target velocity), one with the controlword "disable voltage"; then by SDO
         (:data:`SAFE_STOP_WRITES`). A drive in FAULT stays there (no torque). Never raises: on a
         dead bus or a silent drive each step that fails is logged and the remaining steps that
-        need an answer are skipped.
+        need an answer are skipped. A KeyboardInterrupt during the stop runs the stop again,
+        whole, before it goes on.
         """
         if self._in_safe_stop or self.safe or self.closed:
             return
         self._in_safe_stop = True
         self.stop_confirmed = False
+        timeout_s = self.tpdo_timeout_s if tpdo_timeout_s is None else tpdo_timeout_s
         try:
-            self._safe_stop(self.tpdo_timeout_s if tpdo_timeout_s is None else tpdo_timeout_s)
+            self._safe_stop(timeout_s)
+        except KeyboardInterrupt:  # Ctrl-C mid-stop: stop again, whole, then let it go on
+            try:
+                self._safe_stop(timeout_s)
+            except Exception:
+                logger.exception("safe stop of node %d failed", self.node_id)
+            raise
         except Exception:
             logger.exception("safe stop of node %d failed", self.node_id)
         finally:

@@ -79,6 +79,9 @@ class TuningWriter:
         except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
             raise ParameterWriteError(f"{e}; {self._roll_back(_values_of(old))}",
                                       abort_code=getattr(e, "abort_code", None)) from e
+        except KeyboardInterrupt as e:  # Ctrl-C mid-write: never leave a partial set behind
+            e.add_note(f"interrupted while writing the parameters; {self._roll_back(_values_of(old))}")
+            raise
         return old
 
     def restore(self, previous: dict) -> None:
