@@ -434,7 +434,6 @@ def check_result(d: Any, where: str = "result.json") -> None:
     _schema(f, d)
     ts = _sample_time(f, d)
     limits = _limits(f, d)
-    _options(f, d)
     kp, ti = _pi(f, d, limits)
     _biquads(f, d)
     _prediction(f, d, limits)

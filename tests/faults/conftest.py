@@ -26,6 +26,14 @@ def rig_factory(tmp_path):
         rig.close()
 
 
+@pytest.fixture(scope="session")
+def heavy_run(tmp_path_factory):
+    """A real output folder, made once: ``commission --plant heavy --dry-run`` (a result with a filter)."""
+    from benchmarks.fuzz_inputs import base_run
+
+    return base_run(tmp_path_factory.mktemp("heavy-run"))
+
+
 @pytest.fixture(autouse=True)
 def _no_leaked_virtual_channels():
     """Like python-can's own test suite: every case closes the buses it opened."""
