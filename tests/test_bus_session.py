@@ -432,18 +432,18 @@ def test_export_dcf(session, tmp_path):
 
 def test_pdo_frames_are_the_dbc_frames(session):
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
-    session._pack_r1(session._rpdo1.data, 0, 0x000F, 10, -1234567)
-    decoded = db.get_message_by_frame_id(0x201).decode(bytes(session._rpdo1.data))
+    session.cyclic.set_command(0x000F, 10, -1234567)
+    decoded = db.get_message_by_frame_id(0x201).decode(bytes(session.cyclic.rpdo1.data))
     assert decoded["Controlword"] == 0x000F
     assert decoded["TorqueSetpointFine"] == pytest.approx(-1.234567)
-    assert struct.unpack("<Hbi", bytes(session._rpdo1.data)) == (0x000F, 10, -1234567)
+    assert struct.unpack("<Hbi", bytes(session.cyclic.rpdo1.data)) == (0x000F, 10, -1234567)
 
 
 def test_heartbeat_lost_mid_run(channel, drive, sdo):
     """TPDOs still flow, the heartbeat stops (a master-side FaultyBus drops 0x701 from then on)."""
-    from sim.faults import FaultyBus, Trigger
+    from tests.support.faultybus import FaultyBus, Trigger
 
-    with FaultyBus(channel, silent_node=1, silent_ids={0x701},
+    with FaultyBus(channel, silent_ids={0x701},
                    silent_at=Trigger(after_frames=100, frame_id=0x080)) as faulty:
         with DriveSession(faulty) as s:
             s.connect()
@@ -466,7 +466,7 @@ def test_no_tuning_write_while_enabled(session, sdo):
 
 
 def test_pacing_default_sees_through_a_wrapper(channel, drive):
-    from sim.faults import FaultyBus
+    from tests.support.faultybus import FaultyBus
 
     with FaultyBus(channel) as faulty, DriveSession(faulty) as s:
         assert s.pacing == "lockstep"
