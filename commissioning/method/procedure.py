@@ -22,6 +22,7 @@ from . import (
     friction,
     margins,
     pi,
+    request,
     resonance,
     response,
     validation,
@@ -39,6 +40,7 @@ from .sections import (
     Peaks,
     PiGains,
     Resonance,
+    StepRequestRecord,
     SupervisorRecord,
 )
 
@@ -129,7 +131,7 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
             f"{options.max_fit_deviation:.0%}: the data do not give a trustworthy model")
 
 
-#: The model kinds of ``result.model["kind"]``: eq. 10 with k and tp measured, or (default
+#: The model kinds of ``result.model.kind``: eq. 10 with k and tp measured, or (default
 #: mode) the inertia alone when the viscous friction is too small to measure.
 MODEL_FIRST_ORDER = "first-order"
 MODEL_INERTIA = "inertia"
@@ -289,27 +291,32 @@ def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: 
     return FrfMeasurement(w, est, est.hv / zoh, records, sigma, evaluate, evaluate_cont)
 
 
-def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, options: TuningOptions,
-                warnings: list[str]) -> tuple[design.Design, str, frf.InertiaReference]:
-    """(iii)-(iv) Resonances, filters, the first-order model and the PI from the FRF; the model's
-    kind (first-order, or the inertia alone) and the inertia reference."""
+def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, fr: Friction,
+                options: TuningOptions, warnings: list[str]
+                ) -> tuple[design.Design, str, frf.InertiaReference, Limits]:
+    """(iii)-(iv) Resonances, filters, the first-order model and the PI from the FRF, for the
+    operator's step or (not given) the one the axis can make; the model's kind (first-order, or
+    the inertia alone), the inertia reference and the limits with the step designed for."""
     w, est, h_cont, sigma = m.grid_rad_s, m.estimate, m.continuous, m.sigma_db
-    d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
-                               options.paper_mode, m.evaluate_continuous,
-                               unreliable=frf.input_notches(est.input_power))
-    # which model the data give: k and tp (eq. 10), or, where the moves are too short for the
-    # viscous friction to show (tp beyond a fraction of a move), only the inertia Jtot = tp/k
-    reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
+    unreliable = frf.input_notches(est.input_power)
+    reliable = (est.coherence >= options.min_coherence) & ~unreliable
     longest = max(lv.t_tot for lv in plan.levels)
     tp_measurable = TP_MEASURABLE_FRACTION * longest
-    inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
-                                    _inertia_band_top(w, d, tp_measurable))
-    kind = MODEL_FIRST_ORDER
-    # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a torque
-    # disturbance that fakes a long tp on a short-tp axis is left to the first-order checks
-    viscous_small = not inertia.bm - 2.0 * inertia.sigma_bm > inertia.jtot / tp_measurable
-    if not options.paper_mode and not d.tp <= tp_measurable and viscous_small:
-        kind = MODEL_INERTIA
+
+    def design_for(step_rad_s: float):
+        """Phases (iii)-(iv) for a step, and which model the data give: k and tp (eq. 10), or,
+        where the moves are too short for the viscous friction to show (tp beyond a fraction
+        of a move), only the inertia Jtot = tp/k."""
+        d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
+                                   options.paper_mode, m.evaluate_continuous, unreliable=unreliable)
+        inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
+                                        _inertia_band_top(w, d, tp_measurable))
+        # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a
+        # torque disturbance that fakes a long tp on a short-tp axis is left to the
+        # first-order checks
+        viscous_small = not inertia.bm - 2.0 * inertia.sigma_bm > inertia.jtot / tp_measurable
+        if options.paper_mode or d.tp <= tp_measurable or not viscous_small:
+            return d, inertia, MODEL_FIRST_ORDER
         if not inertia.jtot > 0:
             raise IdentificationError(
                 f"the time constant ({d.tp:.3g} s) is beyond what moves of "
@@ -320,13 +327,26 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
         # tp_measurable) and the measured inertia, k = tp / Jtot
         tp_model = d.tp if math.isfinite(d.tp) and d.tp > tp_measurable else tp_measurable
         d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
-        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, limits.max_step_rad_s)
+        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
+        return d, inertia, MODEL_INERTIA
+
+    # the step: the operator's, or (not given) what the axis can do, from the model
+    given_step = limits.max_step_rad_s
+    provisional = given_step if given_step is not None else request.SPEED_FRACTION * limits.speed_rad_s
+    d, inertia, kind = design_for(provisional)
+    if given_step is None:
+        step = request.resolve_step(None, d.k, d.tp, fr.kf, fr.load_torque_nm, limits.torque_nm,
+                                    limits.speed_rad_s, limits.position_rad).step_rad_s
+        if step != provisional:
+            d, inertia, kind = design_for(step)
+        limits = dataclasses.replace(limits, max_step_rad_s=step)
+    if kind == MODEL_INERTIA:
         warnings.append(
             f"the viscous friction is too small for moves of {longest:.3g} s "
-            f"to measure (tp {tp_model:.3g} s or more): tuned on the inertia Jtot "
+            f"to measure (tp {d.tp:.3g} s or more): tuned on the inertia Jtot "
             f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
     warnings.extend(d.warnings)
-    return d, kind, inertia
+    return d, kind, inertia, limits
 
 
 def resonance_records(d: design.Design) -> list[Resonance]:
@@ -402,21 +422,34 @@ def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) ->
     return out
 
 
-def predict_step(model: Model, gains: PiGains, biquads: list, ts: float,
-                 limits: Limits) -> response.StepPrediction:
+def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
+                 options: TuningOptions) -> response.StepPrediction:
     """The closed-loop step of the drive's discrete loop on the model (the rational fit with
     its resonances and the filters when there is one)."""
     kp, ti = gains.kp, gains.ti
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
-    # the window: ten Ti (the integral settles), but on an inertia model Ti is a lower bound of
-    # a long tp and the step is over in a few closed-loop time constants Jtot / Kp
-    window = None if model.kind != MODEL_INERTIA else max(0.2, min(10.0 * ti, 30.0 * model.jtot_kg_m2 / kp))
+    # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
+    # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
+    window = None if options.paper_mode else request.window_s(ti, model.jtot_kg_m2, kp)
     if model.rational_fit is not None:
         num, den = model.rational_fit.polynomials()
         return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
                                               limits.max_step_rad_s, duration_s=window)
     return response.predict_step(model.k, model.tp, kp, ti, coef, limits.torque_nm, ts,
                                  limits.max_step_rad_s, fit_on_compensated=True, duration_s=window)
+
+
+def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, limits: Limits,
+                 prediction: response.StepPrediction, ts: float) -> StepRequestRecord:
+    """The step the axis can make (torque), and its travel: refused here, before anything is
+    written, with the figures (IdentificationError)."""
+    req = request.resolve_step(given_step_rad_s, model.k, model.tp, fr.kf, fr.load_torque_nm,
+                               limits.torque_nm, limits.speed_rad_s, limits.position_rad)
+    travel = float(np.sum(np.abs(prediction.velocity_rad_s)) * ts)
+    window = float(prediction.time_s[-1])
+    request.check_travel(req, travel, window, model.k, model.tp, limits.torque_nm,
+                         limits.speed_rad_s, limits.position_rad)
+    return StepRequestRecord.from_dict(dict(req.to_dict(), travel_rad=travel, window_s=window))
 
 
 def supervision(segs: Segments, ts: float, limits: Limits, options: TuningOptions,
@@ -451,10 +484,13 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
     fr = measure_friction(segs, ts, noise, options, warnings)
     plan = plan_record(segs, ts, limits)
     m = measure_frf(segs, ts, noise, fr, options, warnings)
-    d, kind, inertia = design_loop(m, ts, limits, plan, options, warnings)
+    given_step = limits.max_step_rad_s
+    d, kind, inertia, limits = design_loop(m, ts, limits, plan, fr, options, warnings)
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
     model = check_identified_model(segs, m, ts, fr, d, kind, inertia, tp_measurable, options)
     gains = pi_gains(model, ts, limits)
+    prediction = predict_step(model, gains, d.biquads, ts, limits, options)
+    requested = step_request(given_step, model, fr, limits, prediction, ts)
     supervisor, peaks = supervision(segs, ts, limits, options, experiment_info)
     if supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
@@ -464,9 +500,8 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
                   biquads=list(d.biquads),
                   filters=Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
                                                  else "default")),
-                  model=model, pi=gains, margins=loop_margins(m, ts, gains, d.biquads),
-                  prediction=predict_step(model, gains, d.biquads, ts, limits),
-                  supervisor=supervisor, peaks=peaks, warnings=warnings)
+                  request=requested, model=model, pi=gains, margins=loop_margins(m, ts, gains, d.biquads),
+                  prediction=prediction, supervisor=supervisor, peaks=peaks, warnings=warnings)
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,

@@ -29,6 +29,7 @@ from .sections import (
     Peaks,
     PiGains,
     Resonance,
+    StepRequestRecord,
     SupervisorRecord,
     _plain,
 )
@@ -40,7 +41,7 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
-_OPTIONAL_KEYS = ("filters", "drive")  # added after schema 1 was first written: absent in older files
+_OPTIONAL_KEYS = ("filters", "drive", "request")  # added after schema 1 was first written: absent in older files
 
 
 def jsonable(obj: Any) -> Any:
@@ -87,6 +88,7 @@ class Result:
     resonances: list[Resonance] = field(default_factory=list)
     biquads: list[Biquad] = field(default_factory=list)
     filters: Filters | None = None  # how the filters were chosen (absent in older files)
+    request: StepRequestRecord | None = None  # the step: given or the default, its bounds
     model: Model = field(default_factory=Model)
     pi: PiGains = field(default_factory=PiGains)
     margins: Margins | None = None
@@ -157,6 +159,8 @@ class Result:
             }
             if d.get("filters") is not None:
                 kw["filters"] = Filters.from_dict(d["filters"], f"{where}: filters")
+            if d.get("request") is not None:
+                kw["request"] = StepRequestRecord.from_dict(d["request"], f"{where}: request")
             if d.get("drive") is not None:
                 kw["drive"] = DriveRecord.from_dict(d["drive"], f"{where}: drive")
         except (KeyError, TypeError, ValueError) as exc:

@@ -186,6 +186,22 @@ class Filters(Section):
 
 
 @dataclass
+class StepRequestRecord(Section):
+    """The largest set-point step (rad/s) the gains are designed for: given by the operator or
+    the default the axis can make, what bounds it, and the travel (rad) and window (s) of the
+    verification step it needs (:mod:`commissioning.method.request`)."""
+
+    step_rad_s: float | None = None
+    given: bool | None = None
+    speed_bound_rad_s: float | None = None
+    torque_bound_rad_s: float | None = None
+    travel_bound_rad_s: float | None = None
+    rule: str | None = None
+    travel_rad: float | None = None
+    window_s: float | None = None
+
+
+@dataclass
 class Model(Section):
     """Phase (iv), P(s) = k / (tp s + 1), eq. 10: k rad/s/Nm, tp s; ``kind`` first-order or
     (default mode, too little viscous friction to measure) inertia, with Jtot kg m^2;
