@@ -1,9 +1,11 @@
-"""One module per ``commission`` command, each a thin layer over the library (STYLE.md).
+"""One module per ``commission`` command, each a thin layer over the library (:mod:`commissioning.api`).
 
-- :mod:`.run`: the whole procedure on a drive (or the built-in simulated one), then write + check;
-- :mod:`.analyze`: the analysis again, offline, on a recorded trace;
-- :mod:`.apply`: an earlier result's parameters written into a drive, with the same checks.
+- :mod:`.run`: :func:`commissioning.api.commission` with the operator's options;
+- :mod:`.analyze`: :func:`commissioning.api.analyze`, offline, on a recorded trace;
+- :mod:`.apply`: :func:`commissioning.api.apply`, an earlier result written into a drive.
 
-Each module has a function taking :class:`commissioning.config.Settings` that scripts and tests
-can call directly; ``commissioning.cli`` only parses options and reports errors.
+Each turns :class:`commissioning.config.Settings` into the library's arguments, prints the report
+(``_common.Console``) and asks before writing; errors name the command line's options.
+``_common`` holds what the library and the commands share: opening the drive, the report,
+writing and verifying.
 """

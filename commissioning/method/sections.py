@@ -4,7 +4,8 @@ Each is a :class:`Section`: its fields are the section's keys (README.md, "resul
 units as named; ``to_dict()`` gives the JSON object, ``from_dict()`` reads one back. A field
 missing from an older file is None; keys a newer writer added that this version does not know
 are kept in ``extra`` and written back as they were, so a file read and written again loses
-nothing. ``section["key"]`` and ``section.get("key")`` read a key as result.json spells it
+nothing (a key an older file lacks stays out of ``to_dict`` while its field is None).
+``section["key"]`` and ``section.get("key")`` read a key as result.json spells it
 (a field or an ``extra`` key).
 
 The sections with a type of their own are those types: ``excitation.levels`` are
@@ -39,10 +40,11 @@ class Section:
         return [f.name for f in dataclasses.fields(cls) if f.name != "extra"]
 
     def to_dict(self) -> dict[str, Any]:
+        absent = getattr(self, "_absent", frozenset())  # keys the file it was read from lacked
         d: dict[str, Any] = {}
         for name in self.field_names():
             v = getattr(self, name)
-            if v is None and name in self.OMIT_WHEN_NONE:
+            if v is None and (name in self.OMIT_WHEN_NONE or name in absent):
                 continue
             d[name] = _plain(v)
         d.update(self.extra)
@@ -54,7 +56,9 @@ class Section:
             raise UsageError(f"{where}: expected an object, got {type(d).__name__}")
         names = cls.field_names()
         kw = {k: cls._read(k, d[k]) for k in names if k in d}
-        return cls(**kw, extra={k: v for k, v in d.items() if k not in names})
+        out = cls(**kw, extra={k: v for k, v in d.items() if k not in names})
+        out._absent = frozenset(n for n in names if n not in d)  # written back as they were: absent
+        return out
 
     @classmethod
     def _read(cls, name: str, value: Any) -> Any:
