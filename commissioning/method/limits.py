@@ -38,7 +38,8 @@ class Limits:
         Travel limit from the start point, rad (motor side), both directions.
     max_step_rad_s : float
         Largest velocity set-point step the application commands, rad/s (eq. 13);
-        must not exceed ``speed_rad_s``.
+        must not exceed ``speed_rad_s``. None: not given, the analysis uses what the axis
+        can do (:mod:`commissioning.method.request`) and its result's limits hold that step.
     motor_inertia_kg_m2 : float
         Nameplate motor inertia Jm, kg m^2 (the plan assumes 2 Jm, eq. 2).
     """
@@ -46,13 +47,15 @@ class Limits:
     torque_nm: float
     speed_rad_s: float
     position_rad: float
-    max_step_rad_s: float
+    max_step_rad_s: float | None
     motor_inertia_kg_m2: float
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
+            if f.name == "max_step_rad_s" and self.max_step_rad_s is None:
+                continue  # not given: the analysis uses what the axis can do
             object.__setattr__(self, f.name, _positive(f.name, getattr(self, f.name)))
-        if self.max_step_rad_s > self.speed_rad_s:
+        if self.max_step_rad_s is not None and self.max_step_rad_s > self.speed_rad_s:
             raise UsageError(
                 f"max_step_rad_s ({self.max_step_rad_s:g}) must not exceed speed_rad_s "
                 f"({self.speed_rad_s:g})")
@@ -67,6 +70,13 @@ class Limits:
         if missing:
             raise UsageError(f"limits: missing {missing[0]!r}")
         return cls(**{n: d[n] for n in names})
+
+
+#: Upper bounds of the counts and durations (the paper's values are 20000, 200, 2, 0.5 s, 0.1 s,
+#: 3 s): far beyond them an option is a typo, and the staircase or the grid would not fit in memory.
+_MAX_COUNT = {"n_steps": 1_000_000, "n_grid": 10_000, "hold_samples": 1000}
+MAX_STAIRCASE_SAMPLES = 4_000_000  # 100 x the paper's n_steps x hold_samples
+_MAX_SECONDS = {"noise_window_s": 60.0, "rest_window_s": 60.0, "max_rest_s": 600.0}
 
 
 @dataclass(frozen=True)
@@ -145,11 +155,18 @@ class TuningOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise UsageError(f"{name} must be a positive integer, got {v!r}")
+            if v > _MAX_COUNT[name]:
+                raise UsageError(f"{name} = {v} is out of range (at most {_MAX_COUNT[name]})")
         if self.n_grid < 10:
             raise UsageError(f"n_grid must be at least 10, got {self.n_grid}")
+        if self.n_steps * self.hold_samples > MAX_STAIRCASE_SAMPLES:
+            raise UsageError(f"n_steps x hold_samples = {self.n_steps * self.hold_samples} cycles per "
+                             f"staircase is out of range (at most {MAX_STAIRCASE_SAMPLES})")
         for name in ("omega_min_rad_s", "noise_window_s", "rest_window_s", "max_rest_s",
                      "max_replay_error", "max_fit_uncertainty", "max_fit_deviation"):
-            _positive(name, getattr(self, name))
+            v = _positive(name, getattr(self, name))
+            if name in _MAX_SECONDS and v > _MAX_SECONDS[name]:
+                raise UsageError(f"{name} = {v:g} s is out of range (at most {_MAX_SECONDS[name]:g} s)")
         if self.omega_max_rad_s is not None:
             _positive("omega_max_rad_s", self.omega_max_rad_s)
             if self.omega_max_rad_s <= self.omega_min_rad_s:
