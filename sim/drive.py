@@ -8,18 +8,20 @@ software position limit and, in OPERATION ENABLED, on its SYNC watchdog: no SYNC
 longer than ``sync_watchdog_s`` (default 1 s), e.g. because the master's bus is gone (EMCY
 0x8130). It refuses tuning values it cannot run (SDO abort 0x06090030).
 
+By default it is our drive (profile ``sim``, sim/data/drive.eds, dbc/drive.dbc). Given a vendor
+EDS or DCF (``eds=``) and a drive profile (``profile=``, commissioning/profiles), it presents that
+drive instead: the standard CiA 402 objects in the file's units (:mod:`sim.presentation`), the
+file's default PDO mapping until a master remaps it by SDO (:mod:`sim.pdo`), and the tuning
+objects the profile names, which its velocity loop then runs.
+
 canopen's ``LocalNode`` gives the SDO server, the NMT slave, the heartbeat and the EMCY
 producer; it does not latch RPDOs, answer SYNC or gate PDOs by NMT state, so this class does
-(docs/drive-interface.md). The PDOs are coded with dbc/drive.dbc (cantools); the EDS carries the
-same mapping for masters that read it by SDO (tests/test_sim_parts.py checks they agree).
-Every callback runs in the one Notifier thread of the drive's bus; a lock guards the state for
-callers in other threads.
+(docs/drive-interface.md). Every callback runs in the one Notifier thread of the drive's bus; a
+lock guards the state for callers in other threads.
 """
 
 from __future__ import annotations
 
-import functools
-import json
 import logging
 import math
 import threading
@@ -29,17 +31,23 @@ from typing import Any
 
 import can
 import canopen
-import cantools
 from canopen.sdo import SdoAbortedError
 
-from dbc import load_database
+from commissioning.profiles import DriveProfile
 
-from . import EDS_PATH
-from . import objects as obj
+from . import dictionary
 from .cia402 import State, decode_command, next_state, statusword
-from .loop import Biquad, VelocityLoop, biquad_is_stable
+from .loop import Biquad, VelocityLoop
+from .pdo import EVENT_TYPES, PdoEngine, PdoLengthError, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
 from .plant import PlantParameters
+from .presentation import (
+    DEFAULT_INCREMENTS_PER_REV,
+    DEFAULT_RATED_TORQUE_NM,
+    DEFAULT_TORQUE_CONSTANT_NM_PER_A,
+    Presentation,
+)
+from .store import ParameterStore
 
 logger = logging.getLogger(__name__)
 
@@ -57,26 +65,11 @@ TRIP_SYNC_WATCHDOG = 3
 ERROR_REGISTER_GENERIC = 0x01
 ERROR_REGISTER_COMMUNICATION = 0x10
 
-_RAD_S_PER_RPM = 2.0 * math.pi / 60.0
-_I32 = (-(1 << 31), (1 << 31) - 1)
-_I16 = (-(1 << 15), (1 << 15) - 1)
+LOAD_SIGNATURE = 0x64616F6C  # "load", CiA 301 0x1011
+MIN_INTERPOLATION_S, MAX_INTERPOLATION_S = 1e-4, 1.0  # what a 0x60C2 may say
 NMT_RESET_NODE = 0x81
 NMT_RESET_COMMUNICATION = 0x82
 NMT_ENTER_PRE_OPERATIONAL = 0x80
-
-
-@functools.lru_cache(maxsize=1)
-def _database():
-    return load_database()
-
-
-def _clip_int(value: float, bounds: tuple[int, int]) -> int:
-    return int(min(max(round(value), bounds[0]), bounds[1]))
-
-
-def _wrap_i32(value: float) -> int:
-    """Position counts wrap around like a real drive's 32-bit position register."""
-    return (round(value) + (1 << 31)) % (1 << 32) - (1 << 31)
 
 
 class SimulatedDrive:
@@ -101,14 +94,27 @@ class SimulatedDrive:
         JSON file that keeps the values saved with 0x1010 across runs; None keeps them in
         memory only (they still survive an NMT reset node).
     sample_time_s : float or None
-        Cycle time at power-on (and at every reset node), s, one of 0x1006's supported
-        cycles (250 us .. 4 ms), over a stored one; None: the stored 0x1006, else 1 ms.
+        Cycle time at power-on (and at every reset node), s, one of the supported cycles
+        (250 us .. 4 ms), over a stored one; None: the stored cycle object, else the file's,
+        else 1 ms.
     sync_watchdog_s : float or None
         Communication watchdog, s: in OPERATION ENABLED, no SYNC (no :meth:`cycle`) for
         longer than this faults the drive (zero torque, FAULT, EMCY 0x8130), so a drive whose
         master is gone stays safe. Counted only while OPERATION ENABLED (from entering it or
         from the last cycle, whichever is later). Generous by default: a loaded test machine
         can stall a lockstep master for several hundred ms. None or 0 disables it.
+    eds : path or None
+        A vendor EDS or DCF to present (read by canopen's ``import_od``); None: our drive's
+        (profile ``sim``) or, for another profile, a dictionary built from the profile.
+    profile : DriveProfile, str, path or None
+        The drive profile (a shipped name or a TOML file) that says in which objects and
+        units the drive shows its values and which tuning objects its loop runs; None: ``sim``.
+    rated_torque_nm, increments_per_rev, torque_constant_nm_per_a : float
+        What the drive fills in where the file gives 0 or nothing: 0x6076 (default 10 Nm),
+        0x608F (default 2^16 increments per revolution; also where the drive has no 0x608F),
+        the motor's torque constant for gains in current units (default 1 Nm/A).
+    supported_modes : tuple of int or None
+        Modes of operation besides 0 (9 CSV, 10 CST); None: those the file's 0x6502 names.
     **bus_kwargs
         Passed to :class:`can.Bus` (bitrate, receive_own_messages, ...).
 
@@ -123,15 +129,23 @@ class SimulatedDrive:
                  interface: str = "virtual", bus: can.BusABC | None = None, node_id: int = 1,
                  seed: int | None = None, store_path: str | Path | None = None,
                  sample_time_s: float | None = None, sync_watchdog_s: float | None = 1.0,
+                 eds: str | Path | None = None, profile: DriveProfile | str | Path | None = None,
+                 rated_torque_nm: float = DEFAULT_RATED_TORQUE_NM,
+                 increments_per_rev: int = DEFAULT_INCREMENTS_PER_REV,
+                 torque_constant_nm_per_a: float = DEFAULT_TORQUE_CONSTANT_NM_PER_A,
+                 supported_modes: tuple[int, ...] | None = None,
                  **bus_kwargs: Any):
         if bus is None and channel is None:
             raise ValueError("give a channel (with its interface) or a bus")
         if not 1 <= int(node_id) <= 127:
             raise ValueError(f"node id must be in 1..127, got {node_id!r}")
+        for name, x in (("rated torque", rated_torque_nm), ("increments per revolution", increments_per_rev),
+                        ("torque constant", torque_constant_nm_per_a)):
+            if not (math.isfinite(x) and x > 0):
+                raise ValueError(f"{name} must be positive, got {x!r}")
         self.plant = plant
         self.node_id = int(node_id)
         self._seed = seed
-        self._store_path = Path(store_path) if store_path is not None else None
         self._lock = threading.RLock()
         self._closed = False
         if sync_watchdog_s is not None and not (math.isfinite(sync_watchdog_s) and sync_watchdog_s >= 0):
@@ -141,18 +155,32 @@ class SimulatedDrive:
         self._watchdog_stop = threading.Event()
         self._watchdog: threading.Thread | None = None
 
-        self.od = canopen.import_od(str(EDS_PATH), self.node_id)
-        self._defaults = self._od_defaults()
-        self._cycle_us: int | None = None
+        self.profile = dictionary.as_profile(profile)
+        self.od = dictionary.load_dictionary(eds, self.profile, self.node_id)
+        self.presentation = Presentation(self.profile, float(rated_torque_nm), int(increments_per_rev),
+                                         float(torque_constant_nm_per_a))
+        self._defaults = dictionary.power_on_values(self.od)
+        self._present = set(self._defaults)
+        self._modes = dictionary.supported_modes(self.od, supported_modes)
+        self._cycle_keys = set(dictionary.cycle_keys(self.profile))
+        fixed = self.profile.cycle.fixed_us
+        self._fixed_cycle_s = (fixed or dictionary.DEFAULT_CYCLE_US) * 1e-6
+        self._power_on_cycle_s: float | None = None
         if sample_time_s is not None:
-            self._cycle_us = round(sample_time_s * 1e6)
-            if (self._cycle_us not in obj.SUPPORTED_CYCLES_US
-                    or abs(self._cycle_us * 1e-6 - sample_time_s) > 1e-12):
-                raise ValueError(f"sample time must be one of {obj.SUPPORTED_CYCLES_US} us, "
+            if not dictionary.cycle_supported(sample_time_s):
+                raise ValueError(f"sample time must be one of {dictionary.SUPPORTED_CYCLES_US} us, "
                                  f"got {sample_time_s!r} s")
-        self._stored: dict[tuple[int, int], Any] = self._read_store()
+            self._power_on_cycle_s = float(sample_time_s)
+        self._store = ParameterStore(store_path, dictionary.stored_keys(self.profile, self._defaults))
+        self._store_object = self.profile.store.object.key if self.profile.store else (0x1010, 1)
+        self._save_signature = self.profile.store.value if self.profile.store else None
+        self._unit_keys = {k for k in self._present if k[0] in (0x6076, 0x608F, 0x60A9, 0x6091, 0x6092)}
+        t = self.profile.torque
+        self._unit_keys |= {r.key for r in (t.rated_torque, t.rated_current) if r is not None}
+        self._tuning_keys = self.presentation.tuning_keys()
         self._values: dict[tuple[int, int], Any] = {}
         self._pending: dict[tuple[int, int], Any] = {}
+        self.pdo = PdoEngine(self.od, self._values)
         self.state = State.NOT_READY_TO_SWITCH_ON
         self._power_on()
 
@@ -165,16 +193,9 @@ class SimulatedDrive:
         self.node.add_read_callback(self._on_sdo_read)
         self.node.add_write_callback(self._on_sdo_write)
         self.network.connect()
-        # PDOs are encoded and decoded with the DBC (ids for node 1, offset by n - 1).
-        offset = self.node_id - 1
-        db = _database()
-        self._rpdos = {db.get_message_by_name(name).frame_id + offset: db.get_message_by_name(name)
-                       for name in ("RPDO1", "RPDO2")}
-        self._tpdos = [(db.get_message_by_name(name).frame_id + offset, db.get_message_by_name(name))
-                       for name in ("TPDO1", "TPDO2")]
-        for cob_id in self._rpdos:
-            self.network.subscribe(cob_id, self._on_rpdo)
-        self.network.subscribe(self._values[(0x1005, 0)] & 0x7FF, self._on_sync)
+        self._rpdo_ids: set[int] = set()
+        self._subscribe_rpdos()
+        self.network.subscribe(self._values.get((0x1005, 0), 0x80) & 0x7FF, self._on_sync)
         self.network.subscribe(0, self._on_nmt)
         # Boot-up frame, then PRE-OPERATIONAL, which starts the heartbeat (0x1017).
         self.node.nmt.send_command(NMT_RESET_NODE)
@@ -207,16 +228,24 @@ class SimulatedDrive:
         """Application reset: defaults, then stored values; SWITCH ON DISABLED.
 
         The mechanics do not reset with the firmware: after an NMT reset node the axis is
-        where it was (if 0x1006 changed, the next cycle rebuilds the physics, keeping its state).
+        where it was (if the cycle changed, the next cycle rebuilds the physics, keeping its state).
         """
-        self._values = dict(self._defaults)
-        self._values.update(self._stored)
-        if self._cycle_us is not None:
-            self._values[(0x1006, 0)] = self._cycle_us
+        self._values.clear()
+        self._values.update(self._defaults)
+        self._values.update(self._store.saved)
+        self.presentation.fill_defaults(self._values, self._present)
+        if self._power_on_cycle_s is not None:
+            self._fixed_cycle_s = self._power_on_cycle_s
+            dictionary.set_cycle(self.profile, self._values, self._power_on_cycle_s)
+        elif self.profile.cycle.kind == "period_us" and not self._values.get((0x1006, 0)):
+            self._values[(0x1006, 0)] = dictionary.DEFAULT_CYCLE_US  # 0: "not used" (Elmo's file)
+        self.pdo.invalidate()
         self._pending.clear()
         self.cycles = 0
+        self._syncs = 0
         self.time_s = 0.0
-        self.loop = VelocityLoop(biquads=[Biquad() for _ in obj.BIQUAD_INDICES])
+        self._units = self.presentation.units(self._values)
+        self.loop = VelocityLoop(biquads=[Biquad() for _ in self.profile.slots("forward")])
         self._sync_loop_parameters()
         if getattr(self, "simulator", None) is None:  # power-on, not a reset node
             self.simulator = PlantSimulator(self.plant, self.sample_time_s, seed=self._seed)
@@ -229,15 +258,6 @@ class SimulatedDrive:
         self._publish()
 
     # --- object values -------------------------------------------------------------------
-    def _od_defaults(self) -> dict[tuple[int, int], Any]:
-        values = {}
-        for entry in self.od.values():
-            members = [entry] if isinstance(entry, canopen.objectdictionary.ODVariable) else entry.values()
-            for var in members:
-                if var.default is not None:
-                    values[(var.index, var.subindex)] = var.default
-        return values
-
     def value(self, index: int, subindex: int = 0) -> Any:
         """Current value of an object (the number the SDO server would answer, in bus units)."""
         with self._lock:
@@ -245,8 +265,8 @@ class SimulatedDrive:
 
     @property
     def sample_time_s(self) -> float:
-        """Cycle time Ts, s (0x1006)."""
-        return self._values[(0x1006, 0)] * 1e-6
+        """Cycle time Ts, s (the profile's cycle object: 0x1006, 0x60C2, or fixed)."""
+        return dictionary.cycle_of(self.profile, self._values, self._fixed_cycle_s)
 
     @property
     def nmt_state(self) -> str:
@@ -254,20 +274,20 @@ class SimulatedDrive:
 
     @property
     def rated_torque_nm(self) -> float:
-        return self._values[(0x6076, 0)] * 1e-3
+        """The torque reference of the per mille (0x6076, or what the drive filled in), Nm."""
+        return self._units.rated_torque_nm
 
     @property
     def max_torque_nm(self) -> float:
-        """Tmax, Nm: 0x6072 (per mille of the rated torque 0x6076)."""
-        return self._values[(0x6072, 0)] * 1e-3 * self.rated_torque_nm
+        """Tmax, Nm: 0x6072 (per mille of the rated torque), or the default where there is none."""
+        return self.presentation.max_torque_nm(self._values, self._units)
 
     def _sync_loop_parameters(self) -> None:
-        v = self._values
-        self.loop.kp = v[(0x2100, 1)]
-        self.loop.ti = v[(0x2100, 2)]
+        kp, ti, filters = self.presentation.loop_parameters(self._values, self._units, self.sample_time_s)
+        self.loop.kp, self.loop.ti = kp, ti
         self.loop.sample_time_s = self.sample_time_s
-        for bq, index in zip(self.loop.biquads, obj.BIQUAD_INDICES):
-            bq.b0, bq.b1, bq.b2, bq.a1, bq.a2 = (v[(index, s)] for s in range(1, 6))
+        for bq, coefficients in zip(self.loop.biquads, filters):
+            bq.b0, bq.b1, bq.b2, bq.a1, bq.a2 = coefficients
 
     # --- SDO -----------------------------------------------------------------------------
     def _on_sdo_read(self, index: int, subindex: int, od) -> Any:
@@ -276,66 +296,56 @@ class SimulatedDrive:
 
     def _on_sdo_write(self, index: int, subindex: int, od, data: bytes) -> None:
         value = od.decode_raw(data)
+        key = (index, subindex)
         with self._lock:
             self._check_write(index, subindex, value)
-            key = (index, subindex)
             self._values[key] = value
-            if index == 0x1010 and subindex == 1:
-                self._save()
-            elif index == 0x1011 and subindex == 1:
-                self._restore_defaults()
+            if key == self._store_object:
+                self._values[key] = 1  # reads back as "saves on command"
+                self._store.save(self._values)
+            elif key == (0x1011, 1):
+                self._values[key] = 1
+                self._store.clear()  # CiA 301: the defaults take effect at the next reset node
             elif index == 0x6040:
                 self._apply_controlword(value)
             elif index == 0x6060:
                 self._apply_mode()
-            elif index == 0x2100 or index in obj.BIQUAD_INDICES:
+            elif is_pdo_parameter(index):
+                self.pdo.invalidate()
+                self._subscribe_rpdos()
+            if key in self._unit_keys:
+                self._units = self.presentation.units(self._values)
+            if key in self._tuning_keys or key in self._unit_keys or key in self._cycle_keys:
                 self._sync_loop_parameters()
 
     def _check_write(self, index: int, subindex: int, value: Any) -> None:
         """Raise SdoAbortedError for a value the drive cannot take."""
+        key = (index, subindex)
         if isinstance(value, float) and not math.isfinite(value):
             raise SdoAbortedError(ABORT_VALUE_RANGE)
-        if index == 0x2100 and value < 0.0:
-            raise SdoAbortedError(ABORT_VALUE_RANGE)  # negative Kp or Ti
-        if index in obj.BIQUAD_INDICES and subindex in (4, 5):
-            a1 = value if subindex == 4 else self._values[(index, 4)]
-            a2 = value if subindex == 5 else self._values[(index, 5)]
-            if not biquad_is_stable(a1, a2):
-                raise SdoAbortedError(ABORT_VALUE_RANGE)
-        if index == 0x1006:
-            if value not in obj.SUPPORTED_CYCLES_US:
+        if key in self._tuning_keys:
+            self.presentation.check_tuning_write(self._values, index, subindex, value)
+        if key in self._cycle_keys:
+            trial = dict(self._values)
+            trial[key] = value
+            ts = dictionary.cycle_of(self.profile, trial, self._fixed_cycle_s)
+            ok = dictionary.cycle_supported(ts) if self.profile.cycle.kind == "period_us" else (
+                MIN_INTERPOLATION_S <= ts <= MAX_INTERPOLATION_S)
+            if not ok:
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
             if self.state.torque_enabled:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
-        if index == 0x6060 and value not in obj.SUPPORTED_MODES:
+        if index == 0x6060 and value not in self._modes:
             raise SdoAbortedError(ABORT_VALUE_RANGE)
-        if index == 0x1010 and subindex == 1 and value != obj.SAVE_SIGNATURE:
+        if key == self._store_object and value != self._save_signature:
             raise SdoAbortedError(ABORT_CANNOT_STORE)
-        if index == 0x1011 and subindex == 1 and value != obj.LOAD_SIGNATURE:
+        if key == (0x1011, 1) and value != LOAD_SIGNATURE:
             raise SdoAbortedError(ABORT_CANNOT_STORE)
-
-    def _save(self) -> None:
-        self._values[(0x1010, 1)] = 1  # reads back as "saves on command"
-        self._stored = {key: self._values[key] for key in obj.STORED_OBJECTS}
-        if self._store_path is not None:
-            rows = [[i, s, v] for (i, s), v in self._stored.items()]
-            self._store_path.write_text(json.dumps(rows, indent=1))
-
-    def _restore_defaults(self) -> None:
-        """CiA 301: the defaults take effect at the next reset node (or power-on)."""
-        self._values[(0x1011, 1)] = 1
-        self._stored = {}
-        if self._store_path is not None and self._store_path.exists():
-            self._store_path.unlink()
-
-    def _read_store(self) -> dict[tuple[int, int], Any]:
-        if self._store_path is None or not self._store_path.exists():
-            return {}
-        rows = json.loads(self._store_path.read_text())
-        return {(int(i), int(s)): v for i, s, v in rows}
+        if is_pdo_parameter(index):
+            self.pdo.check_write(index, subindex, value)
 
     def _change_cycle_time(self) -> None:
-        """New physics at Ts = 0x1006 with the state of the old one.
+        """New physics at the new Ts with the state of the old one.
 
         Done by the next cycle, not in the SDO write: building the tables can take a while
         (sim.physics caches them), and the SDO answer must not wait for it.
@@ -354,7 +364,13 @@ class SimulatedDrive:
         with self._lock:
             if command == NMT_RESET_NODE:
                 self._power_on()
+            elif command == NMT_RESET_COMMUNICATION:
+                # CiA 301: the communication objects (0x1000..0x1FFF) to their power-on values
+                for key in [k for k in self._values if 0x1000 <= k[0] <= 0x1FFF]:
+                    self._values[key] = self._store.saved.get(key, self._defaults[key])
+                self.pdo.invalidate()
             if command in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
+                self._subscribe_rpdos()
                 self.node.nmt.send_command(NMT_RESET_NODE)  # boot-up frame
                 self.node.nmt.send_command(NMT_ENTER_PRE_OPERATIONAL)
             if self.nmt_state != "OPERATIONAL" and self.state in (
@@ -362,47 +378,61 @@ class SimulatedDrive:
                 self._set_state(State.SWITCH_ON_DISABLED)  # lost the process data: disable
 
     # --- process data --------------------------------------------------------------------
+    def _subscribe_rpdos(self) -> None:
+        """Listen to the COB-IDs of the valid RPDOs (they change when a master remaps)."""
+        if not hasattr(self, "network"):
+            return
+        ids = set(self.pdo.rpdos())
+        for cob_id in self._rpdo_ids - ids:
+            self.network.unsubscribe(cob_id, self._on_rpdo)
+        for cob_id in ids - self._rpdo_ids:
+            self.network.subscribe(cob_id, self._on_rpdo)
+        self._rpdo_ids = ids
+
     def _on_rpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
         if self.nmt_state != "OPERATIONAL":
             return
-        try:
-            raw = self._rpdos[can_id].decode(bytes(data), decode_choices=False, scaling=False)
-        except cantools.database.DecodeError:
-            # CiA 301: "PDO not processed due to length error", error register bit 4
-            self.node.emcy.send(EMCY_PDO_LENGTH, ERROR_REGISTER_COMMUNICATION)
-            return
         with self._lock:
-            for name, value in raw.items():
-                self._pending[obj.PDO_SIGNALS[name]] = value
+            try:
+                received = self.pdo.decode_rpdo(can_id, data)
+            except PdoLengthError:
+                # CiA 301: "PDO not processed due to length error", error register bit 4
+                self.node.emcy.send(EMCY_PDO_LENGTH, ERROR_REGISTER_COMMUNICATION)
+                return
+            if received is None:
+                return
+            pdo, values = received
+            if pdo.transmission_type in EVENT_TYPES:
+                self._apply_process_data(values)  # event-driven: takes effect on arrival
+            else:
+                self._pending.update(values)  # synchronous: at the next SYNC
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
         with self._lock:
             operational = self.nmt_state == "OPERATIONAL"
             if operational:
-                self._latch()
+                pending, self._pending = self._pending, {}
+                self._apply_process_data(pending)
             self.cycle()
-            frames = [(cob_id, self._encode(msg)) for cob_id, msg in self._tpdos] if operational else []
+            self._syncs += 1
+            frames = self.pdo.tpdo_frames(self._syncs) if operational else []
         for cob_id, payload in frames:
             self.network.send_message(cob_id, payload)
 
-    def _latch(self) -> None:
-        pending, self._pending = self._pending, {}
-        controlword = pending.pop((0x6040, 0), None)
-        mode = pending.get((0x6060, 0))
-        if mode is not None and mode not in obj.SUPPORTED_MODES:
-            pending.pop((0x6060, 0))  # an unsupported mode by PDO is ignored, like by SDO
-        self._values.update(pending)
-        if (0x6060, 0) in pending:
+    def _apply_process_data(self, values: dict) -> None:
+        values = dict(values)
+        controlword = values.pop((0x6040, 0), None)
+        mode = values.get((0x6060, 0))
+        if mode is not None and mode not in self._modes:
+            values.pop((0x6060, 0))  # an unsupported mode by PDO is ignored, like by SDO
+        self._values.update(values)
+        if (0x6060, 0) in values:
             self._apply_mode()
+        if self._tuning_keys & values.keys():
+            self._sync_loop_parameters()
         if controlword is not None:
             self._values[(0x6040, 0)] = controlword
             self._apply_controlword(controlword)
-
-    def _encode(self, message) -> bytes:
-        v = self._values
-        # strict=False: _publish already clips every value to its signal's range (2x faster)
-        return message.encode({s.name: v[obj.PDO_SIGNALS[s.name]] for s in message.signals},
-                              scaling=False, strict=False)
 
     # --- the drive's cycle -----------------------------------------------------------------
     def cycle(self) -> Measurement:
@@ -456,28 +486,25 @@ class SimulatedDrive:
         self._clipped = False
         if not self.state.torque_enabled:
             return 0.0
-        v = self._values
-        mode = v[(0x6061, 0)]
+        mode = self._values.get((0x6061, 0), 0)
         t_max = self.max_torque_nm
-        if mode == obj.MODE_CST:
-            tau = v[(0x6071, 0)] * 1e-3 * self.rated_torque_nm + v[(0x2010, 0)] * 1e-6
+        if mode == dictionary.MODE_CST:
+            tau = self.presentation.torque_command_nm(self._values, self._units)
             clipped = min(max(tau, -t_max), t_max)
             self._clipped = clipped != tau
             return clipped
-        if mode == obj.MODE_CSV:
-            w_ref = v[(0x60FF, 0)] * 1e-6
+        if mode == dictionary.MODE_CSV:
+            w_ref = self.presentation.velocity_target_rad_s(self._values, self._units)
             tau, self._clipped = self.loop.step(w_ref, self._measurement.velocity_rad_s, t_max)
             return tau
         return 0.0
 
     def _check_limits(self) -> None:
         m = self._measurement
-        v = self._values
-        if abs(m.velocity_rad_s) > v[(0x6080, 0)] * _RAD_S_PER_RPM:
+        if self.presentation.over_speed(self._values, self._units, m.velocity_rad_s):
             self.fault(EMCY_OVER_SPEED, TRIP_OVER_SPEED)
             return
-        low, high = v[(0x607D, 1)], v[(0x607D, 2)]
-        if low < high and not low <= m.position_rad * 1e5 <= high:
+        if self.presentation.outside_position_limit(self._values, self._units, m.position_rad):
             self.fault(EMCY_POSITION_LIMIT, TRIP_POSITION_LIMIT)
 
     def fault(self, emcy_code: int, trip: int = 0) -> None:
@@ -506,7 +533,7 @@ class SimulatedDrive:
 
     def _apply_mode(self) -> None:
         mode = self._values[(0x6060, 0)]
-        if mode != self._values[(0x6061, 0)]:
+        if mode != self._values.get((0x6061, 0)):
             self.loop.reset()
         self._values[(0x6061, 0)] = mode
 
@@ -518,12 +545,5 @@ class SimulatedDrive:
 
     def _publish(self) -> None:
         """Measured values into the objects the TPDOs and the SDO server read."""
-        m = self._measurement
-        v = self._values
-        v[(0x6041, 0)] = statusword(self.state, internal_limit=self._clipped)
-        v[(0x606C, 0)] = _clip_int(m.velocity_rad_s * 1e6, _I32)
-        v[(0x6064, 0)] = _wrap_i32(m.position_rad * 1e5)
-        v[(0x2011, 0)] = _clip_int(m.torque_nm * 1e6, _I32)
-        rated = self.rated_torque_nm
-        v[(0x6077, 0)] = _clip_int(m.torque_nm / rated * 1e3, _I16) if rated > 0 else 0
-
+        self._values[(0x6041, 0)] = statusword(self.state, internal_limit=self._clipped)
+        self.presentation.publish(self._values, self._units, self._measurement)

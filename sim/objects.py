@@ -8,6 +8,7 @@ docs/drive-interface.md.
 
 from __future__ import annotations
 
+import io
 import sys
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from .loop import PASS_THROUGH
 
 U8, U16, U32 = odm.UNSIGNED8, odm.UNSIGNED16, odm.UNSIGNED32
 I8, I16, I32 = odm.INTEGER8, odm.INTEGER16, odm.INTEGER32
-F64, VSTR = odm.REAL64, odm.VISIBLE_STRING
+F64, F32, VSTR = odm.REAL64, odm.REAL32, odm.VISIBLE_STRING
 
 NODE_ID_DEFAULT = 1
 DEVICE_NAME = "sim-drive"
@@ -83,6 +84,7 @@ def _var(name, index, sub, data_type, access, default=None, minimum=None, maximu
     v.min = minimum
     v.max = maximum
     v.relative = relative
+    v.pdo_mappable = access in ("rww", "rwr")  # the process data
     return v
 
 
@@ -178,6 +180,99 @@ def _add_pdo(add, com_index, map_index, label, cob_base, entries) -> None:
         mapping.add_member(_var(f"Mapped object {sub}", map_index, sub, U32, "rw",
                                 (index << 16) | (subindex << 8) | bits))
     add(mapping)
+
+
+def profile_object_dictionary(profile, node_id: int = NODE_ID_DEFAULT) -> ObjectDictionary:
+    """The dictionary of a simulated drive that presents ``profile`` without an EDS.
+
+    The standard objects of :func:`build_object_dictionary` (our vendor objects only where the
+    profile names them), the standard objects the profile needs (0x60B2, 0x608F, 0x60C2,
+    0x60A9), the profile's tuning objects (:func:`add_tuning_objects`), and the profile's PDO
+    mapping as the default one (transmission type 1). For node ``node_id``.
+    """
+    od = build_object_dictionary()
+    named = {ref.index for ref in profile.tuning_objects()}
+    named |= {f.object.index for f in (profile.torque.fine_target, profile.torque.fine_actual) if f}
+    for index in (0x2010, 0x2011, 0x2100, *BIQUAD_INDICES):
+        if index not in named:
+            del od[index]
+    add = od.add_object
+    if profile.torque.offset is not None and profile.torque.offset.index not in od:
+        add(_var("Torque offset", profile.torque.offset.index, 0, I16, "rww", 0))
+    if profile.position.unit == "increments" and profile.position.encoder is not None:
+        # 0 = "the drive fills it in" (sim.presentation's default increments per revolution)
+        add(_record("Position encoder resolution", profile.position.encoder.index,
+                    [("Encoder increments", U32, "rw", 0), ("Motor revolutions", U32, "rw", 1)]))
+    if profile.cycle.kind == "interpolation":
+        period = ODRecord("Interpolation time period", profile.cycle.object.index)
+        period.add_member(_var("Highest sub-index supported", period.index, 0, U8, "const", 2))
+        period.add_member(_var("Interpolation time period value", period.index, 1, U8, "rw", 1))
+        period.add_member(_var("Interpolation time index", period.index, 2, I8, "rw", -3))
+        add(period)
+    if profile.velocity.unit == "si_unit":
+        add(_var("SI unit velocity", profile.velocity.si_unit.index, 0, U32, "rw", 0x00B44700))
+    add_tuning_objects(od, profile)
+    for base in (0x1400, 0x1600, 0x1800, 0x1A00):
+        for n in range(4):
+            if base + n in od:
+                del od[base + n]
+    for maps, com, mapping, label in ((profile.rpdo, 0x1400, 0x1600, "RPDO"),
+                                      (profile.tpdo, 0x1800, 0x1A00, "TPDO")):
+        for m in maps:
+            entries = [(r.index, r.subindex, _bits(od, r)) for r in m.map]
+            cob_base = (0x200 if label == "RPDO" else 0x180) + 0x100 * (m.number - 1)
+            _add_pdo(add, com + m.number - 1, mapping + m.number - 1, f"{label}{m.number}",
+                     cob_base, entries)
+    text = io.StringIO()
+    odm.export_od(od, text, doc_type="eds")
+    text.seek(0)
+    text.name = f"{profile.name}.eds"  # import_od tells the format by the name
+    return odm.import_od(text, node_id)
+
+
+def _bits(od: ObjectDictionary, ref) -> int:
+    if ref.index in range(1, 8):  # a dummy entry: its data type's size
+        return {1: 1, 2: 8, 3: 16, 4: 32, 5: 8, 6: 16, 7: 32}[ref.index]
+    obj = od[ref.index]
+    var = obj if isinstance(obj, ODVariable) else obj[ref.subindex]
+    return len(var)
+
+
+def add_tuning_objects(od: ObjectDictionary, profile) -> None:
+    """Add the profile's tuning objects that ``od`` lacks (a vendor EDS rarely lists them all):
+    gains REAL32 (INTEGER32 where the profile says integer), filter fields REAL32 with the
+    slot's empty values, type selectors UNSIGNED8 (off)."""
+    kinds: dict[tuple[int, int], tuple[int, float]] = {}
+    loop = profile.velocity_loop
+    if loop is not None:
+        for g in (loop.kp, loop.ti, loop.ki):
+            if g is not None:
+                kinds[g.object.key] = (I32 if g.integer else F32, 0)
+    for slot in profile.filters:
+        off = slot.off or dict(zip(BIQUAD_NAMES, PASS_THROUGH))
+        for name, ref in slot.objects.items():
+            kinds[ref.key] = (F32, off.get(name, 0.0))
+        if slot.type is not None:
+            kinds[slot.type.key] = (U8, slot.type_off)
+    by_index: dict[int, list[tuple[int, int, float]]] = {}
+    for (index, sub), (dtype, default) in sorted(kinds.items()):
+        by_index.setdefault(index, []).append((sub, dtype, default))
+    for index, members in by_index.items():
+        if index in od:
+            obj = od[index]
+            missing = [m for m in members if not isinstance(obj, ODVariable) and m[0] not in obj]
+            for sub, dtype, default in missing:
+                obj.add_member(_var(f"Tuning 0x{index:04X}:{sub:02X}", index, sub, dtype, "rw", default))
+            continue
+        if [m[0] for m in members] == [0]:
+            _, dtype, default = members[0]
+            od.add_object(_var(f"Tuning 0x{index:04X}", index, 0, dtype, "rw", default))
+            continue
+        rec = ODRecord(f"Tuning 0x{index:04X}", index)
+        rec.add_member(_var("Highest sub-index supported", index, 0, U8, "const", max(m[0] for m in members)))
+        for sub, dtype, default in members:
+            rec.add_member(_var(f"Tuning 0x{index:04X}:{sub:02X}", index, sub, dtype, "rw", default))
+        od.add_object(rec)
 
 
 #: The copy the ``sim`` drive profile ships (commissioning/profiles/sim.eds): the tool reads

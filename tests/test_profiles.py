@@ -148,7 +148,8 @@ def test_cycle_objects():
     assert cycle_values(sim, 2e-3) == [(0x1006, 0, 2000)]
     assert cycle_time_s(akd, {(0x60C2, 1): 2, (0x60C2, 2): 0xFD}) == pytest.approx(2e-3)  # 2 x 10^-3
     assert cycle_time_s(akd, {(0x60C2, 1): 25, (0x60C2, 2): 0xFC}) == pytest.approx(2.5e-3)
-    assert cycle_values(akd, 4e-3) == [(0x60C2, 1, 4), (0x60C2, 2, 0xFD)]
+    assert cycle_values(akd, 4e-3) == [(0x60C2, 1, 4), (0x60C2, 2, -3)]
+    assert cycle_time_s(akd, {(0x60C2, 1): 4, (0x60C2, 2): -3}) == pytest.approx(4e-3)  # canopen: signed
     with pytest.raises(UsageError, match="0x60C2"):
         cycle_values(akd, 2.5e-4)  # not whole ms
 

@@ -171,10 +171,18 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
     p.done()
 
     c = top.sub("cycle")
-    cycle_obj = c.obj("object")
-    kind = "period_us" if cycle_obj.index == 0x1006 else "interpolation"
-    if cycle_obj.index not in (0x1006, 0x60C2):
+    cycle_obj = c.obj("object", None)
+    fixed_us = c.get("fixed_us", None, (int, type(None)))
+    if cycle_obj is None:
+        if fixed_us is None or fixed_us <= 0:
+            c.fail("fixed_us", "a drive without a cycle object (object) needs its fixed cycle in us")
+        kind = "fixed"
+    elif fixed_us is not None:
+        c.fail("fixed_us", "give the cycle object or a fixed cycle, not both")
+    elif cycle_obj.index not in (0x1006, 0x60C2):
         c.fail("object", f"the cycle is 0x1006 (us) or 0x60C2 (value, index), got {cycle_obj}")
+    else:
+        kind = "period_us" if cycle_obj.index == 0x1006 else "interpolation"
     exponent = c.get("index_exponent", -3, int)
     c.done()
 
@@ -233,7 +241,7 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
     top.done()
     return DriveProfile(
         name=name, title=title, hardware_verified=verified, note=note, match=match,
-        cycle=CycleSpec(cycle_obj, kind, exponent), torque=torque, velocity=velocity,
+        cycle=CycleSpec(cycle_obj, kind, exponent, fixed_us), torque=torque, velocity=velocity,
         position=position, rpdo=rpdo, tpdo=tpdo, heartbeat=heartbeat, store=store,
         emcy_trips=trips, velocity_loop=loop, filters=filters, torque_constant_nm_per_a=kt,
         eds=(path.parent / eds) if eds else None, path=path)

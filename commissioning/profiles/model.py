@@ -104,12 +104,14 @@ class PositionSpec:
 
 @dataclass(frozen=True)
 class CycleSpec:
-    """The cycle object: ``"period_us"`` (0x1006, UNSIGNED32 us) or ``"interpolation"``
-    (0x60C2: sub 1 value, sub 2 index, period = value x 10^index s)."""
+    """The cycle object: ``"period_us"`` (0x1006, UNSIGNED32 us), ``"interpolation"``
+    (0x60C2: sub 1 value, sub 2 index, period = value x 10^index s), or ``"fixed"`` (the drive
+    has neither, e.g. EPOS4 firmware 0x0110: it runs at ``fixed_us`` and follows the SYNC)."""
 
-    object: ObjectRef
+    object: ObjectRef | None
     kind: str
     index_exponent: int = -3  # the 0x60C2 index the tool writes
+    fixed_us: int | None = None
 
 
 @dataclass(frozen=True)

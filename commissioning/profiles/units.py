@@ -82,6 +82,8 @@ def velocity_si_unit_rad_s(code: int) -> float:
 
 def cycle_time_s(spec: CycleSpec, values: Mapping[tuple[int, int], int]) -> float:
     """Ts, s, from the cycle object's values (0x1006 us; 0x60C2 value x 10^index)."""
+    if spec.kind == "fixed":
+        return spec.fixed_us * 1e-6
     i = spec.object.index
     if spec.kind == "period_us":
         return values[(i, 0)] * 1e-6
@@ -94,6 +96,11 @@ def cycle_values(spec: CycleSpec, sample_time_s: float) -> list[tuple[int, int, 
     Raises UsageError when the cycle cannot be written exactly (0x60C2 takes a value 0..255
     times 10^index with the profile's index, e.g. whole ms).
     """
+    if spec.kind == "fixed":
+        if abs(spec.fixed_us * 1e-6 - sample_time_s) > 1e-12:
+            raise UsageError(f"the drive runs at {spec.fixed_us} us and has no cycle object to "
+                             f"set {sample_time_s!r} s")
+        return []
     i = spec.object.index
     if spec.kind == "period_us":
         us = round(sample_time_s * 1e6)
@@ -105,11 +112,12 @@ def cycle_values(spec: CycleSpec, sample_time_s: float) -> list[tuple[int, int, 
     if not 1 <= value <= 255 or abs(value * unit - sample_time_s) > 1e-12:
         raise UsageError(f"cycle {sample_time_s!r} s cannot be written into 0x{i:04X} "
                          f"(1..255 x 1e{spec.index_exponent} s)")
-    return [(i, 1, value), (i, 2, spec.index_exponent & 0xFF)]
+    return [(i, 1, value), (i, 2, spec.index_exponent)]  # INTEGER8, signed
 
 
 def _signed8(raw: int) -> int:
-    return raw - 256 if raw >= 128 else raw
+    """0x60C2:02 is INTEGER8; canopen gives it signed, a raw byte is 0..255."""
+    return raw - 256 if raw >= 128 else int(raw)
 
 
 def _value(values: Mapping[tuple[int, int], int], ref: ObjectRef | None, sub: int | None = None):
@@ -163,7 +171,8 @@ def resolve_units(profile: DriveProfile, values: Mapping[tuple[int, int], int], 
         per_rev = increments_per_rev
         if per_rev is None and x.encoder is not None:
             inc, revs = _value(values, x.encoder, 1), _value(values, x.encoder, 2)
-            per_rev = inc / (revs or 1) if inc else None
+            # 1 increment per revolution (the Elmo DCF's default) is a placeholder, no encoder
+            per_rev = inc / (revs or 1) if inc and inc > 1 else None
         per_rev = per_rev or x.increments_per_rev
         if not per_rev or per_rev <= 0:
             raise UsageError(f"the drive gives no encoder increments per revolution ({x.encoder}:01 "
@@ -196,6 +205,8 @@ def objects_to_read(profile: DriveProfile) -> tuple[ObjectRef, ...]:
     if x.unit == "increments" and x.encoder is not None:
         out += [ObjectRef(x.encoder.index, 1), ObjectRef(x.encoder.index, 2)]
     c = profile.cycle.object
-    out += [ObjectRef(c.index, 0)] if profile.cycle.kind == "period_us" else [
-        ObjectRef(c.index, 1), ObjectRef(c.index, 2)]
+    if profile.cycle.kind == "period_us":
+        out.append(ObjectRef(c.index, 0))
+    elif profile.cycle.kind == "interpolation":
+        out += [ObjectRef(c.index, 1), ObjectRef(c.index, 2)]
     return tuple(out)
