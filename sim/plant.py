@@ -107,7 +107,7 @@ _SIGNED = {"tau_load"}  # gravity may pull either way
 #: Jm 2.8e-4, JL 0.007, K 100), where the experiment's plan or the integration would not fit in
 #: memory or time. A plant past them is refused with the figure.
 _MAX = {"Jm": 1.0, "JL": 1e3, "J2": 1e3, "Kf": 1e3, "Ks": 1e3, "Bm": 1e3, "i": 1e3, "te": 0.1,
-        "K": 1e9, "C": 1e6, "K2": 1e9, "C2": 1e6, "noise": 10.0, "tau_load": 1e3, "encoder_bits": 32}
+        "K": 1e9, "C": 1e6, "K2": 1e9, "C2": 1e6, "noise": 100.0, "tau_load": 1e3, "encoder_bits": 32}
 #: Smallest torque lag, s: the drive cycle integrates it exactly, but below a microsecond it is
 #: no servo amplifier.
 _MIN_TE = 1e-6
