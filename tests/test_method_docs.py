@@ -5,6 +5,8 @@ import ast
 import importlib
 import inspect
 import pkgutil
+import subprocess
+import sys
 from pathlib import Path
 
 from commissioning import method
@@ -37,17 +39,56 @@ def test_every_public_function_and_class_is_documented():
     assert missing == []
 
 
+#: What the method must not import (it runs on recorded traces): the bus libraries, the
+#: tool's bus bridge, the simulator.
+FORBIDDEN = ("can", "canopen", "cantools", "commissioning.bus", "sim")
+
+
+def _forbidden(module: str) -> bool:
+    return any(module == f or module.startswith(f + ".") for f in FORBIDDEN)
+
+
+def _imported_modules(path: Path) -> list[str]:
+    """Absolute names of every module ``path`` imports (relative imports resolved, and for
+    ``from X import y`` both X and X.y, since y may be a module)."""
+    package = f"commissioning.method.{path.stem}".rsplit(".", 1)[0]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1])
+                module = f"{base}.{node.module}" if node.module else base
+            else:
+                module = node.module
+            out.append(module)
+            out += [f"{module}.{a.name}" for a in node.names]
+    return out
+
+
+def test_the_import_resolver_sees_what_it_must():
+    assert _forbidden("canopen.objectdictionary") and _forbidden("can") and _forbidden("sim.plant")
+    assert _forbidden("commissioning.bus") and _forbidden("commissioning.bus.session")
+    assert not _forbidden("scanner") and not _forbidden("candidates") and not _forbidden("simplejson")
+    assert not _forbidden("commissioning.busy")
+
+
 def test_no_bus_imports_in_the_method():
-    for path in METHOD_DIR.glob("*.py"):
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                names = [("." * node.level) + (node.module or "")]
-            for n in names:
-                assert not any(b in n for b in ("can", "canopen", "cantools", "bus")), (path.name, n)
+    offending = [(path.name, m) for path in sorted(METHOD_DIR.glob("*.py"))
+                 for m in _imported_modules(path) if _forbidden(m)]
+    assert offending == []
+
+
+def test_importing_the_method_loads_no_bus_nor_simulator():
+    """Also what the method imports indirectly: a fresh interpreter, then sys.modules."""
+    code = ("import sys, commissioning.method\n"
+            "print('\\n'.join(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1]).stdout.split()
+    assert "commissioning.method.procedure" in out
+    assert [m for m in out if _forbidden(m)] == []
 
 
 def test_run_experiment_returns_only_its_own_samples():
