@@ -92,10 +92,10 @@ def integral_from_drive(gain: Gain, value: float, kp_nm_s_rad: float, kt: float 
     return kp_nm_s_rad * _per_current(gain.unit, kt) / x
 
 
-def _quantise(gain: Gain, x: float) -> float:
+def _quantise(gain: Gain, x: float) -> float | int:
     if not math.isfinite(x):
         raise UsageError(f"{gain.object}: the value {x!r} is not finite")
-    return float(round(x)) if gain.integer else float(x)
+    return int(round(x)) if gain.integer else float(x)
 
 
 # --- filter forms --------------------------------------------------------------------------
