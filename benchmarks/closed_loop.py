@@ -9,6 +9,7 @@ drive's timing (the loop at cycle k uses the speed measured at the end of cycle 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -18,25 +19,30 @@ from scipy.linalg import expm
 from commissioning.method.margins import Margins, loop_gain, margins
 from commissioning.method.pi import pi_response
 from commissioning.method.resonance import cascade_response
+from commissioning.method.response import residual_oscillation
 from sim.loop import PASS_THROUGH, Biquad, VelocityLoop, simulate_loop
 from sim.physics import PlantSimulator
-from sim.plant import PlantParameters, linear_model
+from sim.plant import PlantParameters, frf_extrema, linear_model
 
-from .common import LIMITS, BenchLimits, Tuning
+from .common import LIMITS, BenchLimits, Tuning, method_grid
 
 
-def drive_loop(kp: float, ti_s: float, biquads, sample_time_s: float) -> VelocityLoop:
+def drive_loop(kp: float, ti_s: float, biquads, sample_time_s: float, setpoint_biquads=()) -> VelocityLoop:
     """The simulated drive's own loop object (sim/loop.py) loaded with a tuning.
 
     ``kp`` Nm/(rad/s), ``ti_s`` s (0 = no integral), ``biquads`` up to four discrete
-    (b0, b1, b2, a1, a2); the unused slots pass through.
+    (b0, b1, b2, a1, a2), ``setpoint_biquads`` up to two; the unused slots pass through.
     """
     quads = [tuple(map(float, q)) for q in biquads]
     if len(quads) > 4:
         raise ValueError(f"the drive has four biquad slots, got {len(quads)} biquads")
     quads += [PASS_THROUGH] * (4 - len(quads))
+    sp = [tuple(map(float, q)) for q in setpoint_biquads]
+    if len(sp) > 2:
+        raise ValueError(f"the drive has two set-point biquad slots, got {len(sp)}")
+    sp += [PASS_THROUGH] * (2 - len(sp))
     return VelocityLoop(kp=float(kp), ti=float(ti_s), sample_time_s=sample_time_s,
-                        biquads=[Biquad(*q) for q in quads])
+                        biquads=[Biquad(*q) for q in quads], setpoint_biquads=[Biquad(*q) for q in sp])
 
 
 def sampled_frf(plant: PlantParameters, omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
@@ -98,10 +104,62 @@ class StepMetrics:
     residual_rad_s: float
     torque_ripple_nm: float
     tripped: bool
+    # the load's residual ringing after the step (load speed x gear, motor side, rad/s;
+    # :func:`commissioning.method.response.residual_oscillation` from 60 ms after the step
+    # between 0.7 x the lowest true dip and 1.5 x the highest true peak); NaN on a rigid plant
+    load_ringing_rad_s: float = math.nan
 
 
 RESIDUAL_WINDOW_S = 0.2
 SETTLING_BAND = 0.02
+
+
+@functools.cache
+def ringing_band(plant: PlantParameters, sample_time_s: float) -> tuple[float, float] | None:
+    """(0.7 x the lowest dip, 1.5 x the highest peak) of the true FRF inside the method's
+    grid, rad/s; None for a rigid plant."""
+    grid = method_grid(sample_time_s)
+    pairs = frf_extrema(plant, grid[0], grid[-1])
+    if not pairs:
+        return None
+    return 0.7 * min(a for a, _ in pairs), min(1.5 * max(r for _, r in pairs), 0.9 * math.pi / sample_time_s)
+
+
+@dataclass
+class DisturbanceMetrics:
+    """A load-torque step at constant speed: the drive's loop holding ``DISTURBANCE_SPEED_RAD_S``
+    when a torque of ``-DISTURBANCE_NM`` joins the motor's (as a torque offset would).
+    ``peak_drop_rad_s`` the largest speed error after it (true motor speed), ``iae_rad`` the
+    integral of |error| over ``DISTURBANCE_WINDOW_S``."""
+
+    peak_drop_rad_s: float
+    iae_rad: float
+
+
+DISTURBANCE_NM = 1.0
+DISTURBANCE_SPEED_RAD_S = 100.0
+DISTURBANCE_WINDOW_S = 0.5
+
+
+def disturbance_response(plant: PlantParameters, tuning: Tuning, sample_time_s: float,
+                         limits: BenchLimits = LIMITS, seed: int = 7) -> DisturbanceMetrics:
+    """Run the loop up to ``DISTURBANCE_SPEED_RAD_S`` (through a ramp, so no method saturates),
+    settle 0.4 s, then the torque step; see :class:`DisturbanceMetrics`."""
+    sim = PlantSimulator(plant, sample_time_s, seed=seed)
+    loop = drive_loop(tuning.kp, tuning.ti_s, tuning.biquads, sample_time_s, tuning.setpoint_biquads)
+    n_ramp, n_settle = round(0.2 / sample_time_s), round(0.4 / sample_time_s)
+    n_after = round(DISTURBANCE_WINDOW_S / sample_time_s)
+    n = n_ramp + n_settle + n_after
+    ref = DISTURBANCE_SPEED_RAD_S * np.minimum(1.0, np.arange(n) / n_ramp)
+    w_meas, w_true = 0.0, np.empty(n)
+    for k in range(n):
+        tau, _ = loop.step(float(ref[k]), w_meas, limits.torque_nm)
+        if k >= n_ramp + n_settle:
+            tau = min(max(tau - DISTURBANCE_NM, -limits.torque_nm), limits.torque_nm)
+        w_meas = sim.step(tau).velocity_rad_s
+        w_true[k] = sim.motor_speed_rad_s
+    err = (ref - w_true)[n_ramp + n_settle:]
+    return DisturbanceMetrics(float(np.max(err)), float(np.sum(np.abs(err)) * sample_time_s))
 
 
 def step_response(plant: PlantParameters, tuning: Tuning, sample_time_s: float,
@@ -116,15 +174,18 @@ def step_response(plant: PlantParameters, tuning: Tuning, sample_time_s: float,
     """
     step = limits.max_step_rad_s if step_rad_s is None else float(step_rad_s)
     sim = PlantSimulator(plant, sample_time_s, seed=seed)
-    loop = drive_loop(tuning.kp, tuning.ti_s, tuning.biquads, sample_time_s)
+    loop = drive_loop(tuning.kp, tuning.ti_s, tuning.biquads, sample_time_s, tuning.setpoint_biquads)
     n_lead = round(lead_s / sample_time_s)
     n = n_lead + round(duration_s / sample_time_s)
     ref = np.where(np.arange(n) >= n_lead, step, 0.0)
     true_speed = []
+    load_speed = []
+    load_index = (5 if plant.three_mass else 3) if plant.elastic else 1
 
     def plant_step(tau_nm: float) -> float:
         m = sim.step(tau_nm)
         true_speed.append(sim.motor_speed_rad_s)
+        load_speed.append(sim.state[load_index] * (plant.i if plant.elastic else 1.0))
         return m.velocity_rad_s
 
     torque, _ = simulate_loop(loop, ref, plant_step, limits.torque_nm)  # the drive's own timing
@@ -136,6 +197,10 @@ def step_response(plant: PlantParameters, tuning: Tuning, sample_time_s: float,
         torque[over[0] + 1:] = 0.0
     t = np.arange(1, n + 1) * sample_time_s
     metrics = _metrics(ref, w_true, torque, n_lead, step, sample_time_s, limits, tripped)
+    band = ringing_band(plant, sample_time_s)
+    if band is not None and not tripped:
+        metrics.load_ringing_rad_s = residual_oscillation(t[n_lead:] - t[n_lead], np.asarray(load_speed)[n_lead:],
+                                                          0.06, *band)
     if record:
         return metrics, (t, ref, w_true, torque)
     return metrics

@@ -50,6 +50,8 @@ class Tuning:
     resonances: list[tuple[float, float]] = field(default_factory=list)
     looked_for_pairs: bool = True  # False: a design that never places filters (no dip/peak error)
     note: str = ""
+    # the speed set-point filter, discrete (b0, b1, b2, a1, a2), up to two (none: pass-through)
+    setpoint_biquads: list[tuple[float, float, float, float, float]] = field(default_factory=list)
 
 
 @dataclass

@@ -174,6 +174,13 @@ def _common_options(f: Callable) -> Callable:
                      help="TOML file holding any of these options (the command line wins)."),
         click.option("--paper-mode", is_flag=True, default=None,
                      help="The paper's rules exactly (no refinements)."),
+        click.option("--pi-rule", type=click.Choice(["stiff", "paper"]), default=None,
+                     help="Default mode's PI: the stiffest the margins allow, with a set-point "
+                          "filter for the largest step (stiff, the default), or eq. 13, "
+                          "Kp = torque limit / largest step (paper)."),
+        click.option("--robustness", type=click.Choice(["low", "normal", "high"]), default=None,
+                     help="Margins the stiff PI keeps: low GM 8 dB, PM 40 deg, Ms 1.8; normal "
+                          "(default) 10 dB, 45 deg, 1.6; high 12 dB, 50 deg, 1.4."),
         click.option("--debug", is_flag=True, default=None, help="Show tracebacks."),
     ]):
         f = opt(f)

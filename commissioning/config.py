@@ -76,6 +76,8 @@ class Settings:
     yes: bool = False
     dry_run: bool = False
     paper_mode: bool = False
+    pi_rule: str | None = None  # TuningOptions.pi_rule ("stiff" | "paper")
+    robustness: str | None = None  # TuningOptions.robustness ("low" | "normal" | "high")
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
 
@@ -96,7 +98,7 @@ _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia",
                "max_step", "tpdo_timeout")
 _INT_KEYS = ("bitrate", "node_id")
 _BOOL_KEYS = ("simulate", "yes", "dry_run", "paper_mode", "debug")
-_STR_KEYS = ("plant", "interface", "channel", "pacing")
+_STR_KEYS = ("plant", "interface", "channel", "pacing", "pi_rule", "robustness")
 _PATH_KEYS = ("out", "log_file")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
 _PACINGS = ("realtime", "lockstep")
@@ -285,6 +287,9 @@ def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
     values = dict(base or {})
     values.update(s.tuning)
     values["paper_mode"] = bool(s.paper_mode or values.get("paper_mode", False))
+    for key in ("pi_rule", "robustness"):
+        if getattr(s, key) is not None:
+            values[key] = getattr(s, key)
     if dataclasses.is_dataclass(TuningOptions):
         known = {f.name for f in dataclasses.fields(TuningOptions)}
         unknown = sorted(set(values) - known)

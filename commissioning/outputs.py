@@ -48,9 +48,13 @@ TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
 ) + tuple(
     (0x2101 + n, sub + 1, f"biquad {n + 1} {coef}", "-")
     for n in range(4) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
+) + tuple(
+    (0x2105 + n, sub + 1, f"set-point biquad {n + 1} {coef}", "-")
+    for n in range(2) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
 )
 PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 MAX_BIQUADS = 4
+MAX_SETPOINT_BIQUADS = 2
 
 
 class OutputError(CommissioningError, OSError):
@@ -62,22 +66,34 @@ class OutputError(CommissioningError, OSError):
 # --- tuned parameters ---------------------------------------------------------------------
 
 def tuned_parameters(result: Mapping[str, Any]) -> list[tuple[int, int, str, float, str]]:
-    """The drive parameters of a result: ``(index, sub, name, value, unit)``, all 22 of them.
+    """The drive parameters of a result: ``(index, sub, name, value, unit)``, all 32 of them.
 
-    Biquads the result does not use are pass-through (1, 0, 0, 0, 0).
+    Biquads the result does not use are pass-through (1, 0, 0, 0, 0); so is the set-point
+    filter of a result without one.
     """
     pi = result["pi"]
-    quads = [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
+    quads = biquad_tuples(result)
     if len(quads) > MAX_BIQUADS:
         raise CommissioningError(f"the result has {len(quads)} biquads; the drive has {MAX_BIQUADS}")
     quads += [PASS_THROUGH] * (MAX_BIQUADS - len(quads))
-    values = [float(pi["kp"]), float(pi["ti"])] + [c for q in quads for c in q]
+    sp = setpoint_tuples(result)
+    if len(sp) > MAX_SETPOINT_BIQUADS:
+        raise CommissioningError(f"the result has {len(sp)} set-point biquads; the drive has "
+                                 f"{MAX_SETPOINT_BIQUADS}")
+    sp += [PASS_THROUGH] * (MAX_SETPOINT_BIQUADS - len(sp))
+    values = [float(pi["kp"]), float(pi["ti"])] + [c for q in quads + sp for c in q]
     return [(i, s, n, v, u) for (i, s, n, u), v in zip(TUNING_OBJECTS, values)]
 
 
 def biquad_tuples(result: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
     """The result's discrete biquads as ``(b0, b1, b2, a1, a2)`` tuples (for ``write_tuning``)."""
     return [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
+
+
+def setpoint_tuples(result: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
+    """The result's speed set-point biquads as ``(b0, b1, b2, a1, a2)`` (none with eq. 13)."""
+    sp = result.get("setpoint_filter") or {}
+    return [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in sp.get("biquads") or []]
 
 
 def write_parameter_list(path: Path, result: Mapping[str, Any]) -> None:

@@ -216,7 +216,8 @@ class SimulatedDrive:
         self._pending.clear()
         self.cycles = 0
         self.time_s = 0.0
-        self.loop = VelocityLoop(biquads=[Biquad() for _ in obj.BIQUAD_INDICES])
+        self.loop = VelocityLoop(biquads=[Biquad() for _ in obj.BIQUAD_INDICES],
+                                 setpoint_biquads=[Biquad() for _ in obj.SETPOINT_BIQUAD_INDICES])
         self._sync_loop_parameters()
         if getattr(self, "simulator", None) is None:  # power-on, not a reset node
             self.simulator = PlantSimulator(self.plant, self.sample_time_s, seed=self._seed)
@@ -266,7 +267,8 @@ class SimulatedDrive:
         self.loop.kp = v[(0x2100, 1)]
         self.loop.ti = v[(0x2100, 2)]
         self.loop.sample_time_s = self.sample_time_s
-        for bq, index in zip(self.loop.biquads, obj.BIQUAD_INDICES):
+        for bq, index in zip(self.loop.biquads + self.loop.setpoint_biquads,
+                             obj.BIQUAD_INDICES + obj.SETPOINT_BIQUAD_INDICES):
             bq.b0, bq.b1, bq.b2, bq.a1, bq.a2 = (v[(index, s)] for s in range(1, 6))
 
     # --- SDO -----------------------------------------------------------------------------
@@ -288,7 +290,7 @@ class SimulatedDrive:
                 self._apply_controlword(value)
             elif index == 0x6060:
                 self._apply_mode()
-            elif index == 0x2100 or index in obj.BIQUAD_INDICES:
+            elif index == 0x2100 or index in obj.BIQUAD_INDICES + obj.SETPOINT_BIQUAD_INDICES:
                 self._sync_loop_parameters()
 
     def _check_write(self, index: int, subindex: int, value: Any) -> None:
@@ -297,7 +299,7 @@ class SimulatedDrive:
             raise SdoAbortedError(ABORT_VALUE_RANGE)
         if index == 0x2100 and value < 0.0:
             raise SdoAbortedError(ABORT_VALUE_RANGE)  # negative Kp or Ti
-        if index in obj.BIQUAD_INDICES and subindex in (4, 5):
+        if index in obj.BIQUAD_INDICES + obj.SETPOINT_BIQUAD_INDICES and subindex in (4, 5):
             a1 = value if subindex == 4 else self._values[(index, 4)]
             a2 = value if subindex == 5 else self._values[(index, 5)]
             if not biquad_is_stable(a1, a2):

@@ -1,9 +1,12 @@
-"""The drive's discrete velocity loop (docs/drive-interface.md): PI, four biquads, clip, anti-windup.
+"""The drive's discrete velocity loop (docs/drive-interface.md): set-point filter, PI, four biquads,
+clip, anti-windup.
 
 This is what ``commissioning`` designs for: the PI of eq. 11 discretised with a backward-Euler
 integral, followed by up to four filters (the tool's notch or pole-shift biquads, or the
 notch/peak of eqs. 6 and 9 in paper mode) as discrete biquads in direct form II transposed, at
-the cycle time Ts.
+the cycle time Ts. Before the loop, the speed set-point passes two biquads of its own (the
+velocity command filter, 0x2105 and 0x2106), pass-through unless the tool writes its set-point
+filter.
 """
 
 from __future__ import annotations
@@ -64,6 +67,8 @@ class VelocityLoop:
         Cycle time Ts, s (0x1006).
     biquads : list of Biquad
         Filters 0x2101..0x2104, applied in that order on the PI output.
+    setpoint_biquads : list of Biquad
+        The speed set-point filter 0x2105, 0x2106, applied in that order on the set-point.
     """
 
     kp: float = 0.0
@@ -71,15 +76,18 @@ class VelocityLoop:
     sample_time_s: float = 1e-3
     biquads: list[Biquad] = field(default_factory=lambda: [Biquad() for _ in range(4)])
     integral_nm: float = 0.0
+    setpoint_biquads: list[Biquad] = field(default_factory=lambda: [Biquad() for _ in range(2)])
 
     def reset(self) -> None:
         """Zero the integral and the filter states (on enabling, on a mode change)."""
         self.integral_nm = 0.0
-        for bq in self.biquads:
+        for bq in self.biquads + self.setpoint_biquads:
             bq.reset()
 
     def step(self, w_ref_rad_s: float, w_meas_rad_s: float, t_max_nm: float) -> tuple[float, bool]:
         """One cycle of the loop; return ``(tau, clipped)`` with the torque demand tau in Nm."""
+        for bq in self.setpoint_biquads:
+            w_ref_rad_s = bq.step(w_ref_rad_s)
         e = w_ref_rad_s - w_meas_rad_s
         increment = self.kp * self.sample_time_s / self.ti * e if self.ti > 0.0 else 0.0
         self.integral_nm += increment

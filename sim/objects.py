@@ -40,10 +40,12 @@ DEFAULT_MAX_SPEED_RPM = 3000  # 314 rad/s, above the paper's 300 rad/s speed lim
 DEFAULT_HEARTBEAT_MS = 100
 BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_NAMES = ("b0", "b1", "b2", "a1", "a2")
+# the speed set-point filter (velocity command filter): two biquads on the CSV target velocity
+SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
 # Tuning objects kept by "store parameters" (0x1010) and reset by "restore defaults" (0x1011).
 STORED_OBJECTS: tuple[tuple[int, int], ...] = (
     ((0x2100, 1), (0x2100, 2))
-    + tuple((index, sub) for index in BIQUAD_INDICES for sub in range(1, 6))
+    + tuple((index, sub) for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES for sub in range(1, 6))
     + ((0x6072, 0), (0x6080, 0), (0x607D, 1), (0x607D, 2), (0x1006, 0), (0x1017, 0))
 )
 
@@ -138,6 +140,9 @@ def build_object_dictionary() -> ObjectDictionary:
     add(_record("Velocity loop", 0x2100, [("Kp", F64, "rw", 0.0), ("Ti", F64, "rw", 0.0)]))
     for n, index in enumerate(BIQUAD_INDICES, start=1):
         add(_record(f"Biquad {n}", index,
+                    [(name, F64, "rw", value) for name, value in zip(BIQUAD_NAMES, PASS_THROUGH)]))
+    for n, index in enumerate(SETPOINT_BIQUAD_INDICES, start=1):
+        add(_record(f"Velocity set-point biquad {n}", index,
                     [(name, F64, "rw", value) for name, value in zip(BIQUAD_NAMES, PASS_THROUGH)]))
 
     add(_var("Error code", 0x603F, 0, U16, "ro", 0))

@@ -88,6 +88,7 @@ def _read_drive(channel: str, node_id: int = 1) -> dict:
         "kp": node.sdo[0x2100][1].raw,
         "ti": node.sdo[0x2100][2].raw,
         "biquads": [[node.sdo[i][s].raw for s in range(1, 6)] for i in range(0x2101, 0x2105)],
+        "setpoint_biquads": [[node.sdo[i][s].raw for s in range(1, 6)] for i in (0x2105, 0x2106)],
         "statusword": node.sdo[0x6041].raw,
         "torque_setpoint_fine": node.sdo[0x2010].raw,
     }, node_id)
@@ -107,6 +108,9 @@ def _assert_written(result: dict, tuning: dict):
     assert tuning["ti"] == result["pi"]["ti"]
     written = [[b[k] for k in ("b0", "b1", "b2", "a1", "a2")] for b in result["biquads"]]
     assert tuning["biquads"] == written + [PASS_THROUGH] * (4 - len(written))
+    sp = [[b[k] for k in ("b0", "b1", "b2", "a1", "a2")]
+          for b in (result.get("setpoint_filter") or {}).get("biquads", [])]
+    assert tuning["setpoint_biquads"] == sp + [PASS_THROUGH] * (2 - len(sp))
 
 
 def _assert_safe(tuning: dict):
@@ -152,11 +156,16 @@ def test_elastic_end_to_end(elastic_run):
     assert OUTPUT_FILES <= {p.name for p in out.iterdir()}
     _assert_written(result, tuning)
     _assert_safe(tuning)
-    # the default leaves this plant without filters (they would lower its ringing by less than
-    # a fifth at the margins allowed) and says so; pass-through biquads written and read back
-    assert result["biquads"] == [] and result["filters"]["without_filters_rad_s"] > 0
-    assert "Filters         none: predicted ringing" in r.stdout
+    # the default's stiff PI: a notch lets it integrate faster, and the set-point filter (a lag
+    # and a notch on the load's closed-loop mode) keeps the largest step within the torque;
+    # both written and read back by a separate client
+    assert result["pi"]["rule"] == "stiff"
+    assert [b["kind"] for b in result["biquads"]] == ["notch"]
+    assert [b["kind"] for b in result["setpoint_filter"]["biquads"]] == ["setpoint-lag", "setpoint-notch"]
+    assert result["margins"]["gain_margin_db"] >= 10 and result["margins"]["sensitivity_peak"] <= 1.6
+    assert "Set-point filter lag" in r.stdout
     assert result["verification"]["passed"] is True
+    assert result["verification"]["measured"]["peak_torque_nm"] < result["limits"]["torque_nm"]
     for key in ("kf",):
         assert math.isfinite(result["friction"][key])
     for lv in result["excitation"]["levels"]:
@@ -191,7 +200,10 @@ def test_rigid_end_to_end_with_a_separate_sdo_client(tmp_path):
     _assert_written(result, tuning)
     _assert_safe(tuning)
     assert result["model"]["k"] == pytest.approx(1 / 0.032, rel=0.1)  # 1/Bm
-    assert result["pi"]["kp"] == pytest.approx(10 / 200)  # eq. 13: torque limit / max step
+    # the stiff PI, its largest step kept within the torque by the set-point filter
+    assert result["pi"]["rule"] == "stiff" and result["pi"]["kp"] > 2 * 10 / 200
+    assert [b["kind"] for b in result["setpoint_filter"]["biquads"]] == ["setpoint-lag"]
+    assert result["verification"]["passed"] is True
     assert OUTPUT_FILES <= {p.name for p in out.iterdir()}
 
 
@@ -208,6 +220,19 @@ def test_analyze_reproduces_the_run(elastic_run, tmp_path):
     assert "Reproduced" in again.stdout
     assert {"result.json", "trace.csv", "frf.csv", "parameters.dcf", "parameters.txt", "bode.png",
             "traces.png"} <= {p.name for p in (tmp_path / "again").iterdir()}
+
+
+def test_analyze_with_the_paper_rule(elastic_run, tmp_path):
+    """``--pi-rule paper``: eq. 13's PI (torque limit / largest step) and no set-point filter."""
+    _r, out, _tuning, _log = elastic_run
+    again = _commission(["analyze", out, "--pi-rule", "paper", "--out", tmp_path / "paper"])
+    assert again.exit_code == 0, again.output
+    after = json.loads((tmp_path / "paper" / "result.json").read_text())
+    lim = after["limits"]
+    assert after["pi"]["rule"] == "paper"
+    assert after["pi"]["kp"] == pytest.approx(lim["torque_nm"] / lim["max_step_rad_s"])
+    assert after["options"]["pi_rule"] == "paper" and after["setpoint_filter"] == {}
+    assert "(eq. 13)" in again.stdout
 
 
 def test_analyze_a_bare_csv_with_limits_given(elastic_run, tmp_path):

@@ -1,4 +1,5 @@
-"""The tuned velocity loop closed on the simulated elastic plants, with and without the filters.
+"""The tuned velocity loop closed on the simulated elastic plants, with and without the filters,
+at the gain of eq. 13 (``pi_rule="paper"``).
 
 The loop is the drive's own discrete loop (PI backward Euler, biquads DF2T, clip, anti-windup)
 around PlantSimulator (exact stick/slip physics, preset noise), a 0 -> 200 rad/s set-point
@@ -44,7 +45,9 @@ def plant_of(name):
 @functools.cache
 def tuned(name, seed, paper_mode=False):
     plant, ts = plant_of(name)
-    return run_procedure(SimulatedAxis(plant, ts, seed=seed), LIMITS, TuningOptions(paper_mode=paper_mode))
+    # the filter choice at eq. 13's gain (the stiff PI's filters: tests/test_method_stiffness.py)
+    return run_procedure(SimulatedAxis(plant, ts, seed=seed), LIMITS,
+                         TuningOptions(paper_mode=paper_mode, pi_rule="paper"))
 
 
 def closed_loop(name, result, with_filters: bool, seed: int, n: int = 600):
@@ -161,7 +164,7 @@ def test_random_plants_once_wrong(params, seed):
 
     plant = PlantParameters(**params)
     limits = Limits(10.0, 300.0, 500.0, 200.0, plant.Jm)
-    r = run_procedure(SimulatedAxis(plant, 1e-3, seed=seed), limits)
+    r = run_procedure(SimulatedAxis(plant, 1e-3, seed=seed), limits, TuningOptions(pi_rule="paper"))
     assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.02)
     sim_ring = {}
     for filt in (True, False):

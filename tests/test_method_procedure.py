@@ -33,9 +33,10 @@ SEEDS = range(5)
 
 
 @functools.cache
-def tuned(plant: str, seed: int, paper_mode: bool = False, extra: tuple = ()) -> Result:
+def tuned(plant: str, seed: int, paper_mode: bool = False, extra: tuple = (), pi_rule: str = "stiff") -> Result:
     p = load_plant(dict(PRESETS[plant], **dict(extra)))
-    return run_procedure(SimulatedAxis(p, TS, seed=seed), LIMITS, TuningOptions(paper_mode=paper_mode))
+    return run_procedure(SimulatedAxis(p, TS, seed=seed), LIMITS,
+                         TuningOptions(paper_mode=paper_mode, pi_rule=pi_rule))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -47,9 +48,21 @@ def test_rigid_targets(seed):
     assert r.model["tp"] == pytest.approx(time_constant(p), rel=0.005)
     assert r.friction["kf"] == pytest.approx(p.Kf, rel=0.02)
     assert abs(r.friction["load_torque_nm"]) < 0.02 * p.Kf
-    assert r.pi["kp"] == pytest.approx(0.05) and r.pi["ti"] == r.model["tp"]
+    # the stiff PI: the asked margins on the measured loop, several times eq. 13's integral gain
+    assert r.pi["rule"] == "stiff"
+    assert r.margins["phase_margin_deg"] >= 45 and r.margins["gain_margin_db"] >= 10
+    assert r.margins["sensitivity_peak"] <= 1.6
+    assert r.pi["integral_gain_nm_rad"] > 5 * 0.05 / time_constant(p)
     assert not r.supervisor["acted"]
     assert r.peaks["speed_rad_s"] < LIMITS.speed_rad_s and r.peaks["travel_rad"] < LIMITS.position_rad
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_rigid_paper_rule(seed):
+    """--pi-rule paper: eq. 13 (Kp = tau_bar / step, Ti = tp), no set-point filter."""
+    r = tuned("rigid", seed, pi_rule="paper")
+    assert r.pi["rule"] == "paper" and r.setpoint_filter == {}
+    assert r.pi["kp"] == pytest.approx(0.05) and r.pi["ti"] == r.model["tp"]
     assert r.margins["phase_margin_deg"] > 60 and r.margins["gain_margin_db"] > 10
 
 
@@ -67,7 +80,7 @@ def test_paper_mode_median_is_0052():
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_elastic_targets(seed):
-    r = tuned("elastic", seed)
+    r = tuned("elastic", seed, pi_rule="paper")  # the filter choice at eq. 13's gain
     p = load_plant("elastic")
     (wa, wr), = frf_extrema(p)
     assert len(r.resonances) == 1

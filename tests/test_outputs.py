@@ -124,7 +124,9 @@ def test_parameter_list_and_dcf_hold_the_tuned_values(tmp_path):
     assert table["0x2102:05"][1] == result["biquads"][1]["a2"]
     assert [table[f"0x2103:0{s}"][1] for s in range(1, 6)] == [1.0, 0.0, 0.0, 0.0, 0.0]
     assert table["0x1006:00"][1] == 1000
-    assert len(table) == 23
+    # no set-point filter in the result: the drive's pass-through
+    assert [table[f"0x2106:0{s}"][1] for s in range(1, 6)] == [1.0, 0.0, 0.0, 0.0, 0.0]
+    assert len(table) == 33
 
     import canopen
 

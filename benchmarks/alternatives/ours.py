@@ -22,18 +22,22 @@ def _tuning(d: dict) -> Tuning:
     """The drive's parameters and the model from ``Result.to_dict()``."""
     quads = [(q["b0"], q["b1"], q["b2"], q["a1"], q["a2"]) for q in d.get("biquads") or []]
     res = [(r["omega_a"], r["omega_r"]) for r in d.get("resonances") or []]
+    sp = [(q["b0"], q["b1"], q["b2"], q["a1"], q["a2"])
+          for q in (d.get("setpoint_filter") or {}).get("biquads") or []]
     return Tuning(kp=d["pi"]["kp"], ti_s=d["pi"]["ti"], biquads=quads,
-                  k=d["model"]["k"], tp_s=d["model"]["tp"], resonances=res)
+                  k=d["model"]["k"], tp_s=d["model"]["tp"], resonances=res, setpoint_biquads=sp)
 
 
-def run(bp, limits: BenchLimits = LIMITS, seed: int = 0, paper_mode: bool = False) -> Outcome:
+def run(bp, limits: BenchLimits = LIMITS, seed: int = 0, paper_mode: bool = False,
+        pi_rule: str = "stiff") -> Outcome:
     from commissioning.method import Limits, TuningOptions, analyze, run_procedure
 
-    name = "this tool (paper mode)" if paper_mode else "this tool (default)"
+    name = ("this tool (paper mode)" if paper_mode else
+            "this tool (default)" if pi_rule == "stiff" else "this tool (eq. 13 PI)")
     lim = Limits(torque_nm=limits.torque_nm, speed_rad_s=limits.speed_rad_s,
                  position_rad=limits.position_rad, max_step_rad_s=limits.max_step_rad_s,
                  motor_inertia_kg_m2=limits.motor_inertia_kg_m2)
-    options = TuningOptions(paper_mode=paper_mode)
+    options = TuningOptions(paper_mode=paper_mode, pi_rule=pi_rule)
     axis = SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed)
     try:
         result = run_procedure(axis, lim, options)
@@ -53,3 +57,8 @@ def run(bp, limits: BenchLimits = LIMITS, seed: int = 0, paper_mode: bool = Fals
 
 def run_paper(bp, limits: BenchLimits = LIMITS, seed: int = 0) -> Outcome:
     return run(bp, limits, seed, paper_mode=True)
+
+
+def run_paper_rule(bp, limits: BenchLimits = LIMITS, seed: int = 0) -> Outcome:
+    """The default mode with ``--pi-rule paper``: eq. 13's PI and the ringing-based filters."""
+    return run(bp, limits, seed, pi_rule="paper")

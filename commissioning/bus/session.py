@@ -75,6 +75,8 @@ NMT_OPERATIONAL = 5
 PI_INDEX = 0x2100
 BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_FIELDS = ("b0", "b1", "b2", "a1", "a2")
+#: The speed set-point filter (velocity command filter) of the simulated drive: two biquads.
+SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
 PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 #: Order in which a biquad's sub-indices are written: a1 to 0 first, then a2, a1, the b's.
 #: Every intermediate denominator z^2 + a1 z + a2 is then stable when the old and the new one
@@ -922,16 +924,22 @@ class DriveSession:
         return _step_record(vel, tq, sp, n_total, ts)
 
     # ------------------------------------------------------------------ tuning
-    def read_tuning(self) -> dict:
-        """PI and biquads from the drive by SDO: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
+    def read_tuning(self, setpoint: bool = False) -> dict:
+        """PI and biquads from the drive by SDO: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``;
+        with ``setpoint`` also ``setpoint_biquads`` (0x2105, 0x2106)."""
         self._check_open()
         kp = _REAL64.unpack(self._sdo_upload(PI_INDEX, 1))[0]
         ti = _REAL64.unpack(self._sdo_upload(PI_INDEX, 2))[0]
-        biquads = [tuple(_REAL64.unpack(self._sdo_upload(index, sub))[0] for sub in range(1, 6))
-                   for index in BIQUAD_INDICES]
-        return {"kp": kp, "ti": ti, "biquads": biquads}
+        out = {"kp": kp, "ti": ti, "biquads": self._read_biquads(BIQUAD_INDICES)}
+        if setpoint:
+            out["setpoint_biquads"] = self._read_biquads(SETPOINT_BIQUAD_INDICES)
+        return out
 
-    def write_tuning(self, kp: float, ti: float, biquads) -> None:
+    def _read_biquads(self, indices) -> list:
+        return [tuple(_REAL64.unpack(self._sdo_upload(index, sub))[0] for sub in range(1, 6))
+                for index in indices]
+
+    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> None:
         """Write PI and biquads by SDO, read each back, compare exactly, store (0x1010 'save').
 
         Parameters
@@ -942,6 +950,9 @@ class DriveSession:
             Integral time 0x2100:2, s (0: no integral action).
         biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
             Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
+        setpoint_biquads : sequence of up to 2 (b0, b1, b2, a1, a2), optional
+            The speed set-point filter, into 0x2105, 0x2106 (unused slots pass-through); None
+            leaves those objects alone.
 
         Raises
         ------
@@ -956,9 +967,10 @@ class DriveSession:
         if self._cyclic_mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        new = _tuning_values(kp, ti, biquads)
-        old = self.read_tuning()
-        old_values = _tuning_values(old["kp"], old["ti"], old["biquads"])
+        with_setpoint = setpoint_biquads is not None
+        new = _tuning_values(kp, ti, biquads, setpoint_biquads)
+        old = self.read_tuning(setpoint=with_setpoint)
+        old_values = _tuning_values(old["kp"], old["ti"], old["biquads"], old.get("setpoint_biquads"))
         try:
             self._write_verify(new)
             try:
@@ -1070,21 +1082,33 @@ def _step_record(vel, tq, sp, n, ts) -> dict[str, np.ndarray]:
             "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy()}
 
 
-def _tuning_values(kp, ti, biquads) -> dict:
-    """{(index, sub): float} of every tuning object, unused biquads as pass-through."""
+def _tuning_values(kp, ti, biquads, setpoint_biquads=None) -> dict:
+    """{(index, sub): float} of every tuning object, unused biquads as pass-through; the
+    set-point biquads only when given."""
     try:
-        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
         kp, ti = float(kp), float(ti)
     except (TypeError, ValueError) as e:
         raise UsageError(f"tuning values must be numbers: {e}") from e
-    if len(biquads) > len(BIQUAD_INDICES):
-        raise UsageError(f"the drive has {len(BIQUAD_INDICES)} biquads, got {len(biquads)}")
+    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
+    values.update(_biquad_values(biquads, BIQUAD_INDICES, "biquad"))
+    if setpoint_biquads is not None:
+        values.update(_biquad_values(setpoint_biquads, SETPOINT_BIQUAD_INDICES, "set-point biquad"))
+    return values
+
+
+def _biquad_values(biquads, indices, what: str) -> dict:
+    try:
+        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"tuning values must be numbers: {e}") from e
+    if len(biquads) > len(indices):
+        raise UsageError(f"the drive has {len(indices)} {what}s, got {len(biquads)}")
     for i, bq in enumerate(biquads):
         if len(bq) != 5:
-            raise UsageError(f"biquad {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
-    biquads += [PASS_THROUGH] * (len(BIQUAD_INDICES) - len(biquads))
-    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
-    for index, bq in zip(BIQUAD_INDICES, biquads):
+            raise UsageError(f"{what} {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
+    biquads += [PASS_THROUGH] * (len(indices) - len(biquads))
+    values = {}
+    for index, bq in zip(indices, biquads):
         for sub, c in enumerate(bq, start=1):
             values[(index, sub)] = c
     return values
@@ -1093,7 +1117,9 @@ def _tuning_values(kp, ti, biquads) -> dict:
 def _write_sequence(values: dict):
     """(index, sub, value) in write order: the PI, then each biquad as in :data:`_BIQUAD_WRITE_ORDER`."""
     seq = [(PI_INDEX, 1, values[(PI_INDEX, 1)]), (PI_INDEX, 2, values[(PI_INDEX, 2)])]
-    for index in BIQUAD_INDICES:
+    for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES:
+        if (index, 1) not in values:
+            continue
         for sub, which in _BIQUAD_WRITE_ORDER:
             seq.append((index, sub, 0.0 if which == "zero" else values[(index, sub)]))
     return seq

@@ -215,6 +215,8 @@ def show_result(console: Console, r: Mapping[str, Any]) -> None:
                         f"{b['b2']:.6g}, a 1 {b['a1']:.6g} {b['a2']:.6g}")
     elif res == [] and m:
         console.say("Filters         none (no resonance found)")
+    elif res and str(choice.get("mode", "")).endswith("stiff PI"):
+        console.say("Filters         none: no filter within the margins raises the integral gain")
     elif res and bare is not None:
         console.say(f"Filters         none: predicted ringing of motor and load {bare:.3g} rad/s, "
                     "and no filter within the margins lowers it by a fifth")
@@ -222,7 +224,22 @@ def show_result(console: Console, r: Mapping[str, Any]) -> None:
         console.say("Filters         none (the two-mass model did not fit: see the warnings)")
     pi = r.get("pi") or {}
     if pi:
-        console.say(f"Gains           Kp {pi['kp']:.6g} Nm/(rad/s), Ti {pi['ti']:.6g} s")
+        console.say(f"Gains           Kp {pi['kp']:.6g} Nm/(rad/s), Ti {pi['ti']:.6g} s"
+                    + (f" (eq. 13)" if pi.get("rule") == "paper" else ""))
+        if pi.get("rule") == "stiff":
+            console.say(f"  stiff PI      integral gain Kp/Ti {pi['integral_gain_nm_rad']:.4g} Nm/rad, the "
+                        f"largest within the margins ({pi.get('robustness')}); torque ripple from the "
+                        f"speed noise {1e3 * pi.get('torque_ripple_nm', math.nan):.3g} mNm RMS")
+    sp = r.get("setpoint_filter") or {}
+    if sp.get("biquads"):
+        mode = sp.get("notch_mode")
+        console.say(f"Set-point filter lag {1e3 * sp['lag_s']:.3g} ms"
+                    + (f", notch on the load's mode {mode['omega_rad_s']:.4g} rad/s" if mode else "")
+                    + f": largest step predicted to peak at {sp['peak_torque_nm']:.3g} Nm, overshoot "
+                    f"{sp['overshoot']:.1%}")
+        for b in sp["biquads"]:
+            console.say(f"  {b['kind']:<14} b {b['b0']:.6g} {b['b1']:.6g} {b['b2']:.6g}, a 1 "
+                        f"{b['a1']:.6g} {b['a2']:.6g}")
     mg = r.get("margins") or {}
     if mg:
         console.say("Margins         " + _margins_line(mg))
@@ -244,7 +261,7 @@ def _margins_line(mg: Mapping[str, Any]) -> str:
         return format(v, fmt) if isinstance(v, (int, float)) else "n/a"
 
     return (f"gain {num('gain_margin_db', '.3g')} dB, phase {num('phase_margin_deg', '.3g')} deg, "
-            f"crossover {num('crossover_rad_s', '.4g')} rad/s, phase crossover "
+            f"Ms {num('sensitivity_peak', '.3g')}, crossover {num('crossover_rad_s', '.4g')} rad/s, phase crossover "
             f"{num('phase_crossover_rad_s', '.4g')} rad/s, delay {num('delay_s', '.3g')} s")
 
 
@@ -300,7 +317,8 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     from ..verification import step_onset, verify_step
 
     pi = result["pi"]
-    od.drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result))
+    od.drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result),
+                          setpoint_biquads=outputs.setpoint_tuples(result))
     console.say("Written, read back and stored (0x1010).")
     pred = result.get("prediction")
     if not pred:

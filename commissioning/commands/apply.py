@@ -9,6 +9,7 @@ prediction.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +52,14 @@ def load_result(folder: str | Path) -> dict[str, Any]:
         outputs.tuned_parameters(data)
     except (KeyError, TypeError, ValueError) as exc:
         raise UsageError(f"{path}: the parameters are incomplete ({exc})") from exc
+    for n, (b0, b1, b2, a1, a2) in enumerate(outputs.setpoint_tuples(data), start=1):
+        if not all(math.isfinite(c) for c in (b0, b1, b2, a1, a2)):
+            raise UsageError(f"{path}: set-point biquad {n} has a non-finite coefficient")
+        if not (abs(a2) < 1.0 and abs(a1) < 1.0 + a2):
+            raise UsageError(f"{path}: set-point biquad {n} is unstable (a1 {a1:g}, a2 {a2:g})")
+        if not math.isclose(b0 + b1 + b2, 1.0 + a1 + a2, rel_tol=1e-6, abs_tol=1e-9):
+            raise UsageError(f"{path}: set-point biquad {n} does not have unit static gain: the "
+                             "speed would not reach its set-point")
     return data
 
 

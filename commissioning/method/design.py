@@ -34,6 +34,21 @@ NEGLIGIBLE_RINGING = 1e-3
 RINGING_WINDOW_S = 0.6
 # a rational fit worse than this RMS log error (about 5 % in magnitude) is not trusted
 MAX_FIT_ERROR = 0.05
+# the stiff PI is designed to margins this much stricter than asked (dB, deg, Ms), for the
+# measured FRF's error: the asked margins must hold on the true plant
+STIFF_GUARD = (0.7, 2.0, 0.04)
+# with the stiff PI, filters are kept when they raise the integral gain by this fraction
+MIN_STIFFNESS_GAIN = 0.05
+
+
+@dataclass(frozen=True)
+class StiffRequest:
+    """What the stiff PI (:func:`.pi.stiff_pi`) must keep: margins on the measured loop, and the
+    torque ripple from the measured speed noise (RMS rad/s) within ``max_torque_ripple_nm``."""
+
+    targets: margins.MarginTargets = margins.ROBUSTNESS["normal"]
+    noise_rms_rad_s: float = 0.0
+    max_torque_ripple_nm: float = math.inf
 
 
 @dataclass
@@ -55,6 +70,8 @@ class Design:
     ti: float = math.nan  # s
     fit: model.RationalFit | None = None  # default mode with resonances
     filter_choice: dict = field(default_factory=dict)
+    pi_rule: str = "paper"  # "paper": eq. 13; "stiff": pi.stiff_pi
+    stiff: pi.StiffPI | None = None  # the stiff PI's figures on the measured loop
     warnings: list = field(default_factory=list)
 
 
@@ -184,12 +201,83 @@ def choose_filters(fit: model.RationalFit, kp: float, ti: float, torque_limit_nm
     return biquads, report
 
 
+def measured_loop(omega_rad_s: np.ndarray, h: np.ndarray, sample_time_s: float,
+                  evaluate: Callable[[np.ndarray], np.ndarray] | None, fit: model.RationalFit | None,
+                  k: float, tp: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(omega, L0)``: the loop without PI and filters as the drive sees it, the continuous FRF
+    with the zero-order hold and cycle-mean speed (sinc^2) and one cycle of delay, on the grid
+    and above it to 0.98 Nyquist (there ``evaluate``, else the fit, else k/(1 + j omega tp))."""
+    w = np.asarray(omega_rad_s, float)
+    ext = margins.extension_grid(w, sample_time_s)
+    if evaluate is not None:
+        h_ext = evaluate(ext)
+    elif fit is not None:
+        h_ext = fit.response(ext)
+    else:
+        h_ext = k / (1.0 + 1j * ext * tp)
+    wm = np.concatenate([w, ext])
+    hm = np.concatenate([np.asarray(h, complex), np.asarray(h_ext, complex)])
+    hm = hm * np.sinc(wm * sample_time_s / (2 * math.pi)) ** 2
+    return wm, hm * np.exp(-1j * wm * sample_time_s)
+
+
+def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.RationalFit | None,
+                 sample_time_s: float, kp_reference: float, ti_reference_s: float,
+                 request: StiffRequest) -> tuple[pi.StiffPI | None, list, dict]:
+    """PI and filters chosen together for the largest integral gain: the stiff PI
+    (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
+    :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
+    biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it integrates at least
+    :data:`MIN_STIFFNESS_GAIN` more. Returns ``(stiff PI or None, biquads, report)``."""
+    w = np.asarray(omega_rad_s, float)
+    targets = request.targets.tightened(*STIFF_GUARD)
+
+    def solve(bqs):
+        return pi.stiff_pi(w, plant_loop, resonance.cascade_response(bqs, w, sample_time_s),
+                           sample_time_s, targets, kp_reference, ti_reference_s,
+                           request.noise_rms_rad_s, request.max_torque_ripple_nm)
+
+    best = solve([])
+    modes = fit.modes if fit is not None else []
+    chosen: list = [None] * len(modes)
+    factors: list = [None] * len(modes)
+    tried = [dict(mode=None, factor=None,
+                  integral_gain=None if best is None else best.integral_gain)]
+    for j, m in enumerate(modes):
+        improvement = None
+        for factor in POLE_SHIFT_FACTORS:
+            try:
+                bq = resonance.pole_replacement_biquad(m.omega_pole, m.zeta_pole, factor, sample_time_s)
+            except ValueError:
+                continue
+            if not resonance.biquad_stable(bq):
+                continue
+            trial = list(chosen)
+            trial[j] = bq
+            r = solve([b for b in trial if b is not None])
+            tried.append(dict(mode=j, factor=factor, integral_gain=None if r is None else r.integral_gain))
+            if r is not None and (best is None
+                                  or r.integral_gain > (1.0 + MIN_STIFFNESS_GAIN) * best.integral_gain):
+                best, improvement = r, (bq, factor)
+        if improvement is not None:
+            chosen[j], factors[j] = improvement
+    report = dict(rule=("the largest integral gain Kp/Ti keeping the margins on the measured loop "
+                        f"(asked GM {request.targets.gain_margin_db:g} dB, PM "
+                        f"{request.targets.phase_margin_deg:g} deg, Ms {request.targets.sensitivity_peak:g}; "
+                        f"designed to GM {targets.gain_margin_db:g}, PM {targets.phase_margin_deg:g}, "
+                        f"Ms {targets.sensitivity_peak:g}); per resonance none, a notch or a pole-shift "
+                        f"biquad, kept if it integrates {MIN_STIFFNESS_GAIN:.0%} more"),
+                  factors=factors, tried=tried)
+    return best, [b for b in chosen if b is not None], report
+
+
 def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
                     sample_time_s: float, torque_limit_nm: float, max_step_rad_s: float,
                     paper_mode: bool = False,
                     evaluate: Callable[[np.ndarray], np.ndarray] | None = None,
                     input_power: np.ndarray | None = None,
-                    unreliable: np.ndarray | None = None) -> Design:
+                    unreliable: np.ndarray | None = None,
+                    stiff: StiffRequest | None = None) -> Design:
     """Filters, first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
 
     Paper mode: the biquads of eqs. 6-9 and the -3 dB rule. Default, with resonance pairs:
@@ -217,6 +305,10 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     unreliable : bool array, shape (m,), optional
         Grid points the model fits leave out (:func:`frf.input_notches`: a point on a spectral
         zero of the excitation sees only what the friction compensation left, up to 30 % off).
+    stiff : StiffRequest, optional
+        Not in paper mode: the PI and filters by :func:`stiff_design` instead of eq. 13 and
+        :func:`choose_filters` (the eq. 13 design stays when no PI keeps the margins, with a
+        warning).
 
     Raises
     ------
@@ -225,6 +317,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     """
     w = np.asarray(omega_rad_s, float)
     h = np.asarray(h, complex)
+    evaluate_given = evaluate
     if evaluate is None:
         def evaluate(x):
             return np.interp(x, w, h.real) + 1j * np.interp(x, w, h.imag)
@@ -253,6 +346,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.fitted_on = "FRF, -3 dB point"
         d.band_top_rad_s = 2.0 * wp_raw
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
+        if stiff is not None and not paper_mode:
+            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff)
         return d
     top = min(d.pairs[0].omega_a, wp_raw) / 8.0
     k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
@@ -278,7 +373,9 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d.omega_p = 1.0 / d.tp
     d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
     d.biquads = []
-    if d.fit is not None:
+    if stiff is not None:
+        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff)
+    elif d.fit is not None:
         d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
                                                     sample_time_s, max_step_rad_s, w, h)
     if d.biquads:
@@ -287,3 +384,17 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     else:
         d.k_filtered, d.tp_filtered = d.k_raw, d.tp_raw
     return d
+
+
+def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest) -> None:
+    """PI and filters of :func:`stiff_design` into ``d`` (eq. 13 and no filters kept, with a
+    warning, when no PI keeps the margins)."""
+    wm, loop0 = measured_loop(w, h, sample_time_s, evaluate, d.fit, d.k, d.tp)
+    kp_paper, ti_paper = d.kp, d.ti
+    best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request)
+    d.filter_choice = report
+    if best is None:
+        d.warnings.append("no PI keeps the asked margins on the measured loop: the paper's rule "
+                          "(eq. 13) is used instead")
+        return
+    d.pi_rule, d.stiff, d.kp, d.ti, d.biquads = "stiff", best, best.kp, best.ti, biquads

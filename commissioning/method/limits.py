@@ -69,6 +69,10 @@ class Limits:
         return cls(**{n: d[n] for n in names})
 
 
+PI_RULES = ("stiff", "paper")
+ROBUSTNESS_LEVELS = ("low", "normal", "high")  # the keys of margins.ROBUSTNESS
+
+
 @dataclass(frozen=True)
 class TuningOptions:
     """Constants of the method (paper values by default).
@@ -112,6 +116,17 @@ class TuningOptions:
         identified model (with its friction) replayed on the recorded excitation torque.
     speed_margin, travel_margin : float
         Fractions of the speed and travel limits the supervisor keeps the axis within.
+    pi_rule : str
+        Default mode's PI: ``"stiff"`` (the largest integral gain Kp/Ti the margins allow on the
+        measured loop, with a set-point filter for the largest step) or ``"paper"`` (eq. 13,
+        Kp = tau_bar / delta_theta_dot_max, Ti = tp, no set-point filter). Paper mode always
+        uses eq. 13.
+    robustness : str
+        The margins the stiff PI keeps: ``"low"`` (GM 8 dB, PM 40 deg, Ms 1.8), ``"normal"``
+        (GM 10 dB, PM 45 deg, Ms 1.6) or ``"high"`` (GM 12 dB, PM 50 deg, Ms 1.4).
+    max_torque_ripple : float
+        The stiff PI keeps the RMS torque the measured speed noise puts through the PI and the
+        filters within this fraction of the torque limit.
     """
 
     paper_mode: bool = False
@@ -137,8 +152,16 @@ class TuningOptions:
     max_replay_error: float = 0.5
     speed_margin: float = 0.9
     travel_margin: float = 0.95
+    pi_rule: str = "stiff"
+    robustness: str = "normal"
+    max_torque_ripple: float = 0.01
 
     def __post_init__(self) -> None:
+        if self.pi_rule not in PI_RULES:
+            raise UsageError(f"pi_rule must be one of {', '.join(PI_RULES)}, got {self.pi_rule!r}")
+        if self.robustness not in ROBUSTNESS_LEVELS:
+            raise UsageError(f"robustness must be one of {', '.join(ROBUSTNESS_LEVELS)}, "
+                             f"got {self.robustness!r}")
         if not isinstance(self.paper_mode, bool):
             raise UsageError(f"paper_mode must be true or false, got {self.paper_mode!r}")
         for name in ("n_steps", "n_grid", "hold_samples"):
@@ -148,7 +171,8 @@ class TuningOptions:
         if self.n_grid < 10:
             raise UsageError(f"n_grid must be at least 10, got {self.n_grid}")
         for name in ("omega_min_rad_s", "noise_window_s", "rest_window_s", "max_rest_s",
-                     "max_replay_error", "max_fit_uncertainty", "max_fit_deviation"):
+                     "max_replay_error", "max_fit_uncertainty", "max_fit_deviation",
+                     "max_torque_ripple"):
             _positive(name, getattr(self, name))
         if self.omega_max_rad_s is not None:
             _positive("omega_max_rad_s", self.omega_max_rad_s)

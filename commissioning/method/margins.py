@@ -21,13 +21,50 @@ class Margins:
     crossover_rad_s: float | None
     phase_crossover_rad_s: float | None
     delay_s: float
+    # Ms, the peak of |1/(1 + L)| on the grid: the inverse of the shortest distance of the
+    # Nyquist curve to -1 (Ms 1.6 guarantees GM >= 8.5 dB and PM >= 36 deg by itself)
+    sensitivity_peak: float = math.nan
 
     def to_dict(self) -> dict:
         def num(x):
             return None if x is None or not math.isfinite(x) else float(x)
         return dict(gain_margin_db=num(self.gain_margin_db), phase_margin_deg=num(self.phase_margin_deg),
                     crossover_rad_s=num(self.crossover_rad_s),
-                    phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s)
+                    phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s,
+                    sensitivity_peak=num(self.sensitivity_peak))
+
+    def meets(self, targets: MarginTargets) -> bool:
+        """True when every margin is at least its target (and the loop crosses over at all)."""
+        return (self.crossover_rad_s is not None and self.gain_margin_db >= targets.gain_margin_db
+                and self.phase_margin_deg >= targets.phase_margin_deg
+                and self.sensitivity_peak <= targets.sensitivity_peak)
+
+
+@dataclass(frozen=True)
+class MarginTargets:
+    """What a loop must keep: gain margin dB, phase margin deg, sensitivity peak Ms (ratio)."""
+
+    gain_margin_db: float
+    phase_margin_deg: float
+    sensitivity_peak: float
+
+    def tightened(self, gain_db: float, phase_deg: float, sensitivity: float) -> MarginTargets:
+        """Stricter targets by a guard band (dB, deg, and Ms lowered by ``sensitivity``)."""
+        return MarginTargets(self.gain_margin_db + gain_db, self.phase_margin_deg + phase_deg,
+                             self.sensitivity_peak - sensitivity)
+
+    def to_dict(self) -> dict:
+        return dict(gain_margin_db=self.gain_margin_db, phase_margin_deg=self.phase_margin_deg,
+                    sensitivity_peak=self.sensitivity_peak)
+
+
+#: ``--robustness``: what the stiff PI keeps on the measured loop (normal: the vendors' usual
+#: GM 10 dB, PM 45 deg, Ms 1.6; low trades robustness for speed, high the other way)
+ROBUSTNESS = {
+    "low": MarginTargets(8.0, 40.0, 1.8),
+    "normal": MarginTargets(10.0, 45.0, 1.6),
+    "high": MarginTargets(12.0, 50.0, 1.4),
+}
 
 
 def extension_grid(omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
@@ -46,32 +83,41 @@ def loop_gain(omega_rad_s: np.ndarray, h: np.ndarray, controller: np.ndarray, fi
 
 
 def margins(omega_rad_s: np.ndarray, loop: np.ndarray, delay_s: float) -> Margins:
-    """Margins of a loop gain sampled on an increasing grid (first crossings, interpolated in
-    log omega). The phase is unwrapped from the lowest frequency."""
+    """Margins of a loop gain sampled on an increasing grid, interpolated in log omega.
+
+    The phase is unwrapped from the lowest frequency. The gain margin is the smallest over every
+    crossing of -180 deg (mod 360, either way: a resonance the loop's gain lifts near -180 deg
+    counts), the phase margin the smallest over every crossing of 0 dB; ``crossover_rad_s`` is
+    the first 0 dB crossing (the bandwidth), ``phase_crossover_rad_s`` where the gain margin is
+    smallest.
+    """
     w = np.asarray(omega_rad_s, float)
     mag_db = 20.0 * np.log10(np.abs(loop))
     ph = np.degrees(np.unwrap(np.angle(loop)))
     lw = np.log(w)
 
-    def crossing(y, level):
+    def crossings(y, level):
         d = y - level
-        idx = np.flatnonzero((d[:-1] > 0) & (d[1:] <= 0))
-        if idx.size == 0:
-            return None
-        i = int(idx[0])
-        f = d[i] / (d[i] - d[i + 1])
-        return i, f, math.exp(lw[i] + f * (lw[i + 1] - lw[i]))
+        idx = np.flatnonzero(((d[:-1] > 0) & (d[1:] <= 0)) | ((d[:-1] < 0) & (d[1:] >= 0)))
+        out = []
+        for i in idx:
+            f = d[i] / (d[i] - d[i + 1])
+            out.append((int(i), float(f), math.exp(lw[i] + f * (lw[i + 1] - lw[i]))))
+        return out
 
-    gc = crossing(mag_db, 0.0)
-    if gc is None:
-        pm, wc = math.inf, None
-    else:
-        i, f, wc = gc
-        pm = 180.0 + ph[i] + f * (ph[i + 1] - ph[i])
-    pc = crossing(ph, -180.0)
-    if pc is None:
-        gm, wpc = math.inf, None
-    else:
-        i, f, wpc = pc
-        gm = -(mag_db[i] + f * (mag_db[i + 1] - mag_db[i]))
-    return Margins(gm, pm, wc, wpc, delay_s)
+    pm, wc = math.inf, None
+    for i, f, wx in crossings(mag_db, 0.0):
+        p = ph[i] + f * (ph[i + 1] - ph[i])
+        margin = abs((p % 360.0) - 180.0)  # how far the phase is from -180 (mod 360)
+        if wc is None:
+            wc = wx
+        pm = min(pm, margin)
+    gm, wpc = math.inf, None
+    lo, hi = float(np.min(ph)), float(np.max(ph))
+    for n in range(int(math.floor((-180.0 - hi) / 360.0)), int(math.ceil((-180.0 - lo) / 360.0)) + 1):
+        for i, f, wx in crossings(ph, -180.0 - 360.0 * n):
+            g = -(mag_db[i] + f * (mag_db[i + 1] - mag_db[i]))
+            if g < gm:
+                gm, wpc = g, wx
+    ms = float(np.max(1.0 / np.abs(1.0 + loop)))
+    return Margins(gm, pm, wc, wpc, delay_s, ms)

@@ -22,6 +22,7 @@ from . import (
     pi,
     resonance,
     response,
+    setpoint,
     validation,
 )
 from .experiment import Progress, run_experiment
@@ -218,16 +219,21 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         omega = np.asarray(omega, float)
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
+    stiff = None
+    if not options.paper_mode and options.pi_rule == "stiff":
+        stiff = design.StiffRequest(margins.ROBUSTNESS[options.robustness], rms,
+                                    options.max_torque_ripple * limits.torque_nm)
     d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, limits.max_step_rad_s,
                                options.paper_mode, evaluate_cont,
-                               unreliable=frf.input_notches(est.input_power))
+                               unreliable=frf.input_notches(est.input_power), stiff=stiff)
     pairs, biquads = d.pairs, d.biquads
     res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
                       for p in pairs]
     if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
         for entry, mode in zip(res.resonances, d.fit.modes):
             entry.update(mode.to_dict())
-    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else "default")
+    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else
+                       ("default, stiff PI" if d.pi_rule == "stiff" else "default"))
     warnings.extend(d.warnings)
     res.biquads = [bq.to_dict() for bq in biquads]
     k, tp, wp = d.k, d.tp, d.omega_p
@@ -256,9 +262,16 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                      tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
                      min_coherence=coh_min, replay_error=replay,
                      rational_fit=None if d.fit is None else d.fit.to_dict())
-    kp, ti = pi.pi_gains(tp, limits.torque_nm, limits.max_step_rad_s)
+    kp, ti = d.kp, d.ti
     b, a = pi.pi_discrete(kp, ti, ts)
-    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
+    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist(), rule=d.pi_rule,
+                  integral_gain_nm_rad=kp / ti if ti else None)
+    if d.stiff is not None:
+        res.pi.update(robustness=options.robustness,
+                      targets=margins.ROBUSTNESS[options.robustness].to_dict(),
+                      torque_ripple_nm=d.stiff.torque_ripple_nm,
+                      max_torque_ripple_nm=options.max_torque_ripple * limits.torque_nm,
+                      velocity_noise_rms_rad_s=rms)
 
     # margins from the measured FRF, the filters, the PI and the delay of one cycle
     ext = margins.extension_grid(w, ts)
@@ -271,15 +284,31 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         bare = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts), np.ones(wm.size), ts)
         res.margins["without_filters"] = margins.margins(wm, bare, ts).to_dict()
 
-    # predicted step of the drive's discrete loop on the model
+    # the set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the torque)
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
+    sp_coef: list = []
+    if d.pi_rule == "stiff":
+        if d.fit is not None:
+            num, den = d.fit.polynomials()
+        else:
+            num, den = [k], [tp, 1.0]
+        spd = setpoint.design_setpoint_filter(num, den, kp, ti, coef, limits.torque_nm, ts,
+                                              limits.max_step_rad_s, d.fit)
+        res.setpoint_filter = spd.to_dict()
+        sp_coef = setpoint.coefficients(spd.biquads)
+        duration = max(0.2, 10.0 * ti, 10.0 * spd.lag_s)
+    else:
+        duration = None
+
+    # predicted step of the drive's discrete loop on the model
     if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
         num, den = d.fit.polynomials()
         pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
-                                              limits.max_step_rad_s)
+                                              limits.max_step_rad_s, duration, sp_coef)
     else:
         pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
-                                     limits.max_step_rad_s, fit_on_compensated=True)
+                                     limits.max_step_rad_s, fit_on_compensated=True,
+                                     duration_s=duration, setpoint_biquads=sp_coef)
     res.prediction = pred.to_dict()
 
     # supervisor and peaks

@@ -36,31 +36,44 @@ class DriveLoop:
     torque_limit_nm : float
         Tmax.
     sample_time_s : float
+    setpoint_biquads : sequence of (b0, b1, b2, a1, a2)
+        At most two, applied in order on the speed set-point before the loop
+        (:mod:`.setpoint`).
     """
 
     def __init__(self, kp: float, ti_s: float, biquads: Sequence[Sequence[float]],
-                 torque_limit_nm: float, sample_time_s: float):
+                 torque_limit_nm: float, sample_time_s: float,
+                 setpoint_biquads: Sequence[Sequence[float]] = ()):
         self.kp, self.ti, self.tmax, self.ts = float(kp), float(ti_s), float(torque_limit_nm), float(sample_time_s)
         self.coef = [tuple(float(c) for c in bq) for bq in biquads]
         if len(self.coef) > 4:
             raise ValueError("the drive has four biquads")
+        self.setpoint_coef = [tuple(float(c) for c in bq) for bq in setpoint_biquads]
+        if len(self.setpoint_coef) > 2:
+            raise ValueError("the drive has two set-point biquads")
         self.reset()
 
     def reset(self) -> None:
         self.integral = 0.0
         self.state = [[0.0, 0.0] for _ in self.coef]
+        self.setpoint_state = [[0.0, 0.0] for _ in self.setpoint_coef]
 
-    def step(self, w_ref: float, w_meas: float) -> float:
-        """Torque for the next cycle, Nm."""
-        e = w_ref - w_meas
-        inc = self.kp * self.ts / self.ti * e if self.ti else 0.0
-        self.integral += inc
-        x = self.kp * e + self.integral
-        for (b0, b1, b2, a1, a2), s in zip(self.coef, self.state):
+    @staticmethod
+    def _cascade(coef, states, x: float) -> float:
+        for (b0, b1, b2, a1, a2), s in zip(coef, states):
             y = b0 * x + s[0]
             s[0] = b1 * x - a1 * y + s[1]
             s[1] = b2 * x - a2 * y
             x = y
+        return x
+
+    def step(self, w_ref: float, w_meas: float) -> float:
+        """Torque for the next cycle, Nm."""
+        w_ref = self._cascade(self.setpoint_coef, self.setpoint_state, w_ref)
+        e = w_ref - w_meas
+        inc = self.kp * self.ts / self.ti * e if self.ti else 0.0
+        self.integral += inc
+        x = self._cascade(self.coef, self.state, self.kp * e + self.integral)
         tau = min(self.tmax, max(-self.tmax, x))
         if tau != x and math.copysign(1.0, e) == math.copysign(1.0, x):
             self.integral -= inc
@@ -183,12 +196,13 @@ def step_metrics(t: np.ndarray, v: np.ndarray, step: float) -> tuple[float, floa
 
 def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequence[Sequence[float]],
                  torque_limit_nm: float, sample_time_s: float, step_rad_s: float,
-                 fit_on_compensated: bool = True, duration_s: float | None = None) -> StepPrediction:
+                 fit_on_compensated: bool = True, duration_s: float | None = None,
+                 setpoint_biquads: Sequence[Sequence[float]] = ()) -> StepPrediction:
     """Predicted response of the drive's loop to a set-point step (see the module docstring)."""
     if duration_s is None:
         duration_s = max(0.2, 10.0 * ti_s)
     n = int(round(duration_s / sample_time_s))
-    loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s)
+    loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s, setpoint_biquads)
     plant = FirstOrderPlant(k, tp_s, sample_time_s)
     if fit_on_compensated and biquads:
         inv = InverseBiquads(biquads)
@@ -203,14 +217,15 @@ def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequenc
 def predict_step_on_model(num_s: Sequence[float], den_s: Sequence[float], kp: float, ti_s: float,
                           biquads: Sequence[Sequence[float]], torque_limit_nm: float,
                           sample_time_s: float, step_rad_s: float,
-                          duration_s: float | None = None) -> StepPrediction:
-    """Predicted response of the drive's loop, with its filters, on a fitted model num/den that
-    includes the resonances (:class:`StateSpacePlant`): what the drive will do, ringing
-    included, as far as the model is right."""
+                          duration_s: float | None = None,
+                          setpoint_biquads: Sequence[Sequence[float]] = ()) -> StepPrediction:
+    """Predicted response of the drive's loop, with its filters (and set-point filter), on a
+    fitted model num/den that includes the resonances (:class:`StateSpacePlant`): what the
+    drive will do, ringing included, as far as the model is right."""
     if duration_s is None:
         duration_s = max(0.2, 10.0 * ti_s)
     n = int(round(duration_s / sample_time_s))
-    loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s)
+    loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s, setpoint_biquads)
     plant = StateSpacePlant(num_s, den_s, sample_time_s)
     t, v, u = closed_loop_step(loop, plant.step, step_rad_s, n)
     tc, os_ = step_metrics(t, v, step_rad_s)

@@ -17,7 +17,8 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
-_OPTIONAL_KEYS = ("filters",)  # added after schema 1 was first written: absent in older files
+# added after schema 1 was first written: absent in older files
+_OPTIONAL_KEYS = ("filters", "setpoint_filter")
 
 
 def _clean(x: Any) -> Any:
@@ -49,6 +50,9 @@ class Result:
     resonances: list = field(default_factory=list)
     biquads: list = field(default_factory=list)
     filters: dict = field(default_factory=dict)  # how the filters were chosen (default mode)
+    # the speed set-point filter (stiff PI): its biquads and what its design predicted; empty
+    # (the drive's pass-through) with eq. 13
+    setpoint_filter: dict = field(default_factory=dict)
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
