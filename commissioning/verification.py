@@ -32,12 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from .method.response import RISE_FRACTION, rise_time_constant_s, step_metrics
+
 TIME_CONSTANT_RTOL = 0.30
 TIME_CONSTANT_ATOL_SAMPLES = 3
 OVERSHOOT_ATOL = 0.10
 PEAK_TORQUE_RTOL = 0.30
 PEAK_TORQUE_ATOL_NM = 0.1
-RISE_FRACTION = 1.0 - math.exp(-1.0)  # 63.2 %
 
 
 @dataclass(frozen=True)
@@ -96,17 +97,7 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
         return StepFigures(math.nan, math.nan, math.nan)
     direction = math.copysign(1.0, step_rad_s)
     normalised = direction * v / abs(step_rad_s)  # 1.0 = the step reached
-    reached = np.flatnonzero(normalised >= RISE_FRACTION)
-    if reached.size:
-        k = int(reached[0])
-        if k == 0:
-            tc = float(t[0])
-        else:  # linear interpolation between the samples around 63.2 %
-            y0, y1 = normalised[k - 1], normalised[k]
-            frac = (RISE_FRACTION - y0) / (y1 - y0) if y1 != y0 else 0.0
-            tc = float(t[k - 1] + frac * (t[k] - t[k - 1]))
-    else:
-        tc = math.nan
+    tc = rise_time_constant_s(t, normalised)
     overshoot = max(0.0, float(np.max(normalised)) - 1.0)
     peak = float(np.max(np.abs(tau)))
     return StepFigures(tc, overshoot, peak)
@@ -114,10 +105,12 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
 
 def predicted_figures(prediction: Mapping[str, Any]) -> StepFigures:
     """The prediction's figures: its own ``time_constant_s``, ``overshoot``, ``peak_torque_nm``
-    when it states them, else computed from its arrays (``time_s`` is time from the step)."""
+    when it states them, else computed from its arrays as the method does
+    (:func:`commissioning.method.response.step_metrics`: ``time_s`` is time from the step, the
+    response at rest at 0)."""
     step = float(prediction["step_rad_s"])
-    computed = step_figures(prediction["time_s"], prediction["velocity_rad_s"], prediction["torque_nm"],
-                            step, 0.0)
+    tc, overshoot = step_metrics(prediction["time_s"], prediction["velocity_rad_s"], step)
+    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction["torque_nm"], float)))))
 
     def pick(key: str, fallback: float) -> float:
         v = prediction.get(key)
@@ -139,6 +132,12 @@ def step_onset(time_s, setpoint_rad_s, step_rad_s: float) -> float:
     return float(time_s[k - 1]) if k > 0 else float(time_s[0])
 
 
+def _step_end(time_s: np.ndarray, setpoint_rad_s: np.ndarray, step_rad_s: float, onset_s: float) -> int:
+    """Index past the step: the first sample after the onset whose set-point is below half the step."""
+    back = np.flatnonzero((time_s > onset_s) & (np.sign(step_rad_s) * setpoint_rad_s < abs(step_rad_s) / 2))
+    return int(back[0]) + 1 if back.size else time_s.size
+
+
 def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
                 sample_time_s: float, torque_limit_nm: float | None = None) -> Verification:
     """Compare a measured velocity step with the predicted one.
@@ -147,7 +146,8 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
     ----------
     measured : mapping
         ``time_s``, ``velocity_rad_s``, ``torque_nm`` and ``setpoint_rad_s`` arrays, shape (n,),
-        as returned by ``DriveSession.velocity_step``.
+        as returned by ``DriveSession.velocity_step``; samples after the set-point returned to
+        zero are not compared.
     prediction : mapping
         ``result["prediction"]``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
         (``time_s`` is time from the step onset), and optionally its own ``time_constant_s``,
@@ -166,7 +166,10 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
     except ValueError as exc:
         nan = StepFigures(math.nan, math.nan, math.nan)
         return Verification(False, str(exc), step, nan, want, {})
-    got = step_figures(t, measured["velocity_rad_s"], measured["torque_nm"], step, onset)
+    # the figures are of the step alone: the set-point's return to zero after it is not predicted
+    end = _step_end(t, sp, step, onset)
+    got = step_figures(t[:end], np.asarray(measured["velocity_rad_s"], float)[:end],
+                       np.asarray(measured["torque_nm"], float)[:end], step, onset)
     tc_tol = max(TIME_CONSTANT_RTOL * want.time_constant_s, TIME_CONSTANT_ATOL_SAMPLES * sample_time_s)
     peak_bound = want.peak_torque_nm * (1 + PEAK_TORQUE_RTOL) + PEAK_TORQUE_ATOL_NM
     tolerances = {"time_constant_s": float(tc_tol), "overshoot": OVERSHOOT_ATOL,

@@ -155,7 +155,7 @@ def test_resolve_limits_against_the_drive():
         (Settings(torque_limit=11.0, motor_inertia=1e-3), "--torque-limit 11 Nm is looser than the drive's"),
         (Settings(speed_limit=400.0, motor_inertia=1e-3), "--speed-limit 400 rad/s is looser"),
         (Settings(position_limit=600.0, motor_inertia=1e-3), "--position-limit 600 rad is looser"),
-        (Settings(), "--motor-inertia KG_M2 is required for a real drive"),
+        (Settings(), "--motor-inertia is required for a real drive"),
     ]:
         with pytest.raises(UsageError, match=fragment):
             resolve_limits(settings, _DriveLimits())
@@ -230,7 +230,7 @@ def test_apply_with_other_design_limits(tmp_path):
         make_result,  # tests/ is on sys.path (rootdir conftest-less layout)
     )
 
-    (tmp_path / "result.json").write_text(json.dumps(make_result()))
+    (tmp_path / "result.json").write_text(json.dumps(make_result(with_biquads=False)))
     r = _invoke(["apply", str(tmp_path), "--torque-limit", "5"])
     assert "designed for" in _one_line_error(r)
     r = _invoke(["apply", str(tmp_path), "--sample-time", "0.002"])

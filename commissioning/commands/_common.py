@@ -25,20 +25,6 @@ from ..errors import CommissioningError, ParameterWriteError, UsageError
 VIRTUAL_TPDO_TIMEOUT_S = 1.0
 
 
-#: Settings field -> key of result.json's ``limits`` section.
-_RESULT_LIMIT_KEYS = {"torque_limit": "torque_nm", "speed_limit": "speed_rad_s",
-                      "position_limit": "position_rad", "max_step": "max_step_rad_s",
-                      "motor_inertia": "motor_inertia_kg_m2"}
-
-
-def limits_from_result(s: Settings, result_limits: Mapping[str, Any] | None) -> Settings:
-    """``s`` with the limits it leaves unset taken from an earlier result's ``limits`` section."""
-    result_limits = result_limits or {}
-    return dataclasses.replace(s, **{
-        field: getattr(s, field) if getattr(s, field) is not None else result_limits.get(key)
-        for field, key in _RESULT_LIMIT_KEYS.items()})
-
-
 @dataclasses.dataclass
 class Console:
     """Where the commands talk: the report on ``out`` (stdout), notes and progress on ``err``."""
@@ -55,8 +41,18 @@ class Console:
         self.err.flush()
 
 
-def prepare_out(out_dir: Path, console: Console) -> None:
-    """Make the output folder now (fail before the experiment, not after), clear old outputs."""
+def prepare_out(out_dir: Path, console: Console, log_file: Path | None = None,
+                log_file_name: str = "--log-file") -> None:
+    """Make the output folder now (fail before the experiment, not after), clear old outputs.
+
+    A bus log (``log_file``, named ``log_file_name`` in the message) that would be one of the
+    output files is refused (UsageError).
+    """
+    if log_file is not None:
+        log = Path(log_file).resolve()
+        if log.parent == Path(out_dir).resolve() and log.name in outputs.OUTPUT_NAMES:
+            raise UsageError(f"{log_file_name} {log_file} is one of the outputs written in {out_dir}: "
+                             "give another name or folder")
     removed = outputs.prepare_out_dir(out_dir)
     if removed:
         console.note(f"replacing the outputs of an earlier run in {out_dir}")
@@ -80,6 +76,41 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+@dataclasses.dataclass(frozen=True)
+class Connection:
+    """Which drive to open and how.
+
+    Either the built-in simulated drive on a private virtual bus (``plant`` given: a preset
+    name, a plant file or a ``sim.plant.PlantParameters``), or a drive on a python-can bus:
+    ``bus`` (open, the caller's: it is not shut down here) or one opened from ``interface``,
+    ``channel`` and ``bitrate`` (python-can's own configuration fills what is not given).
+    ``session_options`` go to :class:`commissioning.bus.DriveSession` as they are.
+    """
+
+    interface: str | None = None
+    channel: Any = None
+    bitrate: int | None = None
+    node_id: int = 1
+    bus: Any = None
+    plant: Any = None
+    pacing: str | None = None
+    tpdo_timeout_s: float | None = None
+    log_file: str | Path | None = None
+    session_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    plant_option: str = "plant"  # how the caller names the plant, for the messages
+
+    @property
+    def simulated(self) -> bool:
+        return self.plant is not None
+
+    @classmethod
+    def from_settings(cls, s: Settings) -> Connection:
+        """The connection ``commission`` options describe (``--simulate`` serves ``--plant``)."""
+        return cls(interface=s.interface, channel=s.channel, bitrate=s.bitrate, node_id=s.node_id,
+                   plant=s.plant if s.simulated else None, pacing=s.pacing,
+                   tpdo_timeout_s=s.tpdo_timeout, log_file=s.log_file, plant_option="--plant")
+
+
 @dataclasses.dataclass
 class OpenDrive:
     """A connected drive session and what was learnt on connecting."""
@@ -91,51 +122,74 @@ class OpenDrive:
 
 
 @contextlib.contextmanager
-def open_drive(s: Settings, console: Console) -> Iterator[OpenDrive]:
-    """Start the simulated drive when asked, open the bus, connect to the drive at ``--node-id``.
+def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
+    """Start the simulated drive when asked, open the bus, connect to the drive at ``c.node_id``.
 
-    The session is closed (drive left disabled, bus shut down) however the block ends.
+    The session is closed (drive left disabled, bus shut down unless it is the caller's)
+    however the block ends.
     """
     from ..bus import DriveSession, open_bus
 
     with contextlib.ExitStack() as stack:
         plant_jm = None
-        if s.simulated:
+        interface = c.interface
+        if c.simulated:
+            if c.bus is not None:
+                raise UsageError(f"{c.plant_option}: the simulated drive opens its own virtual bus; "
+                                 "give no bus with it")
+            if c.interface not in (None, "virtual"):
+                raise UsageError(f"the simulated drive runs on a virtual bus; it cannot use interface "
+                                 f"{c.interface}")
             from sim.drive import SimulatedDrive
-            from sim.plant import load_plant
+            from sim.plant import PlantParameters, load_plant
 
-            try:
-                plant = load_plant(s.plant)
-            except ValueError as exc:  # sim.plant.PlantError
-                raise UsageError(f"--plant: {exc}") from exc
+            if isinstance(c.plant, PlantParameters):
+                plant, plant_name = c.plant, "given"
+            else:
+                try:
+                    plant = load_plant(c.plant)
+                except ValueError as exc:  # sim.plant.PlantError
+                    raise UsageError(f"{c.plant_option}: {exc}") from exc
+                plant_name = str(c.plant)
             plant_jm = float(plant.Jm)
             interface = "virtual"
-            channel = s.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
-            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=s.node_id,
+            channel = c.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
+            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=c.node_id,
                                                plant=plant))
-            where = f"simulated drive ({s.plant} plant) on virtual bus {channel!r}"
+            where = f"simulated drive ({plant_name} plant) on virtual bus {channel!r}"
+        elif c.bus is not None:
+            bus = c.bus
+            where = f"{getattr(bus, 'channel_info', None) or type(bus).__name__} bus"
         else:
             # python-can's environment (CAN_INTERFACE, ...) and config files fill what is not
             # given; socketcan when they name no interface either
-            interface = s.interface if s.interface is not None else (
-                None if _python_can_configures("interface") else "socketcan")
-            channel = s.channel
+            if interface is None and not _python_can_configures("interface"):
+                interface = "socketcan"
+            channel = c.channel
             name = interface or "configured"
             where = f"{name} bus {channel!r}" if channel else f"{name} bus"
-        bus = open_bus(interface, channel, s.bitrate)
-        stack.callback(_shutdown, bus)
-        log_file = str(s.log_file) if s.log_file is not None else None
-        extra = {}
-        if s.tpdo_timeout is not None:
-            extra["tpdo_timeout_s"] = s.tpdo_timeout
-        elif interface == "virtual":
+        if c.simulated or c.bus is None:
+            bus = open_bus(interface, channel, c.bitrate)
+            stack.callback(_shutdown, bus)
+        log_file = str(c.log_file) if c.log_file is not None else None
+        extra = dict(c.session_options)
+        if c.tpdo_timeout_s is not None:
+            extra["tpdo_timeout_s"] = c.tpdo_timeout_s
+        elif _is_virtual(bus, interface):
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
-            extra["tpdo_timeout_s"] = VIRTUAL_TPDO_TIMEOUT_S
-        drive = stack.enter_context(DriveSession(bus, node_id=s.node_id, pacing=s.pacing, log_file=log_file,
+            extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
+        drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
                                                  **extra))
-        console.note(f"connecting to node {s.node_id} on the {where} ({drive.pacing} pacing)")
+        console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _is_virtual(bus: Any, interface: str | None) -> bool:
+    """A python-can virtual bus: named so, or the caller's own (not a test wrapper around one)."""
+    import can
+
+    return interface == "virtual" or isinstance(bus, can.interfaces.virtual.VirtualBus)
 
 
 def _python_can_configures(key: str) -> bool:
@@ -168,9 +222,8 @@ def show_limits(console: Console, limits: Any) -> None:
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 
-def set_sample_time(od: OpenDrive, s: Settings, wanted_s: float | None = None) -> float:
-    """Set the drive's cycle (0x1006) to ``wanted_s`` (or ``--sample-time``); return the cycle in use."""
-    want = wanted_s if wanted_s is not None else s.sample_time
+def set_sample_time(od: OpenDrive, want: float | None) -> float:
+    """Set the drive's cycle (0x1006) to ``want`` s (None: leave it); return the cycle in use."""
     current = float(od.info.sample_time_s)
     if want is None or math.isclose(want, current, rel_tol=1e-9, abs_tol=1e-9):
         return current
@@ -307,24 +360,112 @@ def check_same_model(result: Mapping[str, Any], info: Any) -> None:
                              f"0x{now[key]:X}: not an identical machine")
 
 
-def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_time_s: float,
-                     console: Console) -> tuple[dict[str, Any], float]:
-    """Write PI and biquads, read back, store; then the closed-loop velocity step.
+@dataclasses.dataclass
+class Written:
+    """What :func:`write_and_verify` did.
 
-    Fills ``result["verification"]`` and returns ``(step, onset_s)``: the measured step (dict of
-    arrays) and the time of its onset.
+    Attributes
+    ----------
+    step : dict of lists
+        The verification step as measured (``DriveSession.velocity_step``).
+    onset_s : float
+        Time of its onset, s.
+    stored : bool
+        The new parameters were stored (0x1010).
+    drive_holds : str
+        What the drive holds now, for the report and the exit message.
+    """
+
+    step: dict[str, list[float]]
+    onset_s: float
+    stored: bool
+    drive_holds: str
+
+
+def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.0) -> dict[str, Any]:
+    """The prediction of the verification step, checked before anything is written.
+
+    The step must keep the operator's limits: its predicted peak speed plus the verification's
+    overshoot tolerance within the speed limit, and the travel of the step and of the return to
+    rest (bounded by that speed over twice the step's duration) within what is left of the
+    travel limit after ``offset_rad`` (the axis' distance from the start point).
+
+    Raises
+    ------
+    UsageError
+        No usable prediction, or a step that would pass a limit (the figure in the message).
+    """
+    from ..verification import OVERSHOOT_ATOL
+
+    if not isinstance(prediction, Mapping):
+        raise UsageError("the result has no predicted step to verify against ('prediction')")
+    try:
+        step = float(prediction["step_rad_s"])
+        time_s = [float(x) for x in prediction["time_s"]]
+        velocity = [float(x) for x in prediction["velocity_rad_s"]]
+        [float(x) for x in prediction["torque_nm"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"the result's 'prediction' is incomplete or not numbers ({exc})") from exc
+    if not (math.isfinite(step) and step != 0):
+        raise UsageError(f"the result's prediction.step_rad_s must be a non-zero finite speed, got {step!r}")
+    if len(time_s) < 2 or len(velocity) != len(time_s) or not all(map(math.isfinite, time_s + velocity)):
+        raise UsageError("the result's prediction needs time_s and velocity_rad_s of one length (2 or more), "
+                         "finite")
+    duration = time_s[-1] - time_s[0]
+    if not duration > 0:
+        raise UsageError(f"the result's prediction.time_s must increase, spans {duration!r} s")
+    peak = max(abs(v) for v in velocity) + OVERSHOOT_ATOL * abs(step)
+    speed_limit = float(limits.speed_rad_s)
+    if peak > speed_limit:
+        raise UsageError(f"the verification step of {step:g} rad/s is predicted to reach {peak:.4g} rad/s "
+                         f"(with the {OVERSHOOT_ATOL:.0%} overshoot tolerance), past the speed limit "
+                         f"{speed_limit:g} rad/s: lower --max-step")
+    travel = peak * 2.0 * (duration + time_s[0])
+    room = float(limits.position_rad) - abs(offset_rad)
+    if travel > room:
+        raise UsageError(f"the verification step of {step:g} rad/s for {duration:g} s may travel {travel:.4g} rad, "
+                         f"more than the {room:.4g} rad left of the travel limit {float(limits.position_rad):g} "
+                         "rad: lower --max-step or give more travel")
+    return dict(prediction)
+
+
+def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_time_s: float,
+                     console: Console, keep_on_failure: bool = False, offset_rad: float = 0.0) -> Written:
+    """Write PI and biquads and read them back, run the closed-loop velocity step, and store only
+    when it passes (or ``keep_on_failure``); else write the previous parameters back.
+
+    The step's prediction is checked against the limits first (:func:`check_verification_step`),
+    before anything is written. The drive's max torque 0x6072 should already be lowered to the
+    torque limit (``DriveSession.limit_torque``): its own loop then clips there; it is written
+    back before the store (0x1010 stores 0x6072 too). Fills ``result["verification"]``.
+
+    Raises
+    ------
+    ParameterWriteError
+        Writing, reading back, storing or writing back failed (the message says what the drive
+        holds).
+    CommissioningError
+        A fault during the step: the previous parameters were written back first (the
+        exception's ``record`` holds the step so far, its message says what the drive holds).
     """
     from ..verification import step_onset, verify_step
 
+    pred = check_verification_step(result.get("prediction"), limits, offset_rad)
     pi = result["pi"]
-    od.drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result),
-                          setpoint_biquads=outputs.setpoint_tuples(result))
-    console.say("Written, read back and stored (0x1010).")
-    pred = result.get("prediction")
-    if not pred:
-        raise CommissioningError("the result has no predicted step to verify against")
+    drive = od.drive
+    previous = drive.write_tuning(float(pi["kp"]), float(pi["ti"]), biquads=outputs.biquad_tuples(result),
+                                  setpoint_biquads=outputs.setpoint_tuples(result))
+    console.say("Written and read back (not stored yet).")
     duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
-    step = od.drive.velocity_step(float(pred["step_rad_s"]), duration, sample_time_s)
+    try:
+        step = drive.velocity_step(float(pred["step_rad_s"]), duration, sample_time_s)
+    except BaseException as exc:  # a fault or Ctrl-C during the step: the new loop is not checked
+        note = _put_back(drive, previous)
+        if isinstance(exc, CommissioningError):
+            exc.args = (f"{exc}; {note}",) + exc.args[1:]
+        else:
+            console.note(note)
+        raise
     step = {k: [float(x) for x in v] for k, v in step.items()}
     v = verify_step(step, pred, sample_time_s, torque_limit_nm=float(limits.torque_nm))
     result["verification"] = v.to_dict()
@@ -333,7 +474,53 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     except ValueError:
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
-    return step, onset
+    if not v.passed and not keep_on_failure:
+        try:
+            drive.restore_tuning(previous)
+        except ParameterWriteError as exc:
+            exc.record = step
+            exc.args = (f"verification failed ({v.reason}); {exc}",) + exc.args[1:]
+            raise
+        holds = ("the drive holds its previous parameters again (written back and read back); "
+                 "nothing was stored")
+        console.say(f"Not stored      {holds}")
+        return Written(step, onset, False, holds)
+    drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
+    drive.store_tuning(previous)
+    if v.passed:
+        holds = "the new parameters are stored"
+        console.say("Stored (0x1010).")
+    else:
+        holds = "the new parameters are stored although the verification failed (--keep-on-failure)"
+        console.say("Stored (0x1010) although the verification failed: --keep-on-failure.")
+    return Written(step, onset, True, holds)
+
+
+def _put_back(drive: Any, previous: dict) -> str:
+    """Write the previous parameters back after a failed step; say what the drive holds."""
+    try:
+        drive.restore_tuning(previous)
+    except ParameterWriteError as exc:
+        return str(exc)
+    return "the previous parameters were written back and read back, nothing was stored"
+
+
+def compare_results(console: Console, earlier: Mapping[str, Any], now: Mapping[str, Any], rtol: float) -> None:
+    """Say whether a re-analysis reproduced the earlier gains and model (within ``rtol``)."""
+    pairs = [("pi", "kp"), ("pi", "ti"), ("model", "k"), ("model", "tp")]
+    diffs = []
+    for part, key in pairs:
+        a, b = (earlier.get(part) or {}).get(key), (now.get(part) or {}).get(key)
+        if a is None or b is None:
+            continue
+        rel = abs(a - b) / max(abs(a), 1e-300)
+        diffs.append((f"{part}.{key}", a, b, rel))
+    if all(rel <= rtol for *_x, rel in diffs):
+        console.say(f"Reproduced      the earlier result's gains and model (within {rtol:g} relative)")
+    else:
+        for name, a, b, rel in diffs:
+            if rel > rtol or not math.isfinite(rel):
+                console.say(f"Differs         {name}: earlier {a:.6g}, now {b:.6g} ({rel:.2%})")
 
 
 def limits_dict(limits: Any) -> dict[str, float]:
