@@ -347,7 +347,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.band_top_rad_s = 2.0 * wp_raw
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
         if stiff is not None and not paper_mode:
-            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff)
+            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable)
         return d
     top = min(d.pairs[0].omega_a, wp_raw) / 8.0
     k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
@@ -374,7 +374,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
     d.biquads = []
     if stiff is not None:
-        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff)
+        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable)
     elif d.fit is not None:
         d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
                                                     sample_time_s, max_step_rad_s, w, h)
@@ -386,9 +386,13 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     return d
 
 
-def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest) -> None:
+def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest,
+                 unreliable=None) -> None:
     """PI and filters of :func:`stiff_design` into ``d`` (eq. 13 and no filters kept, with a
-    warning, when no PI keeps the margins)."""
+    warning, when no PI keeps the margins). The ``unreliable`` grid points are left out."""
+    if unreliable is not None:
+        keep = ~np.asarray(unreliable, bool)
+        w, h = np.asarray(w)[keep], np.asarray(h)[keep]
     wm, loop0 = measured_loop(w, h, sample_time_s, evaluate, d.fit, d.k, d.tp)
     kp_paper, ti_paper = d.kp, d.ti
     best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request)

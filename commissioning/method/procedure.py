@@ -340,9 +340,12 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                       velocity_noise_rms_rad_s=rms)
 
     # margins from the measured FRF, the filters, the PI and the delay of one cycle
+    # (the excitation's spectral zeros left out: there the FRF is what the friction compensation
+    # left, and a dip there made a first "crossover" at 3.7 rad/s on a heavy rigid axis)
     ext = margins.extension_grid(w, ts)
-    wm = np.concatenate([w, ext])
-    hm = np.concatenate([est.hv, evaluate(ext)]) if ext.size else est.hv
+    keep = ~frf.input_notches(est.input_power)
+    wm = np.concatenate([w[keep], ext])
+    hm = np.concatenate([est.hv[keep], evaluate(ext)]) if ext.size else est.hv[keep]
     loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts),
                              resonance.cascade_response(biquads, wm, ts), ts)
     res.margins = margins.margins(wm, loop, ts).to_dict()

@@ -134,8 +134,17 @@ def _predict(num_s, den_s, kp, ti_s, biquads, setpoint, torque_limit_nm, sample_
                                           setpoint_biquads=coefficients(setpoint))
 
 
-def _acceptable(pred, torque_limit_nm: float) -> bool:
-    return pred.peak_torque_nm <= TORQUE_SHARE * torque_limit_nm and pred.overshoot <= MAX_OVERSHOOT
+def torque_bound_nm(torque_limit_nm: float, steady_torque_nm: float) -> float:
+    """The peak torque the largest step may use: :data:`TORQUE_SHARE` of the limit, or, on an
+    axis whose friction needs more than that to hold the step's speed, halfway from that torque
+    to the limit."""
+    share = TORQUE_SHARE * torque_limit_nm
+    steady = abs(steady_torque_nm)
+    return share if steady < share else min(torque_limit_nm, 0.5 * (steady + torque_limit_nm))
+
+
+def _acceptable(pred, bound_nm: float) -> bool:
+    return pred.peak_torque_nm <= bound_nm and pred.overshoot <= MAX_OVERSHOOT
 
 
 def _shortest_lag(num_s, den_s, kp, ti_s, biquads, extra, torque_limit_nm, sample_time_s,
@@ -144,9 +153,12 @@ def _shortest_lag(num_s, den_s, kp, ti_s, biquads, extra, torque_limit_nm, sampl
     def filters(tf):
         return [lag_biquad(ti_s, tf, sample_time_s)] + list(extra)
 
+    steady = step_rad_s / (num_s[-1] / den_s[-1]) if den_s[-1] and num_s[-1] else 0.0
+    bound = torque_bound_nm(torque_limit_nm, steady)
+
     def ok(tf):
         return _acceptable(_predict(num_s, den_s, kp, ti_s, biquads, filters(tf), torque_limit_nm,
-                                    sample_time_s, step_rad_s), torque_limit_nm)
+                                    sample_time_s, step_rad_s), bound)
 
     if ok(0.0):
         return 0.0, filters(0.0)
