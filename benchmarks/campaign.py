@@ -178,8 +178,11 @@ def simulate_verification(plant: PlantParameters, result, sample_time_s: float, 
     pred = r["prediction"]
     quads = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r["biquads"]]
     quads += [PASS_THROUGH] * (4 - len(quads))
+    sp = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"])
+          for b in (r.get("setpoint_filter") or {}).get("biquads", [])]
+    sp += [PASS_THROUGH] * (2 - len(sp))
     loop = VelocityLoop(kp=r["pi"]["kp"], ti=r["pi"]["ti"], sample_time_s=sample_time_s,
-                        biquads=[Biquad(*q) for q in quads])
+                        biquads=[Biquad(*q) for q in quads], setpoint_biquads=[Biquad(*q) for q in sp])
     sim = PlantSimulator(plant, sample_time_s, seed=seed)
     duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
     n_hold = max(1, round(0.1 * duration / sample_time_s))

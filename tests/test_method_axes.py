@@ -92,7 +92,8 @@ def test_without_max_step_the_step_is_what_the_axis_can_do_and_verifies(params):
     assert req["step_rad_s"] <= 0.8 * req["torque_bound_rad_s"] * (1 + 1e-9)
     assert req["step_rad_s"] < 200.0  # the 2/3 of the speed limit it was before
     assert req["travel_rad"] <= 500.0
-    assert r.pi["kp"] == pytest.approx(10.0 / req["step_rad_s"])
+    # the stiff PI; its set-point filter keeps that step within the torque
+    assert r.pi["rule"] == "stiff" and r.prediction["peak_torque_nm"] < 10.0
     assert r.prediction["step_rad_s"] == req["step_rad_s"]
     v = simulate_verification(plant, r, TS, seed=5)
     assert v.passed, v.reason
