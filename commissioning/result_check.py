@@ -53,6 +53,8 @@ BIQUAD_STATIC_GAIN_RTOL = 1e-3
 
 #: Slots of biquads the drive has (0x2101..0x2104, docs/drive-interface.md).
 MAX_BIQUADS = 4
+#: Slots of the speed set-point filter (0x2105, 0x2106).
+MAX_SETPOINT_BIQUADS = 2
 
 #: The recomputed loop must keep at least these margins, else apply refuses. The design itself
 #: keeps 12 dB and 45 deg for its filters; below these floors a loop is close to instability.
@@ -240,13 +242,14 @@ def _pi(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[
     return kp, ti
 
 
-def _biquads(f: _Fields, d: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
-    quads = f.array(d, "biquads", "biquads", required=False) or []
-    if len(quads) > MAX_BIQUADS:
-        raise f.fail("biquads", f"has {len(quads)} filters; the drive has {MAX_BIQUADS} slots")
+def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str = "biquads",
+             slots: int = MAX_BIQUADS) -> list[tuple[float, float, float, float, float]]:
+    quads = f.array(d, key, where, required=False) or []
+    if len(quads) > slots:
+        raise f.fail(where, f"has {len(quads)} filters; the drive has {slots} slots")
     out = []
     for n, bq in enumerate(quads):
-        path = f"biquads[{n}]"
+        path = f"{where}[{n}]"
         if not isinstance(bq, dict):
             raise f.fail(path, f"must be an object, got {_show(bq)}")
         c = tuple(f.number(bq, k, f"{path}.{k}", lo=-MAX_BIQUAD_COEFFICIENT, hi=MAX_BIQUAD_COEFFICIENT)
@@ -264,6 +267,14 @@ def _biquads(f: _Fields, d: Mapping[str, Any]) -> list[tuple[float, float, float
         f.number(bq, "omega_rad_s", f"{path}.omega_rad_s", lo=0.0, lo_open=True, required=False)
         out.append(c)
     return out
+
+
+def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
+    """The speed set-point filter (optional): stable, unit static gain, at most the drive's
+    :data:`MAX_SETPOINT_BIQUADS` slots."""
+    sec = f.section(d, "setpoint_filter", "setpoint_filter", required=False)
+    if sec:
+        _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
 
 
 def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
@@ -436,6 +447,7 @@ def check_result(d: Any, where: str = "result.json") -> None:
     limits = _limits(f, d)
     kp, ti = _pi(f, d, limits)
     _biquads(f, d)
+    _setpoint_filter(f, d)
     _prediction(f, d, limits)
     _frf(f, d, ts)
     _model(f, d)

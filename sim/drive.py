@@ -245,7 +245,8 @@ class SimulatedDrive:
         self._syncs = 0
         self.time_s = 0.0
         self._units = self.presentation.units(self._values)
-        self.loop = VelocityLoop(biquads=[Biquad() for _ in self.profile.slots("forward")])
+        self.loop = VelocityLoop(biquads=[Biquad() for _ in self.profile.slots("forward")],
+                                 setpoint_biquads=[Biquad() for _ in self.profile.slots("command")])
         self._sync_loop_parameters()
         if getattr(self, "simulator", None) is None:  # power-on, not a reset node
             self.simulator = PlantSimulator(self.plant, self.sample_time_s, seed=self._seed)
@@ -283,10 +284,12 @@ class SimulatedDrive:
         return self.presentation.max_torque_nm(self._values, self._units)
 
     def _sync_loop_parameters(self) -> None:
-        kp, ti, filters = self.presentation.loop_parameters(self._values, self._units, self.sample_time_s)
+        kp, ti, filters, command = self.presentation.loop_parameters(self._values, self._units,
+                                                                     self.sample_time_s)
         self.loop.kp, self.loop.ti = kp, ti
         self.loop.sample_time_s = self.sample_time_s
-        for bq, coefficients in zip(self.loop.biquads, filters):
+        for bq, coefficients in zip(self.loop.biquads + self.loop.setpoint_biquads,
+                                    tuple(filters) + tuple(command)):
             bq.b0, bq.b1, bq.b2, bq.a1, bq.a2 = coefficients
 
     # --- SDO -----------------------------------------------------------------------------

@@ -530,7 +530,7 @@ class DriveSession:
         self._check_open()
         return self.tuning.read()
 
-    def write_tuning(self, kp: float, ti: float, biquads) -> dict:
+    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> dict:
         """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
 
         See :meth:`.tuning.TuningWriter.write`; refused (UsageError) while the drive is enabled.
@@ -546,7 +546,7 @@ class DriveSession:
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        return self.tuning.write(kp, ti, biquads)
+        return self.tuning.write(kp, ti, biquads, setpoint_biquads)
 
     def restore_tuning(self, previous: dict) -> None:
         """Write back what :meth:`write_tuning` returned (:meth:`.tuning.TuningWriter.restore`)."""
