@@ -15,9 +15,13 @@ TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
 ) + tuple(
     (0x2101 + n, sub + 1, f"biquad {n + 1} {coef}", "-")
     for n in range(4) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
+) + tuple(
+    (0x2105 + n, sub + 1, f"set-point biquad {n + 1} {coef}", "-")
+    for n in range(2) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
 )
 PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 MAX_BIQUADS = 4
+MAX_SETPOINT_BIQUADS = 2
 
 
 def biquad_tuples(result: Any) -> list[tuple[float, float, float, float, float]]:
@@ -25,15 +29,28 @@ def biquad_tuples(result: Any) -> list[tuple[float, float, float, float, float]]
     return [(float(b.b0), float(b.b1), float(b.b2), float(b.a1), float(b.a2)) for b in result.biquads]
 
 
+def setpoint_tuples(result: Any) -> list[tuple[float, float, float, float, float]]:
+    """The result's speed set-point biquads as ``(b0, b1, b2, a1, a2)`` (none with eq. 13)."""
+    sp = result.setpoint_filter
+    return [] if sp is None else [(float(b.b0), float(b.b1), float(b.b2), float(b.a1), float(b.a2))
+                                  for b in sp.biquads]
+
+
 def tuned_parameters(result: Any) -> list[tuple[int, int, str, float, str]]:
     """The drive parameters of a :class:`~commissioning.method.Result`: ``(index, sub, name,
-    value, unit)``, all 22 of them. Biquads the result does not use are pass-through (1, 0, 0, 0, 0).
+    value, unit)``, all 32 of them. Biquads the result does not use are pass-through (1, 0, 0, 0,
+    0); so is the set-point filter of a result without one.
     """
     quads: list[tuple[float, ...]] = list(biquad_tuples(result))
     if len(quads) > MAX_BIQUADS:
         raise CommissioningError(f"the result has {len(quads)} biquads; the drive has {MAX_BIQUADS}")
     quads += [PASS_THROUGH] * (MAX_BIQUADS - len(quads))
-    values = [float(result.pi.kp), float(result.pi.ti)] + [c for q in quads for c in q]
+    sp: list[tuple[float, ...]] = list(setpoint_tuples(result))
+    if len(sp) > MAX_SETPOINT_BIQUADS:
+        raise CommissioningError(f"the result has {len(sp)} set-point biquads; the drive has "
+                                 f"{MAX_SETPOINT_BIQUADS}")
+    sp += [PASS_THROUGH] * (MAX_SETPOINT_BIQUADS - len(sp))
+    values = [float(result.pi.kp), float(result.pi.ti)] + [c for q in quads + sp for c in q]
     return [(i, s, n, v, u) for (i, s, n, u), v in zip(TUNING_OBJECTS, values)]
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from .. import outputs
-from ..parameters import biquad_tuples
+from ..parameters import biquad_tuples, setpoint_tuples
 from ..config import Settings
 from ..errors import CommissioningError, ParameterWriteError, UsageError
 
@@ -275,13 +275,30 @@ def show_result(console: Console, r: Any) -> None:
                         f"{b.b2:.6g}, a 1 {b.a1:.6g} {b.a2:.6g}")
     elif not res and has_model:
         console.say("Filters         none (no resonance found)")
+    elif res and choice is not None and str(choice.mode or "").endswith("stiff PI"):
+        console.say("Filters         none: no filter within the margins raises the integral gain")
     elif res and bare is not None:
         console.say(f"Filters         none: predicted ringing of motor and load {bare:.3g} rad/s, "
                     "and no filter within the margins lowers it by a fifth")
     elif res:
         console.say("Filters         none (the two-mass model did not fit: see the warnings)")
-    if r.pi.kp is not None:
-        console.say(f"Gains           Kp {r.pi.kp:.6g} Nm/(rad/s), Ti {_num(r.pi.ti):.6g} s")
+    pi = r.pi
+    if pi.kp is not None:
+        console.say(f"Gains           Kp {pi.kp:.6g} Nm/(rad/s), Ti {_num(pi.ti):.6g} s"
+                    + (" (eq. 13)" if pi.rule == "paper" else ""))
+        if pi.rule == "stiff":
+            console.say(f"  stiff PI      integral gain Kp/Ti {_num(pi.integral_gain_nm_rad):.4g} Nm/rad, the "
+                        f"largest within the margins ({pi.robustness}); torque ripple from the "
+                        f"speed noise {1e3 * _num(pi.torque_ripple_nm):.3g} mNm RMS")
+    sp = r.setpoint_filter
+    if sp is not None and sp.biquads:
+        mode = sp.notch_mode
+        console.say(f"Set-point filter lag {1e3 * sp.lag_s:.3g} ms"
+                    + (f", notch on the load's mode {mode['omega_rad_s']:.4g} rad/s" if mode else "")
+                    + f": largest step predicted to peak at {sp.peak_torque_nm:.3g} Nm, overshoot "
+                    f"{sp.overshoot:.1%}")
+        for b in sp.biquads:
+            console.say(f"  {b.kind:<14} b {b.b0:.6g} {b.b1:.6g} {b.b2:.6g}, a 1 {b.a1:.6g} {b.a2:.6g}")
     mg = r.margins
     if mg is not None:
         console.say("Margins         " + _margins_line(mg))
@@ -301,7 +318,7 @@ def _margins_line(mg: Any) -> str:
         return format(value, fmt) if isinstance(value, (int, float)) and math.isfinite(value) else "n/a"
 
     return (f"gain {num(mg.gain_margin_db, '.3g')} dB, phase {num(mg.phase_margin_deg, '.3g')} deg, "
-            f"crossover {num(mg.crossover_rad_s, '.4g')} rad/s, phase crossover "
+            f"Ms {num(mg.sensitivity_peak, '.3g')}, crossover {num(mg.crossover_rad_s, '.4g')} rad/s, phase crossover "
             f"{num(mg.phase_crossover_rad_s, '.4g')} rad/s, delay {num(mg.delay_s, '.3g')} s")
 
 
@@ -438,8 +455,8 @@ def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: flo
 
     pred = check_verification_step(result.prediction, limits, offset_rad)
     drive = od.drive
-    previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti),
-                                  biquads=biquad_tuples(result))
+    previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), biquads=biquad_tuples(result),
+                                  setpoint_biquads=setpoint_tuples(result))
     console.say("Written and read back (not stored yet).")
     duration = float(pred.time_s[-1]) - float(pred.time_s[0])
     try:

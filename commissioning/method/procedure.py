@@ -25,6 +25,7 @@ from . import (
     request,
     resonance,
     response,
+    setpoint,
     validation,
 )
 from .experiment import Progress, run_experiment
@@ -291,13 +292,18 @@ def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: 
     return FrfMeasurement(w, est, est.hv / zoh, records, sigma, evaluate, evaluate_cont)
 
 
-def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, fr: Friction,
+def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, noise: Noise, fr: Friction,
                 options: TuningOptions, warnings: list[str]
                 ) -> tuple[design.Design, str, frf.InertiaReference, Limits]:
-    """(iii)-(iv) Resonances, filters, the first-order model and the PI from the FRF, for the
-    operator's step or (not given) the one the axis can make; the model's kind (first-order, or
-    the inertia alone), the inertia reference and the limits with the step designed for."""
+    """(iii)-(iv) Resonances, filters, the first-order model and the PI (eq. 13, or the stiff PI
+    on the measured loop) from the FRF, for the operator's step or (not given) the one the axis
+    can make; the model's kind (first-order, or the inertia alone), the inertia reference and the
+    limits with the step designed for."""
     w, est, h_cont, sigma = m.grid_rad_s, m.estimate, m.continuous, m.sigma_db
+    stiff = None
+    if not options.paper_mode and options.pi_rule == "stiff":
+        stiff = design.StiffRequest(margins.ROBUSTNESS[options.robustness], noise.velocity_rms_rad_s,
+                                    options.max_torque_ripple * limits.torque_nm)
     unreliable = frf.input_notches(est.input_power)
     reliable = (est.coherence >= options.min_coherence) & ~unreliable
     longest = max(lv.t_tot for lv in plan.levels)
@@ -308,7 +314,8 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
         where the moves are too short for the viscous friction to show (tp beyond a fraction
         of a move), only the inertia Jtot = tp/k."""
         d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
-                                   options.paper_mode, m.evaluate_continuous, unreliable=unreliable)
+                                   options.paper_mode, m.evaluate_continuous, unreliable=unreliable,
+                                   stiff=stiff)
         inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                         _inertia_band_top(w, d, tp_measurable))
         # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a
@@ -327,7 +334,8 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
         # tp_measurable) and the measured inertia, k = tp / Jtot
         tp_model = d.tp if math.isfinite(d.tp) and d.tp > tp_measurable else tp_measurable
         d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
-        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
+        if d.pi_rule != "stiff":  # the stiff PI rests on the measured loop, not on tp
+            d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
         return d, inertia, MODEL_INERTIA
 
     # the step: the operator's, or (not given) what the axis can do, from the model
@@ -400,20 +408,32 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
                  min_coherence=coh_min, replay_error=replay, rational_fit=d.fit)
 
 
-def pi_gains(model: Model, ts: float, limits: Limits) -> PiGains:
-    """(iv) The PI of eqs. 11-13 and its discrete form at Ts."""
-    kp, ti = pi.pi_gains(model.tp, limits.torque_nm, limits.max_step_rad_s)
+def pi_gains(d: design.Design, ts: float, limits: Limits, noise: Noise, options: TuningOptions) -> PiGains:
+    """(iv) The PI the design chose (eqs. 11-13, or the stiff PI and what it kept) and its
+    discrete form at Ts."""
+    kp, ti = d.kp, d.ti
     b, a = pi.pi_discrete(kp, ti, ts)
-    return PiGains(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
+    gains = PiGains(kp=kp, ti=ti, b=b.tolist(), a=a.tolist(), rule=d.pi_rule,
+                    integral_gain_nm_rad=kp / ti if ti else None)
+    if d.stiff is not None:
+        gains.robustness = options.robustness
+        gains.targets = margins.ROBUSTNESS[options.robustness].to_dict()
+        gains.torque_ripple_nm = d.stiff.torque_ripple_nm
+        gains.max_torque_ripple_nm = options.max_torque_ripple * limits.torque_nm
+        gains.velocity_noise_rms_rad_s = noise.velocity_rms_rad_s
+    return gains
 
 
 def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) -> margins.Margins:
     """Margins from the measured FRF, the filters, the PI and the delay of one cycle (and the
-    same loop without the filters when there are some)."""
+    same loop without the filters when there are some). The excitation's spectral zeros are left
+    out: there the FRF is what the friction compensation left, and a dip there made a first
+    "crossover" at 3.7 rad/s on a heavy rigid axis."""
     w = m.grid_rad_s
     ext = margins.extension_grid(w, ts)
-    wm = np.concatenate([w, ext])
-    hm = np.concatenate([m.estimate.hv, m.evaluate(ext)]) if ext.size else m.estimate.hv
+    keep = ~frf.input_notches(m.estimate.input_power)
+    wm = np.concatenate([w[keep], ext])
+    hm = np.concatenate([m.estimate.hv[keep], m.evaluate(ext)]) if ext.size else m.estimate.hv[keep]
     c = pi.pi_response(gains.kp, gains.ti, wm, ts)
     out = margins.margins(wm, margins.loop_gain(wm, hm, c, resonance.cascade_response(biquads, wm, ts), ts), ts)
     if biquads:
@@ -422,21 +442,42 @@ def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) ->
     return out
 
 
+def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
+                    limits: Limits) -> setpoint.SetpointDesign | None:
+    """The speed set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the
+    torque by itself), designed on the fitted model; None with eq. 13."""
+    if d.pi_rule != "stiff":
+        return None
+    if d.fit is not None:
+        num, den = d.fit.polynomials()
+    else:
+        num, den = [model.k], [model.tp, 1.0]
+    coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]
+    return setpoint.design_setpoint_filter(num, den, gains.kp, gains.ti, coef, limits.torque_nm, ts,
+                                           limits.max_step_rad_s, d.fit)
+
+
 def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
-                 options: TuningOptions) -> response.StepPrediction:
+                 options: TuningOptions, spd: setpoint.SetpointDesign | None = None) -> response.StepPrediction:
     """The closed-loop step of the drive's discrete loop on the model (the rational fit with
-    its resonances and the filters when there is one)."""
+    its resonances and the filters when there is one), through the set-point filter if any."""
     kp, ti = gains.kp, gains.ti
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
     # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
     # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
     window = None if options.paper_mode else request.window_s(ti, model.jtot_kg_m2, kp)
+    sp_coef: list = []
+    if spd is not None:
+        sp_coef = setpoint.coefficients(spd.biquads)
+        window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s)
     if model.rational_fit is not None:
         num, den = model.rational_fit.polynomials()
         return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
-                                              limits.max_step_rad_s, duration_s=window)
+                                              limits.max_step_rad_s, duration_s=window,
+                                              setpoint_biquads=sp_coef)
     return response.predict_step(model.k, model.tp, kp, ti, coef, limits.torque_nm, ts,
-                                 limits.max_step_rad_s, fit_on_compensated=True, duration_s=window)
+                                 limits.max_step_rad_s, fit_on_compensated=True, duration_s=window,
+                                 setpoint_biquads=sp_coef)
 
 
 def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, limits: Limits,
@@ -485,11 +526,12 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
     plan = plan_record(segs, ts, limits)
     m = measure_frf(segs, ts, noise, fr, options, warnings)
     given_step = limits.max_step_rad_s
-    d, kind, inertia, limits = design_loop(m, ts, limits, plan, fr, options, warnings)
+    d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
     model = check_identified_model(segs, m, ts, fr, d, kind, inertia, tp_measurable, options)
-    gains = pi_gains(model, ts, limits)
-    prediction = predict_step(model, gains, d.biquads, ts, limits, options)
+    gains = pi_gains(d, ts, limits, noise, options)
+    spd = setpoint_filter(d, model, gains, ts, limits)
+    prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
     requested = step_request(given_step, model, fr, limits, prediction, ts)
     supervisor, peaks = supervision(segs, ts, limits, options, experiment_info)
     if supervisor.acted:
@@ -499,7 +541,9 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
                   friction=fr, excitation=plan, frf=m.record(), resonances=resonance_records(d),
                   biquads=list(d.biquads),
                   filters=Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
-                                                 else "default")),
+                                                 else ("default, stiff PI" if d.pi_rule == "stiff"
+                                                       else "default"))),
+                  setpoint_filter=spd,
                   request=requested, model=model, pi=gains, margins=loop_margins(m, ts, gains, d.biquads),
                   prediction=prediction, supervisor=supervisor, peaks=peaks, warnings=warnings)
 

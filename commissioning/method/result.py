@@ -18,6 +18,7 @@ from .limits import Limits, TuningOptions
 from .margins import Margins
 from .resonance import Biquad
 from .response import StepPrediction
+from .setpoint import SetpointDesign
 from .sections import (
     DriveRecord,
     Excitation,
@@ -41,7 +42,8 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
-_OPTIONAL_KEYS = ("filters", "drive", "request")  # added after schema 1 was first written: absent in older files
+# added after schema 1 was first written: absent in older files
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter")
 
 
 def jsonable(obj: Any) -> Any:
@@ -88,6 +90,9 @@ class Result:
     resonances: list[Resonance] = field(default_factory=list)
     biquads: list[Biquad] = field(default_factory=list)
     filters: Filters | None = None  # how the filters were chosen (absent in older files)
+    # the speed set-point filter (stiff PI): its biquads and what its design predicted; None
+    # (the drive's pass-through) with eq. 13
+    setpoint_filter: SetpointDesign | None = None
     request: StepRequestRecord | None = None  # the step: given or the default, its bounds
     model: Model = field(default_factory=Model)
     pi: PiGains = field(default_factory=PiGains)
@@ -159,6 +164,8 @@ class Result:
             }
             if d.get("filters") is not None:
                 kw["filters"] = Filters.from_dict(d["filters"], f"{where}: filters")
+            if d.get("setpoint_filter"):
+                kw["setpoint_filter"] = SetpointDesign.from_dict(d["setpoint_filter"])
             if d.get("request") is not None:
                 kw["request"] = StepRequestRecord.from_dict(d["request"], f"{where}: request")
             if d.get("drive") is not None:

@@ -245,13 +245,26 @@ class Model(Section):
 
 @dataclass
 class PiGains(Section):
-    """The velocity PI, C(s) = Kp (Ti s + 1) / (Ti s), eq. 11: Kp Nm/(rad/s), Ti s, and its
-    discrete form at Ts (numerator ``b`` and denominator ``a`` in z^-1)."""
+    """The velocity PI, C(s) = Kp (Ti s + 1) / (Ti s), eq. 11: Kp Nm/(rad/s), Ti s, its discrete
+    form at Ts (numerator ``b`` and denominator ``a`` in z^-1), the rule that chose it
+    (``paper``: eq. 13; ``stiff``: the largest integral gain Kp/Ti, Nm/rad, within the margins)
+    and, for the stiff PI, the robustness asked, its targets and the torque ripple (Nm RMS) the
+    speed noise (rad/s RMS) gives."""
 
     kp: float | None = None
     ti: float | None = None
     b: list[float] | None = None
     a: list[float] | None = None
+    rule: str | None = None
+    integral_gain_nm_rad: float | None = None
+    robustness: str | None = None
+    targets: dict | None = None
+    torque_ripple_nm: float | None = None
+    max_torque_ripple_nm: float | None = None
+    velocity_noise_rms_rad_s: float | None = None
+
+    OMIT_WHEN_NONE: ClassVar[frozenset[str]] = frozenset(
+        {"robustness", "targets", "torque_ripple_nm", "max_torque_ripple_nm", "velocity_noise_rms_rad_s"})
 
 
 @dataclass
