@@ -117,8 +117,12 @@ class Result:
 
     def to_dict(self, include_trace: bool = False) -> dict[str, Any]:
         d: dict[str, Any] = {"schema": SCHEMA}
+        absent = getattr(self, "_absent", frozenset())  # optional keys the file read lacked
         for k in _KEYS + _OPTIONAL_KEYS:
             v = getattr(self, k)
+            if k == "setpoint_filter" and v is None and k not in absent:
+                d[k] = {}  # none (eq. 13): the drive's pass-through
+                continue
             if v is None and k in _OPTIONAL_KEYS:
                 continue
             d[k] = _plain(copy.deepcopy(v))
@@ -181,7 +185,9 @@ class Result:
             for c in Trace.COLUMNS:
                 setattr(trace, c, list(d["trace"][c]))
         known = set(_KEYS + _OPTIONAL_KEYS) | {"schema", "trace"}
-        return cls(trace=trace, extra={k: v for k, v in d.items() if k not in known}, **kw)
+        out = cls(trace=trace, extra={k: v for k, v in d.items() if k not in known}, **kw)
+        out._absent = frozenset(k for k in _OPTIONAL_KEYS if k not in d)
+        return out
 
     @classmethod
     def from_json(cls, text: str, where: str = "result") -> Result:
