@@ -1,6 +1,7 @@
 """``sim-drive``: serve a simulated CiA 402 drive on a CAN bus until SIGINT or SIGTERM.
 
     sim-drive --interface socketcan --channel vcan0 --node-id 1 --plant elastic --store s.json
+    sim-drive --eds tests/data/eds/maxon_EPOS4_0110h_6551h.eds --profile epos4 --node-id 2
 
 The drive is clocked by the master's SYNC (docs/drive-interface.md); by itself it only
 answers SDO and NMT and sends its heartbeat. The python-can ``virtual`` interface only reaches
@@ -22,8 +23,12 @@ import threading
 import can
 import click
 
+from commissioning.errors import UsageError
+from commissioning.profiles import load_profile, shipped_profiles
+
 from .drive import SimulatedDrive
 from .plant import PRESETS, PlantError, load_plant
+from .presentation import DEFAULT_INCREMENTS_PER_REV, DEFAULT_RATED_TORQUE_NM, DEFAULT_TORQUE_CONSTANT_NM_PER_A
 
 EXIT_USAGE = 2
 EXIT_BUS = 4
@@ -41,29 +46,49 @@ EXIT_BUS = 4
 @click.option("--seed", type=int, default=None, help="Seed of the velocity measurement noise.")
 @click.option("--store", type=click.Path(dir_okay=False), default=None,
               help="JSON file keeping the values saved with 0x1010 across runs.")
+@click.option("--eds", type=click.Path(dir_okay=False), default=None,
+              help="A vendor EDS or DCF to present (default: our drive's).")
+@click.option("--profile", "profile_name", default=None,
+              help=f"Drive profile, shipped ({', '.join(shipped_profiles())}) or a TOML file "
+                   "(default: sim).")
+@click.option("--rated-torque", type=float, default=DEFAULT_RATED_TORQUE_NM, show_default=True,
+              help="Nm, where the file's 0x6076 is 0 or absent.")
+@click.option("--increments-per-rev", type=int, default=DEFAULT_INCREMENTS_PER_REV, show_default=True,
+              help="Encoder increments per revolution, where the file gives no 0x608F.")
+@click.option("--torque-constant", type=float, default=DEFAULT_TORQUE_CONSTANT_NM_PER_A,
+              show_default=True, help="Nm/A, for gains in current units.")
 @click.option("--debug", is_flag=True, help="Show tracebacks.")
 def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_name: str,
-        seed: int | None, store: str | None, debug: bool) -> None:
+        seed: int | None, store: str | None, eds: str | None, profile_name: str | None,
+        rated_torque: float, increments_per_rev: int, torque_constant: float, debug: bool) -> None:
     try:
         plant = load_plant(plant_name)
-    except PlantError as exc:
+        profile = load_profile(profile_name or "sim")
+    except (PlantError, UsageError) as exc:
         click.echo(f"sim-drive: {exc}", err=True)
         sys.exit(EXIT_USAGE)
+    drive_kwargs = dict(eds=eds, profile=profile, rated_torque_nm=rated_torque,
+                        increments_per_rev=increments_per_rev, torque_constant_nm_per_a=torque_constant)
     bus_kwargs = {} if bitrate is None else {"bitrate": bitrate}
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
+        SimulatedDrive.check_arguments(**drive_kwargs)
+    except ValueError as exc:
+        click.echo(f"sim-drive: {exc}", err=True)
+        sys.exit(EXIT_USAGE)
+    try:
         drive = SimulatedDrive(plant, channel, interface=interface, node_id=node_id, seed=seed,
-                               store_path=store, **bus_kwargs)
+                               store_path=store, **drive_kwargs, **bus_kwargs)
     except (can.CanError, OSError, ValueError) as exc:
         if debug:
             raise
         click.echo(f"sim-drive: cannot open {interface}:{channel}: {exc}", err=True)
         sys.exit(EXIT_BUS)
     with drive:
-        click.echo(f"sim-drive: node {node_id} on {interface}:{channel}, plant {plant_name}; "
-                   "Ctrl-C stops")
+        click.echo(f"sim-drive: node {node_id} on {interface}:{channel}, plant {plant_name}, "
+                   f"profile {profile.name}{f', EDS {eds}' if eds else ''}; Ctrl-C stops")
         stop.wait()
     click.echo(f"sim-drive: stopped after {drive.cycles} cycles")
 

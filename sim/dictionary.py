@@ -3,6 +3,7 @@ for a profile), its power-on values, its cycle object, its modes, what "save" ke
 
 from __future__ import annotations
 
+import configparser
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +51,7 @@ def load_dictionary(eds: str | Path | None, profile: DriveProfile, node_id: int)
     else:
         try:
             od = canopen.import_od(str(eds), node_id)
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, configparser.Error) as e:
             raise ValueError(f"cannot read the EDS {eds}: {e}") from e
         obj.add_tuning_objects(od, profile)
     t, v, x = profile.torque, profile.velocity, profile.position

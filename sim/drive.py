@@ -72,6 +72,13 @@ NMT_RESET_COMMUNICATION = 0x82
 NMT_ENTER_PRE_OPERATIONAL = 0x80
 
 
+def _check_positive(rated_torque_nm: float, increments_per_rev: float, torque_constant_nm_per_a: float) -> None:
+    for name, x in (("rated torque", rated_torque_nm), ("increments per revolution", increments_per_rev),
+                    ("torque constant", torque_constant_nm_per_a)):
+        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
+            raise ValueError(f"{name} must be positive, got {x!r}")
+
+
 class SimulatedDrive:
     """A CiA 402 drive at ``node_id`` on its own python-can bus, simulating ``plant``.
 
@@ -139,10 +146,7 @@ class SimulatedDrive:
             raise ValueError("give a channel (with its interface) or a bus")
         if not 1 <= int(node_id) <= 127:
             raise ValueError(f"node id must be in 1..127, got {node_id!r}")
-        for name, x in (("rated torque", rated_torque_nm), ("increments per revolution", increments_per_rev),
-                        ("torque constant", torque_constant_nm_per_a)):
-            if not (math.isfinite(x) and x > 0):
-                raise ValueError(f"{name} must be positive, got {x!r}")
+        _check_positive(rated_torque_nm, increments_per_rev, torque_constant_nm_per_a)
         self.plant = plant
         self.node_id = int(node_id)
         self._seed = seed
@@ -204,6 +208,21 @@ class SimulatedDrive:
             self._watchdog = threading.Thread(target=self._watch_sync, daemon=True,
                                               name=f"sim-drive-{self.node_id}-sync-watchdog")
             self._watchdog.start()
+
+    @staticmethod
+    def check_arguments(*, eds: str | Path | None = None, profile: DriveProfile | str | Path | None = None,
+                        rated_torque_nm: float = DEFAULT_RATED_TORQUE_NM,
+                        increments_per_rev: int = DEFAULT_INCREMENTS_PER_REV,
+                        torque_constant_nm_per_a: float = DEFAULT_TORQUE_CONSTANT_NM_PER_A) -> None:
+        """Raise ValueError for a file, profile or default the drive cannot present, before any
+        bus is opened (``sim-drive`` then exits 2, not 4)."""
+        _check_positive(rated_torque_nm, increments_per_rev, torque_constant_nm_per_a)
+        p = dictionary.as_profile(profile)
+        od = dictionary.load_dictionary(eds, p, 1)
+        values = dictionary.power_on_values(od)
+        pres = Presentation(p, float(rated_torque_nm), int(increments_per_rev), float(torque_constant_nm_per_a))
+        pres.fill_defaults(values, set(values))
+        pres.units(values)
 
     # --- life cycle ----------------------------------------------------------------------
     def close(self) -> None:

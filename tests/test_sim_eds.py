@@ -179,6 +179,22 @@ def test_a_drive_without_target_torque_is_refused(channel):
         _drive(channel, SCHUNK, "cia402")
 
 
+@pytest.mark.parametrize("args", [
+    ["--eds", str(SCHUNK), "--profile", "cia402"],  # no target torque
+    ["--profile", "nosuch"],
+    ["--eds", "/nonexistent.eds"],
+    ["--rated-torque", "-1"],
+])
+def test_sim_drive_cli_refuses_what_it_cannot_present(args, tmp_path):
+    from click.testing import CliRunner
+
+    from sim.cli import cli
+
+    result = CliRunner().invoke(cli, ["--interface", "virtual", "--channel", str(tmp_path), *args])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("sim-drive: ") and result.output.count("\n") == 1
+
+
 # --- the tuning objects of the vendor-modelled profiles --------------------------------------------
 
 TS = 1e-3
