@@ -1,0 +1,142 @@
+"""The session (commissioning.bus.DriveSession) against frames as a real drive answers them.
+
+The peer (tests/support/scripted_drive.py) is written from CiA 301 (NMT, heartbeat, EMCY, SDO
+expedited and segmented transfers), CiA 402 (the power state machine on the controlword) and
+the frame layouts of docs/drive-interface.md, packed with struct: it shares no code with the
+simulator (no canopen LocalNode, no EDS, no DBC), so a misunderstanding the simulator and the
+session share cannot hide here. Frames from a candump of the VM run are not used (the VM is
+not run in these tests); the frames are the standards'.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import uuid
+
+import can
+import pytest
+
+from commissioning.bus import DriveSession
+from commissioning.errors import DriveFaultError, UsageError
+from tests.support.scripted_drive import ScriptedDrive
+
+
+@pytest.fixture
+def channel():
+    return f"scripted-{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture
+def peer(channel):
+    with ScriptedDrive(channel) as drive:
+        yield drive
+
+
+@pytest.fixture
+def session(channel, peer):
+    bus = can.Bus(interface="virtual", channel=channel)
+    s = DriveSession(bus, tpdo_timeout_s=1.0, sdo_timeout_s=1.0)
+    try:
+        yield s
+    finally:
+        s.close()
+        bus.shutdown()
+
+
+def test_connect_reads_the_drive_as_it_answers(session, peer):
+    info = session.connect()
+    # 0x1008 is longer than 4 bytes: a segmented upload, seven bytes a segment, toggled
+    assert info.device_name == "Scripted CiA 402 servo, rev. B"
+    assert info.identity == dict(vendor_id=0xABCD, product_code=0x402, revision=0x00020001,
+                                 serial=12345678)
+    assert info.nmt_state == "PRE-OPERATIONAL"  # from the heartbeat 0x701 = 0x7F
+    assert info.state == "SWITCH ON DISABLED"
+    assert info.sample_time_s == pytest.approx(1e-3)
+    assert info.limits.torque_nm == pytest.approx(10.0)  # 1000 per mille of 10000 mNm
+    assert info.limits.speed_rad_s == pytest.approx(3000 * 2 * math.pi / 60)
+    assert info.limits.position_min_rad is None and info.limits.position_max_rad is None
+    assert peer.sdo_writes == []  # connecting writes nothing
+
+
+def test_position_limits_in_the_drives_units(session, peer):
+    peer.objects[(0x607D, 1)] = struct.pack("<i", -5_000_000)  # 1e-5 rad
+    peer.objects[(0x607D, 2)] = struct.pack("<i", 12_345_678)
+    limits = session.connect().limits
+    assert limits.position_min_rad == pytest.approx(-50.0)
+    assert limits.position_max_rad == pytest.approx(123.45678)
+
+
+def test_torque_cycles_as_the_drive_sees_them(session, peer):
+    session.connect()
+    axis = session.torque_axis()
+    assert peer.nmt == "operational" and peer.state == "OPERATION ENABLED"
+    # the enable went through the standard's transitions 2, 3, 4 by RPDO1 controlwords
+    assert [cw for cw, _, _ in peer.rpdo1][-3:] == [0x06, 0x07, 0x0F]
+    assert all(mode == 10 for _, mode, _ in peer.rpdo1)
+    n0 = len(peer.rpdo1)
+    samples = [axis.apply(0.25) for _ in range(20)]
+    velocities = [s.velocity_rad_s for s in samples]
+    # RPDO1: controlword enable operation, mode 10, 0x2010 = 0.25 Nm in uNm, once per cycle
+    assert peer.rpdo1[n0:] == [(0x0F, 10, 250_000)] * 20
+    # TPDO2 decoded in SI: the peer's speed rises 0.25 Nm * 2000 rad/s^2/Nm * 1 ms a cycle
+    assert velocities == pytest.approx([0.5 * (k + 1) for k in range(20)], abs=1e-6)
+    # TPDO2's position (1e-5 rad) integrated by the peer, in rad
+    assert samples[-1].position_rad == pytest.approx(peer.position_rad, abs=1e-5)
+    assert samples[-1].position_rad == pytest.approx(sum(0.5 * (k + 0.5) * 1e-3 for k in range(20)), abs=1e-4)
+    session.safe_stop()
+    assert peer.state == "SWITCH ON DISABLED"
+    assert peer.torque_nm == 0.0
+    assert peer.rpdo1[-1][2] == 0  # the last torque asked is zero
+    assert (0x6040, 0, struct.pack("<H", 0)) in peer.sdo_writes  # and disable voltage by SDO
+
+
+def test_tuning_written_as_real64_by_segmented_download(session, peer):
+    session.connect()
+    biquads = [(0.9, -1.7, 0.85, -1.7, 0.75)]
+    session.write_tuning(0.031, 0.0125, biquads)
+    assert peer.value(0x2100, 1, "<d") == 0.031 and peer.value(0x2100, 2, "<d") == 0.0125
+    assert [peer.value(0x2101, s, "<d") for s in range(1, 6)] == list(biquads[0])
+    assert [peer.value(0x2102, s, "<d") for s in range(1, 6)] == [1.0, 0.0, 0.0, 0.0, 0.0]
+    # every REAL64 went as 8 bytes (two segments), and was read back the same way
+    real64 = [w for w in peer.sdo_writes if 0x2100 <= w[0] <= 0x2104]
+    assert real64 and all(len(raw) == 8 for _, _, raw in real64)
+    assert session.read_tuning()["kp"] == 0.031
+
+
+def test_an_object_the_drive_lacks_is_an_abort_not_a_hang(session, peer):
+    del peer.objects[(0x1008, 0)]  # a drive without a device name
+    del peer.objects[(0x1018, 4)]  # nor a serial number
+    info = session.connect()
+    assert info.device_name == ""
+    assert "serial" not in info.identity and info.identity["vendor_id"] == 0xABCD
+
+
+@pytest.mark.parametrize("byte3,name", [(1, "over-speed"), (2, "software position limit"),
+                                        (3, "SYNC watchdog")])
+def test_an_emcy_mid_experiment_stops_with_the_trip_named(session, peer, byte3, name):
+    code = {1: 0x8400, 2: 0x8612, 3: 0x8130}[byte3]
+    session.connect()
+    axis = session.torque_axis()
+    peer.trip(at_sync=peer.syncs + 5, emcy_code=code, byte3=byte3)
+    with pytest.raises(DriveFaultError) as info:
+        for _ in range(50):
+            axis.apply(0.1)
+    text = str(info.value)
+    assert f"EMCY 0x{code:04X}" in text and f"{name} trip" in text, text
+    assert info.value.emcy_code == code
+    assert peer.state == "FAULT" and peer.torque_nm == 0.0
+    with pytest.raises(UsageError):
+        axis.apply(0.1)  # the axis is no longer enabled
+
+
+def test_a_heartbeat_that_stops_mid_experiment(session, peer):
+    session.connect()
+    axis = session.torque_axis()
+    axis.apply(0.0)
+    peer.stop_heartbeat()
+    with pytest.raises(Exception, match="heartbeat") as info:
+        for _ in range(5000):  # bounded: the supervision fires after 0.5 s at the latest
+            axis.apply(0.0)
+    assert "node 1" in str(info.value)
+    assert peer.state == "SWITCH ON DISABLED"  # stopped by the session on the way out
