@@ -139,12 +139,14 @@ class Presentation:
 
     # --- tuning objects -------------------------------------------------------------------------
     def loop_parameters(self, values: dict, units: DriveUnits, sample_time_s: float):
-        """(Kp Nm/(rad/s), Ti s, forward filters as run at Ts) from the tuning objects; a
-        profile without tuning objects gives a loop with no gain."""
+        """(Kp Nm/(rad/s), Ti s, forward filters, command filters as run at Ts) from the tuning
+        objects (the command filters: the speed set-point filter, the profile's "command"
+        slots); a profile without tuning objects gives a loop with no gain."""
         if not self.profile.has_tuning_objects:
-            return 0.0, 0.0, ()
+            return 0.0, 0.0, (), ()
         tuning = read_tuning(self.profile, values, units, sample_time_s)
-        return tuning.kp_nm_s_rad, tuning.ti_s, tuning.filters
+        command = read_tuning(self.profile, values, units, sample_time_s, where="command").filters
+        return tuning.kp_nm_s_rad, tuning.ti_s, tuning.filters, command
 
     def check_tuning_write(self, values: dict, index: int, subindex: int, value) -> None:
         """Refuse (SDO abort 0x06090030) a gain below zero or a filter the drive cannot run."""

@@ -24,6 +24,7 @@ from . import (
     request,
     resonance,
     response,
+    setpoint,
     validation,
 )
 from .experiment import Progress, run_experiment
@@ -248,6 +249,10 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         omega = np.asarray(omega, float)
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
+    stiff = None
+    if not options.paper_mode and options.pi_rule == "stiff":
+        stiff = design.StiffRequest(margins.ROBUSTNESS[options.robustness], rms,
+                                    options.max_torque_ripple * limits.torque_nm)
     unreliable = frf.input_notches(est.input_power)
     reliable = (est.coherence >= options.min_coherence) & ~unreliable
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in levels)
@@ -257,7 +262,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         where the moves are too short for the viscous friction to show (tp beyond a fraction
         of a move), only the inertia Jtot = tp/k."""
         d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
-                                   options.paper_mode, evaluate_cont, unreliable=unreliable)
+                                   options.paper_mode, evaluate_cont, unreliable=unreliable,
+                                   stiff=stiff)
         inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                         _inertia_band_top(w, d, tp_measurable))
         # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a
@@ -276,7 +282,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         # tp_measurable) and the measured inertia, k = tp / Jtot
         tp_model = d.tp if math.isfinite(d.tp) and d.tp > tp_measurable else tp_measurable
         d.tp, d.k, d.omega_p = tp_model, tp_model / inertia.jtot, 1.0 / tp_model
-        d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
+        if d.pi_rule != "stiff":  # the stiff PI rests on the measured loop, not on tp
+            d.kp, d.ti = pi.pi_gains(d.tp, limits.torque_nm, step_rad_s)
         return d, inertia, MODEL_INERTIA
 
     # the step: the operator's, or (not given) what the axis can do, from the model
@@ -301,7 +308,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
         for entry, mode in zip(res.resonances, d.fit.modes):
             entry.update(mode.to_dict())
-    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else "default")
+    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else
+                       ("default, stiff PI" if d.pi_rule == "stiff" else "default"))
     warnings.extend(d.warnings)
     res.biquads = [bq.to_dict() for bq in biquads]
     k, tp, wp = d.k, d.tp, d.omega_p
@@ -340,14 +348,24 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                      tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
                      min_coherence=coh_min, replay_error=replay,
                      rational_fit=None if d.fit is None else d.fit.to_dict())
-    kp, ti = pi.pi_gains(tp, limits.torque_nm, limits.max_step_rad_s)
+    kp, ti = d.kp, d.ti
     b, a = pi.pi_discrete(kp, ti, ts)
-    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist())
+    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist(), rule=d.pi_rule,
+                  integral_gain_nm_rad=kp / ti if ti else None)
+    if d.stiff is not None:
+        res.pi.update(robustness=options.robustness,
+                      targets=margins.ROBUSTNESS[options.robustness].to_dict(),
+                      torque_ripple_nm=d.stiff.torque_ripple_nm,
+                      max_torque_ripple_nm=options.max_torque_ripple * limits.torque_nm,
+                      velocity_noise_rms_rad_s=rms)
 
     # margins from the measured FRF, the filters, the PI and the delay of one cycle
+    # (the excitation's spectral zeros left out: there the FRF is what the friction compensation
+    # left, and a dip there made a first "crossover" at 3.7 rad/s on a heavy rigid axis)
     ext = margins.extension_grid(w, ts)
-    wm = np.concatenate([w, ext])
-    hm = np.concatenate([est.hv, evaluate(ext)]) if ext.size else est.hv
+    keep = ~frf.input_notches(est.input_power)
+    wm = np.concatenate([w[keep], ext])
+    hm = np.concatenate([est.hv[keep], evaluate(ext)]) if ext.size else est.hv[keep]
     loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts),
                              resonance.cascade_response(biquads, wm, ts), ts)
     res.margins = margins.margins(wm, loop, ts).to_dict()
@@ -355,19 +373,33 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
         bare = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts), np.ones(wm.size), ts)
         res.margins["without_filters"] = margins.margins(wm, bare, ts).to_dict()
 
-    # predicted step of the drive's discrete loop on the model
+    # the set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the torque)
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
     # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
     # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
     window = None if options.paper_mode else request.window_s(ti, jtot, kp)
+    sp_coef: list = []
+    if d.pi_rule == "stiff":
+        if d.fit is not None:
+            num, den = d.fit.polynomials()
+        else:
+            num, den = [k], [tp, 1.0]
+        spd = setpoint.design_setpoint_filter(num, den, kp, ti, coef, limits.torque_nm, ts,
+                                              limits.max_step_rad_s, d.fit)
+        res.setpoint_filter = spd.to_dict()
+        sp_coef = setpoint.coefficients(spd.biquads)
+        window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s)
+
+    # predicted step of the drive's discrete loop on the model
     if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
         num, den = d.fit.polynomials()
         pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
-                                              limits.max_step_rad_s, duration_s=window)
+                                              limits.max_step_rad_s, duration_s=window,
+                                              setpoint_biquads=sp_coef)
     else:
         pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
                                      limits.max_step_rad_s, fit_on_compensated=True,
-                                     duration_s=window)
+                                     duration_s=window, setpoint_biquads=sp_coef)
     res.prediction = pred.to_dict()
     # the step the axis can make (torque), and its travel: refused here, before anything is
     # written, with the figures
