@@ -49,6 +49,7 @@ class DriveReport:
     error_code: int  # 0x603F
     tuning: dict[tuple[int, int], float]
     stored: bool  # the drive's store file exists
+    max_torque_permille: int  # 0x6072
 
     @property
     def operation_enabled(self) -> bool:
@@ -107,6 +108,7 @@ class Rig:
                 error_code=node.sdo[0x603F].raw,
                 tuning={(i, s): node.sdo[i][s].raw for i, s in TUNING},
                 stored=self.store_path.exists(),
+                max_torque_permille=node.sdo[0x6072].raw,
             )
         finally:
             network.disconnect()
