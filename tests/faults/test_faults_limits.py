@@ -73,12 +73,13 @@ def test_torque_limit_holds_in_the_verification_step(rig_factory, plant):
     rig = rig_factory(plant)
     result = rig.commission("--torque-limit", "5", "--max-step", "150", "--yes")
     assert result.exit_code in (0, 9), (result.exit_code, result.output)
-    assert "0x6072 lowered to 5 Nm" in result.output
     trace = read_partial_trace(rig.out)
     assert_trace_within(trace, 5.0, DRIVE_SPEED_RAD_S, 500.0)
     step = verification_rows(rig.out)
-    assert_step_within(step, 5.0, DRIVE_SPEED_RAD_S, 500.0, trace.position_rad[0])
+    assert np.max(np.abs(step["torque_nm"])) <= 5.0 * (1 + 1e-9)  # the old code: 5.47 Nm
     assert np.max(np.abs(step["torque_nm"])) > 4.5  # the step does ask for the limit: it is clipped there
+    assert_step_within(step, 5.0, DRIVE_SPEED_RAD_S, 500.0, trace.position_rad[0])
+    assert "0x6072 lowered to 5 Nm" in result.output
     report = rig.assert_safe()
     assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE  # the drive's own value back
     data = json.loads((rig.out / "result.json").read_text())
