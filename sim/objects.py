@@ -44,12 +44,7 @@ BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_NAMES = ("b0", "b1", "b2", "a1", "a2")
 # the speed set-point filter (velocity command filter): two biquads on the CSV target velocity
 SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
-# Tuning objects kept by "store parameters" (0x1010) and reset by "restore defaults" (0x1011).
-STORED_OBJECTS: tuple[tuple[int, int], ...] = (
-    ((0x2100, 1), (0x2100, 2))
-    + tuple((index, sub) for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES for sub in range(1, 6))
-    + ((0x6072, 0), (0x6080, 0), (0x607D, 1), (0x607D, 2), (0x1006, 0), (0x1017, 0))
-)
+# What "store parameters" (0x1010) keeps: sim.dictionary.stored_keys, from the drive profile.
 
 # Process-data mapping (docs/drive-interface.md, "Process data"): (index, subindex, bits).
 # 0x0006 is the CiA 301 dummy UNSIGNED16 entry: RPDO2's two pad bytes.

@@ -303,3 +303,16 @@ def test_cia402_writes_nothing_and_says_so():
     assert not p.has_tuning_objects and p.tuning_objects() == ()
     with pytest.raises(UsageError, match="no tuning objects.*nothing vendor-specific"):
         tuning_writes(p, 0.5, 0.02, [], _units(p), TS)
+
+
+def test_the_readme_worked_example_is_a_valid_profile(tmp_path):
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    block = readme.split("A worked example")[1].split("```toml\n")[1].split("```")[0]
+    p = load_profile(_write(tmp_path, block))
+    assert p.torque.max is None and p.velocity.scale_rad_s == pytest.approx(2 * math.pi / 600)
+    units = resolve_units(p, {(0x6076, 0): 2000}, torque_constant_nm_per_a=0.5)
+    assert units.position_rad_per_count == pytest.approx(2 * math.pi / 131072)
+    plan = tuning_writes(p, 0.5, 0.02, _designs()[:1], units, TS)
+    assert plan.values()[(0x2300, 1)] == pytest.approx(1000.0)  # 0.5 Nm/(rad/s) / 0.5 Nm/A, mA
+    assert plan.values()[(0x2300, 2)] == pytest.approx(20.0)  # ms
+    assert len(plan.placement.placed) == 1
