@@ -153,7 +153,8 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
         The drive's CANopen node id, 1..127.
     limits : Limits, mapping or None
         The operator's limits (fields of :class:`~commissioning.Limits`); those not given are the
-        drive's own (0x6072, 0x6080, 0x607D), ``max_step_rad_s`` 2/3 of the speed limit. A real
+        drive's own (0x6072, 0x6080, 0x607D), ``max_step_rad_s`` what the axis can do (sized by the
+        analysis, :mod:`commissioning.method.request`; at most 2/3 of the speed limit). A real
         drive needs ``motor_inertia_kg_m2``; one with 0x607D off needs ``position_rad``.
     options : TuningOptions, mapping or None
         The method's constants (None: the paper's defaults).
@@ -211,8 +212,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 console.note(f"motor inertia not given: using the simulated plant's Jm "
                              f"{od.plant_motor_inertia:g} kg m^2")
             if given.get("max_step_rad_s") is None:
-                console.note(f"{names['max_step_rad_s']} not given: using 2/3 of the speed limit, "
-                             f"{limits.max_step_rad_s:g} rad/s")
+                console.note(f"{names['max_step_rad_s']} not given: the largest step the axis can "
+                             "make, sized from the model (at most 2/3 of the speed limit)")
             ts = set_sample_time(od, sample_time_s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
@@ -250,6 +251,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     except CommissioningError as exc:
         if getattr(exc, "record", None) is not None:  # a failed verification step keeps its data
             got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
+        if got.data is None and getattr(exc, "result", None) is not None:
+            got.data = exc.result.to_dict()  # a refused analysis: the estimates and the reason
         if _save_partial(out_dir, got, conn.node_id, console):
             exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
         raise

@@ -163,7 +163,8 @@ def _limit_options(f: Callable) -> Callable:
                      help="Velocity-loop cycle Ts, s (default: the drive's 0x1006)."),
         click.option("--max-step", type=float, default=None, metavar="RAD_S",
                      help="Largest set-point step the application commands, rad/s "
-                          "(default: 2/3 of the speed limit)."),
+                          "(default: what the axis can do, sized from the identified model: at "
+                          "most 2/3 of the speed limit, within the torque and travel limits)."),
     ]):
         f = opt(f)
     return f

@@ -35,7 +35,6 @@ _UNITS = {"torque_nm": "Nm", "speed_rad_s": "rad/s", "position_rad": "rad", "max
           "motor_inertia_kg_m2": "kg m^2"}
 
 #: Fraction of the speed limit used as the largest set-point step when none is given.
-DEFAULT_MAX_STEP_FRACTION = 2.0 / 3.0  # Table 1 of the paper: 200 of 300 rad/s
 
 #: Travel limit of a simulated run when the drive has no software position limits (Table 1).
 SIMULATED_TRAVEL_RAD = 500.0
@@ -138,10 +137,8 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
     position = _tighter(names["position_rad"], given.get("position_rad"), travel, "rad",
                         "travel (its software position limits 0x607D are off)" if travel is None
                         else "travel within its software position limits (0x607D)")
-    max_step = given.get("max_step_rad_s")
-    if max_step is None:
-        max_step = speed * DEFAULT_MAX_STEP_FRACTION
-    if max_step > speed * (1 + 1e-12):
+    max_step = given.get("max_step_rad_s")  # None: the analysis sizes it for the axis
+    if max_step is not None and max_step > speed * (1 + 1e-12):
         raise UsageError(f"{names['max_step_rad_s']} {max_step:g} rad/s is above the speed limit "
                          f"{speed:g} rad/s")
     inertia = given.get("motor_inertia_kg_m2")
@@ -151,4 +148,5 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
         raise UsageError(f"{names['motor_inertia_kg_m2']} is required for a real drive (the motor's "
                          "nameplate inertia, kg m^2; the drive has no object for it)")
     return Limits(torque_nm=torque, speed_rad_s=speed, position_rad=position,
-                  max_step_rad_s=float(max_step), motor_inertia_kg_m2=float(inertia))
+                  max_step_rad_s=None if max_step is None else float(max_step),
+                  motor_inertia_kg_m2=float(inertia))

@@ -375,7 +375,7 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         _do(RESULT_JSON, write_result_json, result)
         if result.get("frf"):
             _do(FRF_CSV, write_frf_csv, result)
-        if result.get("pi"):
+        if result.get("pi") and not result.get("refusal"):  # a refused result has no parameters
             _do(PARAMETERS_TXT, write_parameter_list, result)
             if drive is not None:
                 _do(PARAMETERS_DCF, lambda p: drive.export_dcf(p))

@@ -211,8 +211,10 @@ def _limits(f: _Fields, d: Mapping[str, Any], required: bool = True) -> dict[str
     sec = f.section(d, "limits", "limits", required)
     if sec is None:
         return None
-    out = {k: f.number(sec, k, f"limits.{k}", lo=0.0, lo_open=True) for k in _LIMIT_KEYS}
-    if out["max_step_rad_s"] > out["speed_rad_s"] * (1 + 1e-9):
+    keys = [k for k in _LIMIT_KEYS  # a run refused before its step was sized has none
+            if required or k != "max_step_rad_s" or sec.get(k) is not None]
+    out = {k: f.number(sec, k, f"limits.{k}", lo=0.0, lo_open=True) for k in keys}
+    if "max_step_rad_s" in out and out["max_step_rad_s"] > out["speed_rad_s"] * (1 + 1e-9):
         raise f.fail("limits.max_step_rad_s", f"= {out['max_step_rad_s']:g} is above limits.speed_rad_s "
                      f"{out['speed_rad_s']:g}")
     return out
@@ -432,6 +434,10 @@ def check_result(d: Any, where: str = "result.json") -> None:
         raise UsageError(f"{where} does not hold a result object")
     check_nesting(d, where)
     _schema(f, d)
+    refusal = d.get("refusal")
+    if refusal:
+        reason = refusal.get("reason") if isinstance(refusal, dict) else refusal
+        raise UsageError(f"{where}: the run was refused ({reason}): it has no tuning to apply")
     ts = _sample_time(f, d)
     limits = _limits(f, d)
     _options(f, d)

@@ -136,7 +136,8 @@ class _DriveLimits:
 def test_resolve_limits_against_the_drive():
     lim = resolve_limits(Settings(), _DriveLimits(), plant_motor_inertia=2.8e-4)
     assert (lim.torque_nm, lim.speed_rad_s, lim.position_rad) == (10.0, 300.0, 500.0)
-    assert lim.max_step_rad_s == pytest.approx(200.0) and lim.motor_inertia_kg_m2 == 2.8e-4
+    # --max-step not given: the analysis sizes it for the axis (commissioning.method.request)
+    assert lim.max_step_rad_s is None and lim.motor_inertia_kg_m2 == 2.8e-4
     lim = resolve_limits(Settings(torque_limit=5.0, position_limit=20.0, max_step=100.0,
                                   motor_inertia=1e-3), _DriveLimits())
     assert (lim.torque_nm, lim.position_rad, lim.max_step_rad_s, lim.motor_inertia_kg_m2) == (5.0, 20.0, 100.0, 1e-3)

@@ -215,10 +215,14 @@ def show_drive(console: Console, info: Any) -> None:
             console.say(f"  {name.replace('_', ' '):<14} {_fmt(getattr(info, name))}")
 
 
+def _step_text(step_rad_s: float | None) -> str:
+    return "what the axis can do" if step_rad_s is None else f"{step_rad_s:g} rad/s"
+
+
 def show_limits(console: Console, limits: Any) -> None:
     console.say("Limits used")
     console.say(f"  torque {limits.torque_nm:g} Nm, speed {limits.speed_rad_s:g} rad/s, "
-                f"travel {limits.position_rad:g} rad, largest step {limits.max_step_rad_s:g} rad/s, "
+                f"travel {limits.position_rad:g} rad, largest step {_step_text(limits.max_step_rad_s)}, "
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 

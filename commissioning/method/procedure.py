@@ -152,14 +152,27 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     Raises
     ------
     IdentificationError
-        With a one-line reason when the data do not give a trustworthy model.
+        With a one-line reason when the data do not give a trustworthy model. Its ``result``
+        attribute is the :class:`Result` as far as the analysis got (every estimate made so
+        far; ``refusal`` holds the reason), for the outputs of a refused run.
     """
     options = options or TuningOptions()
-    ts = float(sample_time_s)
+    res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
+    try:
+        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
+    except IdentificationError as exc:
+        res.refusal = dict(reason=str(exc), exit_code=exc.exit_code)
+        exc.result = res
+        raise
+
+
+def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
+                  experiment_info: dict[str, Any] | None) -> Result:
+    """:func:`analyze`, filling ``res`` as it goes."""
     warnings: list[str] = list((experiment_info or {}).get("warnings", []))
+    res.warnings = warnings  # the same list: a refusal keeps the warnings so far
     cols = trace.arrays()
     blocks = _blocks(list(trace.phase))
-    res = Result(sample_time_s=ts, limits=limits, options=options, trace=trace)
 
     def seg(label: str) -> dict[str, np.ndarray]:
         a, b = blocks[label]
@@ -307,6 +320,12 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     k, tp, wp = d.k, d.tp, d.omega_p
     band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
     coh_min = float(np.min(est.coherence[band]))
+    # the estimates so far (a refusal below keeps them)
+    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=tp / k, omega_p_rad_s=wp,
+                     inertia_reference_kg_m2=inertia.jtot,
+                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot, tp_measurable_s=tp_measurable,
+                     fitted_on=d.fitted_on, k_raw=d.k_raw, tp_raw=d.tp_raw, min_coherence=coh_min,
+                     rational_fit=None if d.fit is None else d.fit.to_dict())
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
     # The first-order model answers for the rigid-body motion only, below the first dip; where
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is

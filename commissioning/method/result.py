@@ -20,7 +20,7 @@ SCHEMA = 1
 _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation", "frf",
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
-_OPTIONAL_KEYS = ("filters", "drive", "request")  # added after schema 1 was first written: absent in older files
+_OPTIONAL_KEYS = ("filters", "drive", "request", "refusal")  # added after schema 1 was first written: absent in older files
 
 
 def jsonable(obj: Any) -> Any:
@@ -63,6 +63,7 @@ class Result:
     biquads: list = field(default_factory=list)
     filters: dict = field(default_factory=dict)  # how the filters were chosen (default mode)
     request: dict = field(default_factory=dict)  # the step: given or the default, its bounds
+    refusal: dict | None = None  # a refused analysis: its reason (the estimates up to there)
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)

@@ -1,0 +1,55 @@
+"""The CLI on an axis that cannot make the requested step (issue 12): refused before anything
+is written, the estimates kept; without --max-step the step is what the axis can make.
+
+Runs ``commission`` against the built-in simulated drive (its own private virtual bus)."""
+
+from __future__ import annotations
+
+import json
+import uuid
+
+from click.testing import CliRunner
+
+from commissioning.cli import main
+
+#: k = 1/Bm = 5 rad/s/Nm: within 10 Nm the axis holds at most 5 (10 - 0.1) = 49.5 rad/s
+WEAK = "Jm = 3e-4\nJL = 0.0075\nKf = 0.1\nBm = 0.2\ni = 5.0\nte = 2.5e-4\nnoise = 3e-3\n"
+
+
+def _run(tmp_path, *extra):
+    plant = tmp_path / "weak.toml"
+    plant.write_text(WEAK)
+    out = tmp_path / "o"
+    args = ["--simulate", "--plant", plant, "--yes", "--out", out,
+            "--channel", f"axes-{uuid.uuid4().hex[:8]}", *extra]
+    return CliRunner().invoke(main, [str(a) for a in args]), out
+
+
+def test_an_impossible_step_is_refused_with_the_figure_and_keeps_what_was_learned(tmp_path):
+    r, out = _run(tmp_path, "--max-step", "200")
+    assert r.exit_code == 8, r.output  # identification failed, as before
+    errors = [line for line in r.stderr.splitlines() if line.startswith("commission: error:")]
+    assert len(errors) == 1 and "200 rad/s step is beyond what the axis can make" in errors[0]
+    assert "holds at most 49" in errors[0]
+    assert "Written" not in r.output  # refused before anything reached the drive
+    data = json.loads((out / "result.json").read_text())
+    assert data["refusal"]["reason"].startswith("a 200 rad/s step is beyond")
+    assert data["refusal"]["exit_code"] == 8
+    assert abs(data["model"]["k"] - 5.0) < 0.1 and data["friction"]["kf"] > 0
+    for name in ("frf.csv", "bode.png", "traces.png", "trace.csv"):
+        assert (out / name).stat().st_size > 0, name
+    # no parameters of a refused result, and apply will not take it
+    assert not (out / "parameters.txt").exists() and not (out / "parameters.dcf").exists()
+    a = CliRunner().invoke(main, ["apply", str(out), "--simulate", "--yes",
+                                  "--channel", f"axes-{uuid.uuid4().hex[:8]}"])
+    assert a.exit_code == 2 and "refused" in a.output + a.stderr
+
+
+def test_without_max_step_the_step_is_what_the_axis_can_make(tmp_path):
+    r, out = _run(tmp_path)
+    assert r.exit_code == 0, r.output
+    data = json.loads((out / "result.json").read_text())
+    req = data["request"]
+    assert not req["given"] and req["step_rad_s"] == data["limits"]["max_step_rad_s"]
+    assert 0.75 * 49.5 < req["step_rad_s"] <= 0.8 * req["torque_bound_rad_s"]
+    assert data["verification"]["passed"], data["verification"]["reason"]
