@@ -25,7 +25,6 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from test_property_plants import (
-    MAX_STEP_RAD_S,
     POSITION_LIMIT_RAD,
     SAMPLE_TIME_S,
     SPEED_LIMIT_RAD_S,
@@ -59,9 +58,12 @@ def pair_effect_db(res) -> float:
     return float(np.max(np.abs(20 * np.log10(np.abs(hr * ha)))))
 
 
-def limits_for(plant):
+def limits_for(plant, max_step_rad_s=None):
+    """The operator's limits; no --max-step by default: the step the axis can make (a plant
+    of the class with Bm 0.2 holds only 50 rad/s within 10 Nm, and a 200 rad/s step is refused
+    as impossible, test_method_axes.py)."""
     return method.Limits(torque_nm=TORQUE_LIMIT_NM, speed_rad_s=SPEED_LIMIT_RAD_S,
-                         position_rad=POSITION_LIMIT_RAD, max_step_rad_s=MAX_STEP_RAD_S,
+                         position_rad=POSITION_LIMIT_RAD, max_step_rad_s=max_step_rad_s,
                          motor_inertia_kg_m2=plant.Jm)
 
 
