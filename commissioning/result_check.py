@@ -440,7 +440,6 @@ def check_result(d: Any, where: str = "result.json") -> None:
         raise UsageError(f"{where}: the run was refused ({reason}): it has no tuning to apply")
     ts = _sample_time(f, d)
     limits = _limits(f, d)
-    _options(f, d)
     kp, ti = _pi(f, d, limits)
     _biquads(f, d)
     _prediction(f, d, limits)
