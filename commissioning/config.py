@@ -70,6 +70,8 @@ class Settings:
     dry_run: bool = False
     keep_on_failure: bool = False
     paper_mode: bool = False
+    pi_rule: str | None = None  # TuningOptions.pi_rule ("stiff" | "paper")
+    robustness: str | None = None  # TuningOptions.robustness ("low" | "normal" | "high")
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
 
@@ -90,7 +92,7 @@ _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia",
                "max_step", "tpdo_timeout")
 _INT_KEYS = ("bitrate", "node_id")
 _BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug")
-_STR_KEYS = ("plant", "interface", "channel", "pacing")
+_STR_KEYS = ("plant", "interface", "channel", "pacing", "pi_rule", "robustness")
 _PATH_KEYS = ("out", "log_file")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
 _PACINGS = ("realtime", "lockstep")
@@ -244,10 +246,14 @@ def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
 
 
 def tuning_overrides(s: Settings) -> dict[str, Any]:
-    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode`` when given."""
+    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode``,
+    ``--pi-rule``, ``--robustness`` when given."""
     values = dict(s.tuning)
     if s.paper_mode:
         values["paper_mode"] = True
+    for key in ("pi_rule", "robustness"):
+        if getattr(s, key) is not None:
+            values[key] = getattr(s, key)
     return values
 
 

@@ -1,7 +1,8 @@
 """The tuning writer: velocity-loop PI and biquads into the drive by SDO, verified and stored.
 
 Tuning objects (docs/drive-interface.md): PI 0x2100 sub 1 Kp, sub 2 Ti; biquads 0x2101..0x2104,
-each REAL64 b0, b1, b2, a1, a2. Every value is read back and compared bit for bit; the store
+each REAL64 b0, b1, b2, a1, a2; the speed set-point filter 0x2105, 0x2106 (the simulator
+profile's "command" slots), the same form, written when the result has one. Every value is read back and compared bit for bit; the store
 (0x1010:1 "save") is a separate step, made once the new loop is checked. On a failed write or
 store the previous values are written back and the error says whether that worked.
 """
@@ -18,6 +19,8 @@ from .sdo import SdoAccess, abort_text, od_name
 PI_INDEX = 0x2100
 BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_FIELDS = ("b0", "b1", "b2", "a1", "a2")
+#: The speed set-point filter (velocity command filter): two biquads on the CSV target velocity.
+SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
 PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 #: Order in which a biquad's sub-indices are written: a1 to 0 first, then a2, a1, the b's.
 #: Every intermediate denominator z^2 + a1 z + a2 is then stable when the old and the new one
@@ -34,15 +37,22 @@ class TuningWriter:
     def __init__(self, sdo: SdoAccess):
         self.sdo = sdo
 
-    def read(self) -> dict:
-        """PI and biquads from the drive: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
+    def read(self, setpoint: bool = False) -> dict:
+        """PI and biquads from the drive: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``;
+        with ``setpoint`` also ``setpoint_biquads`` (two)."""
         up = self.sdo.upload
         kp = _REAL64.unpack(up(PI_INDEX, 1))[0]
         ti = _REAL64.unpack(up(PI_INDEX, 2))[0]
-        biquads = [tuple(_REAL64.unpack(up(index, sub))[0] for sub in range(1, 6)) for index in BIQUAD_INDICES]
-        return {"kp": kp, "ti": ti, "biquads": biquads}
 
-    def write(self, kp: float, ti: float, biquads) -> dict:
+        def quads(indices):
+            return [tuple(_REAL64.unpack(up(index, sub))[0] for sub in range(1, 6)) for index in indices]
+
+        out = {"kp": kp, "ti": ti, "biquads": quads(BIQUAD_INDICES)}
+        if setpoint:
+            out["setpoint_biquads"] = quads(SETPOINT_BIQUAD_INDICES)
+        return out
+
+    def write(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> dict:
         """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
 
         Store with :meth:`store` once the new loop is checked, or put the previous parameters
@@ -56,6 +66,9 @@ class TuningWriter:
             Integral time 0x2100:2, s (0: no integral action).
         biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
             Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
+        setpoint_biquads : sequence of up to 2 (b0, b1, b2, a1, a2), optional
+            The speed set-point filter into 0x2105, 0x2106 (unused slots pass-through); None
+            leaves those objects alone.
 
         Returns
         -------
@@ -72,8 +85,8 @@ class TuningWriter:
         UsageError
             Malformed arguments (nothing written).
         """
-        new = tuning_values(kp, ti, biquads)
-        old = self.read()
+        new = tuning_values(kp, ti, biquads, setpoint_biquads)
+        old = self.read(setpoint=setpoint_biquads is not None)
         try:
             self._write_verify(new)
         except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
@@ -156,33 +169,43 @@ class TuningWriter:
 
 
 def _values_of(tuning: dict) -> dict:
-    return tuning_values(tuning["kp"], tuning["ti"], tuning["biquads"])
+    return tuning_values(tuning["kp"], tuning["ti"], tuning["biquads"], tuning.get("setpoint_biquads"))
 
 
-def tuning_values(kp, ti, biquads) -> dict:
-    """{(index, sub): float} of every tuning object, unused biquads as pass-through."""
+def tuning_values(kp, ti, biquads, setpoint_biquads=None) -> dict:
+    """{(index, sub): float} of every tuning object, unused biquads as pass-through; the
+    set-point biquads only when given."""
     try:
-        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
         kp, ti = float(kp), float(ti)
     except (TypeError, ValueError) as e:
         raise UsageError(f"tuning values must be numbers: {e}") from e
-    if len(biquads) > len(BIQUAD_INDICES):
-        raise UsageError(f"the drive has {len(BIQUAD_INDICES)} biquads, got {len(biquads)}")
+    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
+    values.update(_biquad_values(biquads, BIQUAD_INDICES, "biquad"))
+    if setpoint_biquads is not None:
+        values.update(_biquad_values(setpoint_biquads, SETPOINT_BIQUAD_INDICES, "set-point biquad"))
+    return values
+
+
+def _biquad_values(biquads, indices, what: str) -> dict:
+    try:
+        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"tuning values must be numbers: {e}") from e
+    if len(biquads) > len(indices):
+        raise UsageError(f"the drive has {len(indices)} {what}s, got {len(biquads)}")
     for i, bq in enumerate(biquads):
         if len(bq) != 5:
-            raise UsageError(f"biquad {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
-    biquads += [PASS_THROUGH] * (len(BIQUAD_INDICES) - len(biquads))
-    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
-    for index, bq in zip(BIQUAD_INDICES, biquads):
-        for sub, c in enumerate(bq, start=1):
-            values[(index, sub)] = c
-    return values
+            raise UsageError(f"{what} {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
+    biquads += [PASS_THROUGH] * (len(indices) - len(biquads))
+    return {(index, sub): c for index, bq in zip(indices, biquads) for sub, c in enumerate(bq, start=1)}
 
 
 def write_sequence(values: dict):
     """(index, sub, value) in write order: the PI, then each biquad as in :data:`_BIQUAD_WRITE_ORDER`."""
     seq = [(PI_INDEX, 1, values[(PI_INDEX, 1)]), (PI_INDEX, 2, values[(PI_INDEX, 2)])]
-    for index in BIQUAD_INDICES:
+    for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES:
+        if (index, 1) not in values:
+            continue
         for sub, which in _BIQUAD_WRITE_ORDER:
             seq.append((index, sub, 0.0 if which == "zero" else values[(index, sub)]))
     return seq
