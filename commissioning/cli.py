@@ -144,6 +144,18 @@ def _bus_options(f: Callable) -> Callable:
         click.option("--keep-on-failure", is_flag=True, default=None,
                      help="Store the new parameters even when the verification step fails (default: "
                           "write the previous ones back, store nothing)."),
+        click.option("--eds", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+                     help="The drive's EDS or DCF (default: the drive profile's own)."),
+        click.option("--profile", default=None, metavar="NAME|FILE",
+                     help="Drive profile: a shipped name (sim, cia402, ...) or a TOML file (default: "
+                          "chosen by the drive's identity 0x1018, else cia402)."),
+        click.option("--store-pdo-mapping", is_flag=True, default=None,
+                     help="Store the PDO mapping the tool set up (0x1010:02) instead of writing the "
+                          "drive's own back when done."),
+        click.option("--rated-torque", type=float, default=None, metavar="NM",
+                     help="The motor's rated torque, Nm, where the drive gives none (0x6076 = 0)."),
+        click.option("--increments-per-rev", type=float, default=None, metavar="N",
+                     help="Encoder increments per motor revolution, where the drive gives none (0x608F)."),
     ]):
         f = opt(f)
     return f

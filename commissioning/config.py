@@ -79,6 +79,11 @@ class Settings:
     yes: bool = False
     dry_run: bool = False
     keep_on_failure: bool = False
+    eds: Path | None = None
+    profile: str | None = None
+    store_pdo_mapping: bool = False
+    rated_torque: float | None = None
+    increments_per_rev: float | None = None
     paper_mode: bool = False
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
@@ -97,11 +102,11 @@ class Settings:
 
 
 _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia", "sample_time",
-               "max_step", "tpdo_timeout")
+               "max_step", "tpdo_timeout", "rated_torque", "increments_per_rev")
 _INT_KEYS = ("bitrate", "node_id")
-_BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug")
-_STR_KEYS = ("plant", "interface", "channel", "pacing")
-_PATH_KEYS = ("out", "log_file")
+_BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug", "store_pdo_mapping")
+_STR_KEYS = ("plant", "interface", "channel", "pacing", "profile")
+_PATH_KEYS = ("out", "log_file", "eds")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
 _PACINGS = ("realtime", "lockstep")
 
@@ -215,6 +220,8 @@ def check_settings(s: Settings) -> None:
     _positive("--sample-time", s.sample_time, "seconds")
     _positive("--max-step", s.max_step, "rad/s")
     _positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
+    _positive("--rated-torque", s.rated_torque, "Nm")
+    _positive("--increments-per-rev", s.increments_per_rev, "increments")
     _at_most("--motor-inertia", s.motor_inertia, MAX_MOTOR_INERTIA_KG_M2, "kg m^2")
     _at_most("--sample-time", s.sample_time, MAX_SAMPLE_TIME_S, "s")
     _at_most("--tpdo-timeout", s.tpdo_timeout, MAX_TPDO_TIMEOUT_S, "s")
@@ -235,6 +242,12 @@ def check_settings(s: Settings) -> None:
         raise UsageError(f"--simulate runs on a virtual bus; it cannot use --interface {s.interface}")
     if s.yes and s.dry_run:
         raise UsageError("--yes and --dry-run contradict each other: pick one")
+    if s.eds is not None and not Path(s.eds).is_file():
+        raise UsageError(f"--eds {s.eds}: no such file")
+    if s.profile is not None:
+        from .profiles import load_profile
+
+        load_profile(s.profile)  # a bad profile is a usage error before any bus is opened
 
 
 def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | None) -> float | None:
@@ -250,8 +263,11 @@ def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | N
     return (position_max_rad - position_min_rad) / 2.0
 
 
-def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str) -> float:
+def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str,
+             untrusted: str | None = None) -> float:
     if given is None:
+        if untrusted:
+            raise UsageError(f"{untrusted}: give {name}")
         if drive is None or not math.isfinite(drive) or drive <= 0:
             raise UsageError(f"the drive reports no {what}: give {name}")
         return float(drive)
@@ -270,7 +286,8 @@ def resolve_limits(s: Settings, drive_limits: Any, plant_motor_inertia: float | 
     s : Settings
     drive_limits : commissioning.bus.DriveLimits
         ``torque_nm`` (0x6072), ``speed_rad_s`` (0x6080), ``position_min_rad`` and
-        ``position_max_rad`` (0x607D), as the drive reports them.
+        ``position_max_rad`` (0x607D), as the drive reports them; ``untrusted`` names the
+        values it gave that are no limit (a missing limit then needs the operator's value).
     plant_motor_inertia : float or None
         Jm of the simulated plant, kg m^2: the default motor inertia of a simulated run.
         A real drive needs ``--motor-inertia`` (the nameplate value).
@@ -285,9 +302,11 @@ def resolve_limits(s: Settings, drive_limits: Any, plant_motor_inertia: float | 
     """
     from .method import Limits
 
-    torque = _tighter("--torque-limit", s.torque_limit, drive_limits.torque_nm, "Nm", "torque limit (0x6072)")
+    untrusted = getattr(drive_limits, "untrusted", None) or {}
+    torque = _tighter("--torque-limit", s.torque_limit, drive_limits.torque_nm, "Nm", "torque limit (0x6072)",
+                      untrusted.get("torque_nm"))
     speed = _tighter("--speed-limit", s.speed_limit, drive_limits.speed_rad_s, "rad/s",
-                     "speed limit (0x6080)")
+                     "speed limit (0x6080)", untrusted.get("speed_rad_s"))
     travel = drive_travel_rad(drive_limits.position_min_rad, drive_limits.position_max_rad)
     if travel is None and s.position_limit is None and default_travel_rad is not None:
         travel = default_travel_rad

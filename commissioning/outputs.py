@@ -41,6 +41,8 @@ PARAMETERS_TXT = "parameters.txt"
 BODE_PNG = "bode.png"
 TRACES_PNG = "traces.png"
 VERIFICATION_PNG = "verification.png"
+#: The process data the tool mapped (cantools DBC): ``python -m cantools decode`` a --log-file.
+PROCESS_DATA_DBC = "process-data.dbc"
 
 #: Tuning objects of the drive (docs/drive-interface.md): (index, sub, name, unit).
 TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
@@ -97,10 +99,12 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
     import canopen
     from canopen.objectdictionary import export_od
 
-    if eds_path is None:
-        from sim import (
-            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
-        )
+    if eds_path is None:  # the object dictionary of the result's drive profile (default: sim's)
+        from .profiles import load_profile
+
+        eds_path = load_profile((result.get("drive") or {}).get("profile") or "sim").eds
+        if eds_path is None:
+            raise CommissioningError("the result's drive profile ships no object dictionary for the DCF")
     od = canopen.import_od(str(eds_path), node_id)
     for index, sub, _name, value, _unit in tuned_parameters(result):
         var = od[index][sub]
@@ -110,6 +114,17 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
     cycle.value_raw = None
     cycle.value = int(round(float(result["sample_time_s"]) * 1e6))
     export_od(od, str(path), doc_type="dcf")
+
+
+def _profile_has_tuning_objects(result: Mapping[str, Any]) -> bool:
+    """False for a result made through a profile with no tuning objects (cia402): no DCF then."""
+    from .profiles import load_profile
+
+    name = (result.get("drive") or {}).get("profile") or "sim"
+    try:
+        return load_profile(name).has_tuning_objects
+    except CommissioningError:  # a profile file no longer where it was: write what the EDS holds
+        return True
 
 
 # --- result, trace, FRF --------------------------------------------------------------------
@@ -304,7 +319,7 @@ def plot_verification(path: Path, step: Mapping[str, Sequence[float]], predictio
 # --- the whole folder ---------------------------------------------------------------------
 
 OUTPUT_NAMES = (RESULT_JSON, TRACE_CSV, FRF_CSV, VERIFICATION_CSV, PARAMETERS_DCF, PARAMETERS_TXT,
-                BODE_PNG, TRACES_PNG, VERIFICATION_PNG)
+                BODE_PNG, TRACES_PNG, VERIFICATION_PNG, PROCESS_DATA_DBC)
 
 
 def prepare_out_dir(out_dir: str | Path) -> list[str]:
@@ -379,7 +394,7 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
             _do(PARAMETERS_TXT, write_parameter_list, result)
             if drive is not None:
                 _do(PARAMETERS_DCF, lambda p: drive.export_dcf(p))
-            else:
+            elif _profile_has_tuning_objects(result):
                 _do(PARAMETERS_DCF, write_dcf_from_eds, result, node_id)
     if step is not None:
         _do(VERIFICATION_CSV, write_verification_csv, step)

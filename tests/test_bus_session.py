@@ -119,13 +119,17 @@ def test_connect_identity_limits(session, drive):
         torque_nm=drive.value(0x6072) / 1000 * drive.value(0x6076) * 1e-3,
         speed_rad_s=drive.value(0x6080) * 2 * math.pi / 60,
         position_min_rad=pmin * 1e-5 if pmin < pmax else None,
-        position_max_rad=pmax * 1e-5 if pmin < pmax else None)
+        position_max_rad=pmax * 1e-5 if pmin < pmax else None,
+        untrusted={} if pmin < pmax else {"position_rad": f"0x607D is off (min {pmin} >= max {pmax})"})
     assert info.limits.torque_nm == pytest.approx(10.0)
+    assert info.profile == "sim"  # chosen by the identity 0x1018
+    assert info.resolutions == {"torque_nm": 1e-6, "velocity_rad_s": 1e-6, "position_rad": 1e-5}
     assert info.sample_time_s == pytest.approx(1e-3)
     assert session.pacing == "lockstep"  # default on the virtual bus
 
 
 def test_connect_reports_software_position_limits(session, sdo):
+    session.connect()  # the object dictionary is the profile's, chosen on connecting
     session.node.sdo[0x607D][1].raw = -5_000_000
     session.node.sdo[0x607D][2].raw = 7_000_000
     limits = session.connect().limits
@@ -431,7 +435,9 @@ def test_export_dcf(session, tmp_path):
 
 
 def test_pdo_frames_are_the_dbc_frames(session):
+    """The frames the tool maps for the sim profile are those of the simulator's dbc/drive.dbc."""
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    session.connect()
     session.cyclic.set_command(0x000F, 10, -1234567)
     decoded = db.get_message_by_frame_id(0x201).decode(bytes(session.cyclic.rpdo1.data))
     assert decoded["Controlword"] == 0x000F

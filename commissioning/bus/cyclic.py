@@ -1,8 +1,9 @@
 """Cyclic process data: RPDOs, SYNC, the TPDOs of that cycle, and the one per-cycle check.
 
-Per cycle :meth:`CyclicExchange.exchange` sends RPDO1 (and RPDO2 where it changes), then SYNC,
-then waits for the drive's TPDO1 and TPDO2 of that cycle: the TPDO callbacks (canopen's
-Notifier thread) release a lock when the pair is complete. :meth:`CyclicExchange.cycle` is that
+Per cycle :meth:`CyclicExchange.exchange` sends the RPDOs (those with the controlword and the
+torque every cycle, the others where they change), then SYNC, then waits for every TPDO of
+that cycle: the TPDO callbacks (canopen's Notifier thread) release a lock when the set is
+complete. The frames are those the tool mapped (:mod:`.pdo`). :meth:`CyclicExchange.cycle` is that
 exchange plus the check every cyclic caller makes (the torque axis, the velocity step): the
 TPDOs came, no EMCY or non-OPERATIONAL heartbeat, the statusword says OPERATION ENABLED, the
 mode display is the commanded mode, the heartbeat is not overdue. A failed check raises
@@ -25,7 +26,7 @@ import can
 from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
-from .pdo import ProcessData
+from .pdo import TPDO_ROLES, ProcessData
 from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
 
 PACINGS = ("lockstep", "realtime")
@@ -72,47 +73,68 @@ class CyclicExchange:
         self._log = traffic_log
         self._bus_send = bus.send
         self.sample_time_s: float | None = None
-        #: Counters: SYNCs sent, TPDO1/TPDO2 received, TPDOs that came unasked (late/duplicate).
-        self.stats = {"sync": 0, "tpdo1": 0, "tpdo2": 0, "unexpected_tpdo": 0, "bad_tpdo": 0}
+        #: Counters: SYNCs sent, TPDOs received (by name), TPDOs that came unasked
+        #: (late/duplicate) or with a wrong length.
+        self.stats = {"sync": 0, **{c.name.lower(): 0 for c in pd.tpdos}, "unexpected_tpdo": 0, "bad_tpdo": 0}
         self.overruns = 0
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
         self.heartbeat_timeout_s = 0.0
 
+        # RPDOs: one message and one list of raw values each; a role is (frame, position)
+        self._rx = []
+        self._rx_role: dict[str, tuple[list, int]] = {}
+        for codec in pd.rpdos:
+            values = [0] * len(codec.entries)
+            msg = can.Message(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
+            self._rx.append((msg, codec.struct.pack_into, values))
+            for i, role in enumerate(codec.roles):
+                if role is not None:
+                    self._rx_role[role] = (values, i)
+        #: RPDOs sent every cycle (they carry the controlword, the mode or the torque); the
+        #: others only in cycles that ask for all (velocity mode, enabling, stopping).
+        self._rx_every = [f for f, c in zip(self._rx, pd.rpdos)
+                          if c.has("controlword") or c.has("mode") or c.has("torque")]
+        self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
+        self.rpdo1 = self._rx[0][0]
+        self.torque_scale = pd.frame_of("torque").scale("torque")
+        self.velocity_target_scale = pd.frame_of("target_velocity").scale("target_velocity")
+        self._torque_actual_scale = pd.frame_of("torque_actual").scale("torque_actual")
+        self._velocity_scale = pd.frame_of("velocity").scale("velocity")
+        self._position_scale = pd.frame_of("position").scale("position")
+
         # state shared with the Notifier thread (written there, read here after the release)
-        self._want = 0  # bit 0: TPDO1 of this cycle awaited, bit 1: TPDO2
+        self._raw = dict.fromkeys(TPDO_ROLES, 0)
+        self._want = 0  # bit k: TPDO k of this cycle awaited
+        self._all = (1 << len(pd.tpdos)) - 1
         # held while a cycle's TPDOs are awaited, released by the callback that completes the
-        # pair (a bare Lock is cheaper than an Event here)
+        # set (a bare Lock is cheaper than an Event here)
         self._rx_done = threading.Lock()
         self._rx_done.acquire()
-        self.statusword = 0
-        self.mode_display = 0
-        self._torque_raw = 0
-        self._velocity_raw = 0
-        self._position_raw = 0
-
-        self.rpdo1 = can.Message(arbitration_id=pd.rpdo1.cob_id, is_extended_id=False, data=bytearray(pd.rpdo1.dlc))
-        self.rpdo2 = can.Message(arbitration_id=pd.rpdo2.cob_id, is_extended_id=False, data=bytearray(pd.rpdo2.dlc))
-        self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
-        self._pack_r1 = pd.rpdo1.struct.pack_into
-        self._pack_r2 = pd.rpdo2.struct.pack_into
-        self._unpack_t1 = pd.tpdo1.struct.unpack
-        self._unpack_t2 = pd.tpdo2.struct.unpack
-        self.torque_scale = pd.rpdo1.scale("torque_fine_nm")
-        self.velocity_target_scale = pd.rpdo2.scale("target_velocity_rad_s")
-        self._torque_actual_scale = pd.tpdo1.scale("torque_actual_nm")
-        self._velocity_scale = pd.tpdo2.scale("velocity_rad_s")
-        self._position_scale = pd.tpdo2.scale("position_rad")
-        self._pack_r2(self.rpdo2.data, 0, 0, 0)
+        self._callbacks = [self._tpdo_callback(k, c) for k, c in enumerate(pd.tpdos)]
 
     # ------------------------------------------------------------------ frames
     def set_command(self, controlword: int, mode: int, torque_raw: int = 0) -> None:
-        """RPDO1: controlword, mode of operation, fine torque (counts); struct.error if it does not fit."""
-        self._pack_r1(self.rpdo1.data, 0, controlword, mode, torque_raw)
+        """Controlword, mode of operation, torque (counts); struct.error if it does not fit."""
+        role = self._rx_role
+        values, i = role["controlword"]
+        values[i] = controlword
+        values, i = role["mode"]
+        values[i] = mode
+        values, i = role["torque"]
+        values[i] = torque_raw
+        self._pack(self._rx_every)  # every role set here sits in one of these
 
     def set_target_velocity(self, velocity_raw: int = 0) -> None:
-        """RPDO2: target velocity (counts), target torque 0; struct.error if it does not fit."""
-        self._pack_r2(self.rpdo2.data, 0, velocity_raw, 0)
+        """Target velocity (counts); struct.error if it does not fit."""
+        values, i = self._rx_role["target_velocity"]
+        values[i] = velocity_raw
+        self._pack(self._rx)
+
+    @staticmethod
+    def _pack(frames) -> None:
+        for msg, pack_into, values in frames:
+            pack_into(msg.data, 0, *values)
 
     def torque_counts(self, torque_nm: float) -> int:
         return round(torque_nm / self.torque_scale)
@@ -121,57 +143,58 @@ class CyclicExchange:
         return round(velocity_rad_s / self.velocity_target_scale)
 
     @property
+    def statusword(self) -> int:
+        return self._raw["statusword"]
+
+    @property
+    def mode_display(self) -> int:
+        return self._raw["mode_display"]
+
+    @property
     def velocity_rad_s(self) -> float:
-        return self._velocity_raw * self._velocity_scale
+        return self._raw["velocity"] * self._velocity_scale
 
     @property
     def position_rad(self) -> float:
-        return self._position_raw * self._position_scale
+        return self._raw["position"] * self._position_scale
 
     @property
     def torque_actual_nm(self) -> float:
-        return self._torque_raw * self._torque_actual_scale
+        return self._raw["torque_actual"] * self._torque_actual_scale
 
     def subscribe(self, network) -> None:
-        network.subscribe(self.pd.tpdo1.cob_id, self._on_tpdo1)
-        network.subscribe(self.pd.tpdo2.cob_id, self._on_tpdo2)
+        for codec, callback in zip(self.pd.tpdos, self._callbacks):
+            network.subscribe(codec.cob_id, callback)
 
     def unsubscribe(self, network) -> None:
-        for cob_id in (self.pd.tpdo1.cob_id, self.pd.tpdo2.cob_id):
-            network.subscribers.pop(cob_id, None)
+        for codec in self.pd.tpdos:
+            network.subscribers.pop(codec.cob_id, None)
 
     # ------------------------------------------------------------------ Notifier-thread callbacks
-    def _on_tpdo1(self, can_id, data, timestamp) -> None:
-        try:
-            self.statusword, self.mode_display, self._torque_raw = self._unpack_t1(data)
-        except struct.error:
-            self.stats["bad_tpdo"] += 1
-            return
-        self.stats["tpdo1"] += 1
-        want = self._want
-        if want & 1:
-            want &= 2
-            self._want = want
-            if not want:
-                self._release()
-        else:
-            self.stats["unexpected_tpdo"] += 1
+    def _tpdo_callback(self, k: int, codec):
+        unpack = codec.struct.unpack
+        fields = [(i, role) for i, role in enumerate(codec.roles) if role is not None]
+        raw, stats, bit, name = self._raw, self.stats, 1 << k, codec.name.lower()
 
-    def _on_tpdo2(self, can_id, data, timestamp) -> None:
-        try:
-            self._velocity_raw, self._position_raw = self._unpack_t2(data)
-        except struct.error:
-            self.stats["bad_tpdo"] += 1
-            return
-        self.stats["tpdo2"] += 1
-        want = self._want
-        if want & 2:
-            want &= 1
-            self._want = want
-            if not want:
-                self._release()
-        else:
-            self.stats["unexpected_tpdo"] += 1
+        def on_tpdo(can_id, data, timestamp) -> None:
+            try:
+                values = unpack(data)
+            except struct.error:
+                stats["bad_tpdo"] += 1
+                return
+            for i, role in fields:
+                raw[role] = values[i]
+            stats[name] += 1
+            want = self._want
+            if want & bit:
+                want &= ~bit
+                self._want = want
+                if not want:
+                    self._release()
+            else:
+                stats["unexpected_tpdo"] += 1
+
+        return on_tpdo
 
     def _release(self) -> None:
         try:
@@ -189,26 +212,25 @@ class CyclicExchange:
             self._log.tx(msg)
 
     def send_without_waiting(self) -> None:
-        """RPDO1, RPDO2, SYNC, not waiting for an answer (a drive that no longer answers)."""
-        self.send(self.rpdo1)
-        self.send(self.rpdo2)
+        """Every RPDO, then SYNC, not waiting for an answer (a drive that no longer answers)."""
+        for msg, _, _ in self._rx:
+            self.send(msg)
         self.send(self.sync)
 
     def restart_clock(self) -> None:
         """Realtime pacing starts a new SYNC grid at the next cycle."""
         self._next_sync = None
 
-    def exchange(self, rpdo2: bool, timeout_s: float) -> None:
-        """RPDO1 (and RPDO2), SYNC, wait for TPDO1 and TPDO2 (:class:`NoTpdo` if not)."""
+    def exchange(self, all_rpdos: bool, timeout_s: float) -> None:
+        """The RPDOs (those of every cycle, or all), SYNC, wait for every TPDO (:class:`NoTpdo` if not)."""
         if self.pacing == "realtime":
             self._pace()
         done = self._rx_done
-        done.acquire(False)  # re-take it if a late pair of a timed-out cycle released it
-        self._want = 3
+        done.acquire(False)  # re-take it if a late set of a timed-out cycle released it
+        self._want = self._all
         send = self.send
-        send(self.rpdo1)
-        if rpdo2:
-            send(self.rpdo2)
+        for msg, _, _ in (self._rx if all_rpdos else self._rx_every):
+            send(msg)
         send(self.sync)
         self.stats["sync"] += 1
         if not done.acquire(True, timeout_s):
@@ -216,7 +238,7 @@ class CyclicExchange:
 
     def missing(self) -> list[str]:
         """The TPDOs the last cycle still waits for."""
-        return [name for bit, name in ((1, "TPDO1"), (2, "TPDO2")) if self._want & bit]
+        return [c.name for k, c in enumerate(self.pd.tpdos) if self._want & (1 << k)]
 
     def _pace(self) -> None:
         ts = self.sample_time_s
@@ -231,10 +253,10 @@ class CyclicExchange:
             self._next_sync = now
         self._next_sync += ts
 
-    def cycle(self, mode: Mode, rpdo2: bool, timeout_s: float) -> None:
+    def cycle(self, mode: Mode, all_rpdos: bool, timeout_s: float) -> None:
         """One cycle and its check (the only one): :class:`CycleFailure` when it fails."""
         try:
-            self.exchange(rpdo2, timeout_s)
+            self.exchange(all_rpdos, timeout_s)
         except NoTpdo:
             raise CycleFailure("timeout", self.snapshot()) from None
         except BusError as e:

@@ -18,14 +18,23 @@ from ..errors import BusError, CommissioningError, CommunicationTimeoutError, Dr
 from . import cia402
 from .cia402 import Command, Mode, State
 from .cyclic import CyclicExchange, NoTpdo
-from .sdo import SdoAccess, od_name
+from ..profiles.model import ObjectRef
+from .sdo import SdoAccess
 from .watch import NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
 
-#: Objects the SDO part of the safe stop writes, in order, with their value: every torque and
-#: velocity set-point to zero, then the controlword "disable voltage".
-SAFE_STOP_WRITES = ((0x2010, 0), (0x6071, 0), (0x60FF, 0), (0x6040, int(Command.DISABLE_VOLTAGE)))
+#: The controlword object.
+CONTROLWORD = ObjectRef(0x6040)
+
+
+def safe_stop_objects(profile) -> tuple[tuple[ObjectRef, int], ...]:
+    """What the SDO part of the safe stop writes, in order: every torque and velocity
+    set-point the profile names to zero, then the controlword "disable voltage"."""
+    t, v = profile.torque, profile.velocity
+    refs = [t.fine_target.object if t.fine_target is not None else None, t.target, v.target]
+    return tuple((r, 0) for r in refs if r is not None) + ((CONTROLWORD, int(Command.DISABLE_VOLTAGE)),)
+
 
 
 class Cia402Power:
@@ -41,8 +50,10 @@ class Cia402Power:
         True when the last safe stop was acknowledged by the drive (its SDO answers).
     """
 
-    def __init__(self, sdo: SdoAccess, cyclic: CyclicExchange, watch: NodeWatch):
+    def __init__(self, sdo: SdoAccess, cyclic: CyclicExchange, watch: NodeWatch,
+                 stop_writes: tuple[tuple[ObjectRef, int], ...] = ((CONTROLWORD, int(Command.DISABLE_VOLTAGE)),)):
         self.sdo = sdo
+        self.stop_writes = tuple((r, v) for r, v in stop_writes if sdo.has_ref(r))
         self.cyclic = cyclic
         self.watch = watch
         self.node_id = sdo.node_id
@@ -160,7 +171,7 @@ class Cia402Power:
 
         By PDO when the drive is held in a cyclic mode: one cycle at zero torque (and zero
         target velocity), one with the controlword "disable voltage"; then by SDO
-        (:data:`SAFE_STOP_WRITES`). A drive in FAULT stays there (no torque). Never raises: on a
+        (:func:`safe_stop_objects`). A drive in FAULT stays there (no torque). Never raises: on a
         dead bus or a silent drive each step that fails is logged and the remaining steps that
         need an answer are skipped.
         """
@@ -200,13 +211,13 @@ class Cia402Power:
             except BusError as e:
                 logger.error("safe stop: %s; the drive could not be told to stop", e)
                 return
-        for index, value in SAFE_STOP_WRITES:
+        for ref, value in self.stop_writes:
             try:
-                self.sdo.write(index, None, value)
-                if index == 0x6040:
+                self.sdo.write_ref(ref, value)
+                if ref == CONTROLWORD:
                     self.stop_confirmed = True
             except SdoAbortedError as e:
-                logger.warning("safe stop: writing %s refused: %s", od_name(index, None), e)
+                logger.warning("safe stop: writing %s refused: %s", ref, e)
             except (CommissioningError, Exception) as e:  # no answer, bus dead: stop trying
-                logger.error("safe stop: writing %s failed: %s", od_name(index, None), e)
+                logger.error("safe stop: writing %s failed: %s", ref, e)
                 return

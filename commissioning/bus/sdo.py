@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
+from canopen.objectdictionary import ODVariable
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from ..errors import BusError, CommunicationTimeoutError, UsageError
@@ -130,6 +131,39 @@ class SdoAccess:
     def upload(self, index: int, subindex: int) -> bytes:
         """Read raw bytes (no object dictionary needed)."""
         return self._run(lambda: self.node.sdo.upload(index, subindex), index, subindex, writing=False)
+
+    def _address(self, ref) -> tuple[int, int | None] | None:
+        """(index, sub-index or None for a plain variable) of an ObjectRef in the dictionary."""
+        od = self.node.object_dictionary
+        if ref.index not in od:
+            return None
+        obj = od[ref.index]
+        if isinstance(obj, ODVariable):
+            return (ref.index, None) if ref.subindex == 0 else None
+        return (ref.index, ref.subindex) if ref.subindex in obj else None
+
+    def read_ref(self, ref, default=None, required: bool = False):
+        """Read a profile's object (:class:`~commissioning.profiles.ObjectRef`, a variable or a
+        sub-index); ``default`` when the dictionary lacks it or the drive refuses it, unless
+        ``required`` (then UsageError / the SDO abort)."""
+        address = self._address(ref)
+        if address is None:
+            if required:
+                raise UsageError(f"{ref} is not in the object dictionary {self.od_source}")
+            return default
+        if required:
+            return self.read(*address)
+        return self.read_optional(*address, default=default)
+
+    def write_ref(self, ref, value) -> None:
+        """Write a profile's object (UsageError when the dictionary lacks it)."""
+        address = self._address(ref)
+        if address is None:
+            raise UsageError(f"{ref} is not in the object dictionary {self.od_source}")
+        self.write(*address, value)
+
+    def has_ref(self, ref) -> bool:
+        return self._address(ref) is not None
 
     def read_optional(self, index: int, subindex: int | None = None, default=None):
         """:meth:`read`, or ``default`` when the drive refuses or the dictionary lacks the object."""

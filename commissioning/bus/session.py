@@ -37,7 +37,7 @@ import logging
 import math
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -46,6 +46,7 @@ import numpy as np
 from canopen.sdo.exceptions import SdoAbortedError
 
 from ..axis import Axis
+from ..profiles.model import ObjectRef
 from ..errors import (
     BusError,
     CommissioningError,
@@ -59,10 +60,11 @@ from .cia402 import Command, Mode, State
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
 from .limits import DriveLimits, TorqueCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
-from .pdo import load_process_data
-from .power import Cia402Power
-from .sdo import SdoAccess, abort_text
-from .tuning import TuningWriter
+from .pdo import process_data, write_dbc
+from .pdo_setup import PdoSetup
+from .power import Cia402Power, safe_stop_objects
+from .sdo import SdoAccess, abort_text, od_name
+from .tuning import TUNING_OBJECTS, TuningWriter
 from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
@@ -88,7 +90,12 @@ class DriveInfo:
         CiA 402 state from 0x6041 (:class:`~commissioning.bus.cia402.State` value).
     limits : DriveLimits
     sample_time_s : float
-        0x1006 in s.
+        The cycle (0x1006, or 0x60C2 where the profile says) in s.
+    profile : str
+        Name of the drive profile in use.
+    resolutions : dict
+        SI per count of the torque the tool commands, the velocity and the position
+        (``torque_nm``, ``velocity_rad_s``, ``position_rad``).
     """
 
     identity: dict
@@ -97,6 +104,8 @@ class DriveInfo:
     state: str
     limits: DriveLimits
     sample_time_s: float
+    profile: str = ""
+    resolutions: dict = field(default_factory=dict)
 
 
 class CanTorqueAxis(Axis):
@@ -137,9 +146,15 @@ class DriveSession:
     sdo_timeout_s : float
         SDO response timeout, s.
     eds_path : path-like or None
-        Object dictionary of the drive; default the contract's ``sim/data/drive.eds``.
-    dbc_path : path-like or None
-        Process-data frames; default ``dbc/drive.dbc``.
+        The drive's EDS or DCF (read with canopen's ``import_od``); default the profile's own.
+    profile : DriveProfile, str or None
+        The drive profile (a shipped name or a TOML path); None: chosen by the identity 0x1018
+        on :meth:`connect` (``cia402`` when no shipped profile matches).
+    store_pdo_mapping : bool
+        On :meth:`close`, store the PDO mapping the tool set up (0x1010:02) instead of writing
+        the drive's own back.
+    rated_torque_nm, increments_per_rev, torque_constant_nm_per_a : float or None
+        The operator's values for units the drive does not give (0x6076 = 0, no 0x608F, ...).
     """
 
     #: In lockstep the TPDO deadline has no physical meaning (the drive's time only advances on
@@ -161,7 +176,11 @@ class DriveSession:
     sample_time_sdo_timeout_s = 2.0
 
     def __init__(self, bus: can.BusABC, node_id: int = 1, pacing: str | None = None, log_file=None,
-                 tpdo_timeout_s: float = 0.1, sdo_timeout_s: float = 0.5, eds_path=None, dbc_path=None):
+                 tpdo_timeout_s: float = 0.1, sdo_timeout_s: float = 0.5, eds_path=None, profile=None,
+                 store_pdo_mapping: bool = False, rated_torque_nm: float | None = None,
+                 increments_per_rev: float | None = None, torque_constant_nm_per_a: float | None = None):
+        from ..profiles import DriveProfile, load_profile
+
         if not (isinstance(node_id, int) and 1 <= node_id <= 127):
             raise UsageError(f"node id must be an integer 1..127, got {node_id!r}")
         if pacing is None:
@@ -176,24 +195,30 @@ class DriveSession:
         self.pacing = pacing
         self.tpdo_timeout_s = float(tpdo_timeout_s)
         self.sdo_timeout_s = float(sdo_timeout_s)
-        self.pd = load_process_data(node_id, dbc_path)
-        if eds_path is None:
-            from sim import EDS_PATH  # the contract's object dictionary
-
-            eds_path = EDS_PATH
-        self.eds_path = Path(eds_path)
-        try:
-            node = canopen.RemoteNode(node_id, str(self.eds_path))
-        except Exception as e:  # canopen/configparser raise various types on a bad file
-            raise UsageError(f"cannot load the object dictionary {self.eds_path}: {e}") from e
+        self.store_pdo_mapping = bool(store_pdo_mapping)
+        self._unit_overrides = {"rated_torque_nm": rated_torque_nm, "increments_per_rev": increments_per_rev,
+                                "torque_constant_nm_per_a": torque_constant_nm_per_a}
+        #: The drive profile: given, or chosen by the identity 0x1018 in :meth:`connect`.
+        self.profile: DriveProfile | None = (
+            profile if isinstance(profile, DriveProfile) or profile is None else load_profile(profile))
+        #: How the profile was chosen: "given", "identity" or "default" (cia402: no shipped match).
+        self.profile_source = "given" if self.profile is not None else None
+        if eds_path is None and self.profile is not None:
+            eds_path = self.profile.eds
+        self.eds_path = Path(eds_path) if eds_path is not None else None
+        node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+        if self.eds_path is not None:
+            self._use_object_dictionary(node, self.eds_path)
         self.node = node
 
         self._log = TrafficLog(log_file, bus_channel_name(bus)) if log_file is not None else None
-        self.sdo = SdoAccess(node, self.sdo_timeout_s, self.eds_path)
+        self.sdo = SdoAccess(node, self.sdo_timeout_s, self.eds_path or "(none yet)")
         self.watch = NodeWatch(node, self.heartbeat_grace_s)
-        self.cyclic = CyclicExchange(bus, self.pd, self.watch, pacing, self._log)
-        self.power = Cia402Power(self.sdo, self.cyclic, self.watch)
-        self.power.tpdo_timeout_s = self.tpdo_timeout_s
+        self.cyclic: CyclicExchange | None = None  # made by connect(), from the profile's PDOs
+        self.power: Cia402Power | None = None
+        self.pd = None
+        self.units = None
+        self.pdo_setup: PdoSetup | None = None
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
         self._closed = False
@@ -203,7 +228,6 @@ class DriveSession:
 
         self.network = LoggingNetwork(bus, self._log)
         self.network.add_node(node)
-        self.cyclic.subscribe(self.network)
         try:
             self.network.connect()
         except (ValueError, can.CanError) as e:  # ValueError: the bus already has a Notifier
@@ -211,16 +235,27 @@ class DriveSession:
                 self._log.stop()
             raise BusError(f"cannot listen on the CAN bus: {e}") from e
 
+    def _use_object_dictionary(self, node, path: Path) -> None:
+        """Read the EDS/DCF at ``path`` with canopen and make it the node's dictionary."""
+        try:
+            od = canopen.import_od(str(path), self.node_id)
+        except Exception as e:  # canopen/configparser raise various types on a bad file
+            raise UsageError(f"cannot load the object dictionary {path}: {e}") from e
+        node.object_dictionary = od
+        node.sdo.od = od
+        if hasattr(self, "sdo"):
+            self.sdo.od_source = path
+
     # ------------------------------------------------------------------ what the parts report
     @property
     def stats(self) -> dict:
         """Counters: SYNCs sent, TPDO1/TPDO2 received, TPDOs that came unasked (late/duplicate)."""
-        return self.cyclic.stats
+        return self.cyclic.stats if self.cyclic is not None else {}
 
     @property
     def overruns(self) -> int:
         """Realtime cycles whose TPDOs came after the next SYNC date."""
-        return self.cyclic.overruns
+        return self.cyclic.overruns if self.cyclic is not None else 0
 
     @property
     def emcy_log(self) -> list:
@@ -230,7 +265,7 @@ class DriveSession:
     @property
     def stop_confirmed(self) -> bool:
         """True when the last safe stop was acknowledged by the drive (its SDO answers)."""
-        return self.power.stop_confirmed
+        return self.power is not None and self.power.stop_confirmed
 
     # ------------------------------------------------------------------ context, close
     def __enter__(self) -> DriveSession:
@@ -248,16 +283,22 @@ class DriveSession:
         if self._closed:
             return
         try:
-            if self.power.mode is not None or not self.power.safe and self._connected:
+            if self.power is not None and (self.power.mode is not None or not self.power.safe and self._connected):
                 self.safe_stop()
             if self.torque_cap.own is not None:
                 try:
                     self.restore_limits()
                 except Exception:
-                    logger.exception("writing back the drive's own max torque 0x6072 failed")
+                    logger.exception("writing back the drive's own max torque failed")
+            if self.pdo_setup is not None and self.pdo_setup.saved:
+                try:
+                    self._finish_pdo_mapping()
+                except Exception:
+                    logger.exception("writing back the drive's own PDO mapping failed")
         finally:
             self._closed = True
-            self.power.closed = True
+            if self.power is not None:
+                self.power.closed = True
             for step in (self.network.stop_notifier, self._detach):
                 try:
                     step()
@@ -266,31 +307,47 @@ class DriveSession:
             if self._log is not None:
                 self._log.stop()
 
+    def _finish_pdo_mapping(self) -> None:
+        """The drive's own PDO mapping written back, or the tool's stored (``store_pdo_mapping``)."""
+        if self.store_pdo_mapping:
+            store = self.profile.store if self.profile is not None else None
+            self.pdo_setup.store(store.object if store else None, store.signature if store else "save")
+        else:
+            self.pdo_setup.restore()
+
     def _detach(self) -> None:
-        self.cyclic.unsubscribe(self.network)
+        if self.cyclic is not None:
+            self.cyclic.unsubscribe(self.network)
         if self.node_id in self.network:
             del self.network[self.node_id]
 
     # ------------------------------------------------------------------ connect
     def connect(self, timeout_s: float = 2.0) -> DriveInfo:
-        """Find the drive and read what the tool needs to know about it.
+        """Find the drive, choose its profile, read what the tool needs, map the PDOs.
 
         Waits for a heartbeat or an SDO answer (up to ``timeout_s``), then reads the identity
-        0x1018, the device name 0x1008, the statusword 0x6041, the limits 0x6072/0x6076,
-        0x6080, 0x607D, the cycle 0x1006 and the heartbeat period 0x1017.
+        0x1018 (which chooses the profile when none was given: a shipped profile's ``match``,
+        else ``cia402``), the device name 0x1008, the heartbeat period, the statusword 0x6041,
+        the objects of the profile's units, the limits and the cycle; then maps the profile's
+        PDOs by SDO (:mod:`.pdo_setup`).
 
         Raises
         ------
         DriveNotFoundError
             Nothing answered at the node id within ``timeout_s``.
+        UsageError
+            No object dictionary (the profile ships none and no EDS was given), a unit the
+            drive does not give, or a PDO the profile maps that the dictionary cannot carry.
         """
+        from ..profiles import find_profile, load_profile, objects_to_read, resolve_units
+
         self._check_open()
         sdo = self.sdo
         deadline = time.monotonic() + timeout_s
         answered = False
         while not answered:
             try:
-                sdo.read(0x1000)
+                sdo.upload(0x1000, 0)  # raw: the dictionary may not be known yet
                 answered = True
             except SdoAbortedError:
                 answered = True  # an abort is an answer
@@ -301,35 +358,81 @@ class DriveSession:
                         f"no drive at node {self.node_id} ({what} within {timeout_s:g} s)") from None
         identity = {}
         for sub, key in ((1, "vendor_id"), (2, "product_code"), (3, "revision"), (4, "serial")):
-            value = sdo.read_optional(0x1018, sub)
-            if value is not None:
-                identity[key] = int(value)
+            try:
+                identity[key] = int.from_bytes(sdo.upload(0x1018, sub)[:4], "little")
+            except SdoAbortedError:
+                pass
+        if self.profile is None:
+            self.profile = find_profile(identity)
+            self.profile_source = "identity"
+            if self.profile is None:
+                self.profile, self.profile_source = load_profile("cia402"), "default"
+        profile = self.profile
+        if self.eds_path is None:
+            if profile.eds is None:
+                raise UsageError(f"the drive profile {profile.name!r} ships no object dictionary: give the "
+                                 "drive's EDS or DCF with --eds")
+            self.eds_path = Path(profile.eds)
+            self._use_object_dictionary(self.node, self.eds_path)
         device_name = sdo.read_optional(0x1008, None, "") or ""
-        hb_ms = sdo.read_optional(0x1017, None, 0) or 0
+        hb = profile.heartbeat
+        hb_ms = (sdo.read_ref(hb) or 0) if hb is not None else 0
         self.heartbeat_period_s = hb_ms / 1000.0 if hb_ms else None
         if not self.watch.seen and self.heartbeat_period_s:
             self.watch.event.wait(min(max(deadline - time.monotonic(), 0.0), 2.5 * self.heartbeat_period_s))
         nmt_state = self.watch.state_name
+        values = {}
+        for ref in objects_to_read(profile):
+            value = sdo.read_ref(ref)
+            if value is not None:
+                values[ref.key] = value
+        self.units = resolve_units(profile, values, **self._unit_overrides)
+        first = self.cyclic is None
+        if first:
+            self.pd = process_data(profile, self.node.object_dictionary, self.units, self.node_id)
+            self.cyclic = CyclicExchange(self.bus, self.pd, self.watch, self.pacing, self._log)
+            self.power = Cia402Power(self.sdo, self.cyclic, self.watch, safe_stop_objects(profile))
+            self.torque_cap.configure(profile.torque.max, self.units.torque_nm_per_count)
+        self.power.tpdo_timeout_s = self.tpdo_timeout_s
         state = self.read_state()
         self.limits = self.read_limits()
         self.sample_time_s = self._read_sample_time()
         self.cyclic.sample_time_s = self.sample_time_s
+        if first:
+            self.pdo_setup = PdoSetup(sdo, self.pd)
+            self.pdo_setup.apply()
+            self.cyclic.subscribe(self.network)
         self._connected = True
-        return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s)
+        return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s,
+                         profile=profile.name, resolutions=self.units.resolutions())
 
     def read_state(self) -> State:
         """The CiA 402 state, from the statusword 0x6041 read by SDO."""
+        if self.power is None:
+            self.connect()
         return self.power.read_state()
 
     def read_limits(self) -> DriveLimits:
-        """0x6072 (with 0x6076), 0x6080, 0x607D in SI (see :class:`DriveLimits`)."""
-        return read_limits(self.sdo)
+        """The profile's torque, speed and position limits in SI (see :class:`DriveLimits`)."""
+        return read_limits(self.sdo, self.profile, self.units)
+
+    def write_dbc(self, path) -> Path:
+        """The process data the tool mapped, as a DBC (cantools) at ``path``, for decoding a bus log."""
+        if self.pd is None:
+            raise UsageError("connect() first: the process data are known once the PDOs are mapped")
+        return write_dbc(self.pd, path)
 
     def _read_sample_time(self) -> float:
-        us = self.sdo.read(0x1006)
-        if not us:
-            raise DriveFaultError("the drive reports a communication cycle 0x1006 of 0 us")
-        return us * 1e-6
+        from ..profiles import cycle_time_s
+
+        spec = self.profile.cycle
+        i = spec.object.index
+        subs = (0,) if spec.kind == "period_us" else (1, 2)
+        values = {(i, sub): self.sdo.read_ref(ObjectRef(i, sub), required=True) for sub in subs}
+        ts = cycle_time_s(spec, values)
+        if not ts > 0:
+            raise DriveFaultError(f"the drive reports a communication cycle {spec.object} of 0")
+        return ts
 
     def _ensure_connected(self) -> None:
         self._check_open()
@@ -352,15 +455,21 @@ class DriveSession:
         self._check_open()
         if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
             raise UsageError(f"sample time must be a positive number of seconds, got {sample_time_s!r}")
+        from ..profiles import cycle_values
+
+        self._ensure_connected()
         us = round(sample_time_s * 1e6)
         if us < 1 or abs(us * 1e-6 - sample_time_s) > 1e-12 + 1e-9 * sample_time_s:
             raise UsageError(f"sample time {sample_time_s!r} s is not a whole number of microseconds")
+        writes = cycle_values(self.profile.cycle, sample_time_s)
         try:
             with self.sdo.patient(self.sample_time_sdo_timeout_s):
-                self.sdo.write(0x1006, None, us)
+                for index, sub, value in writes:
+                    self.sdo.write(index, sub or None, value)
         except SdoAbortedError as e:
+            what = ", ".join(f"{od_name(i, sub or None)} = {v}" for i, sub, v in writes)
             raise UsageError(f"the drive refuses a sample time of {sample_time_s * 1e3:g} ms "
-                             f"(0x1006 = {us} us; SDO abort 0x{e.code:08X}: {abort_text(e)})") from e
+                             f"({what}; SDO abort 0x{e.code:08X}: {abort_text(e)})") from e
         self.sample_time_s = us * 1e-6
         self.cyclic.sample_time_s = self.sample_time_s
 
@@ -409,7 +518,8 @@ class DriveSession:
         See :meth:`.power.Cia402Power.safe_stop`: by PDO while the drive is held in a cyclic
         mode, then by SDO; never raises.
         """
-        self.power.safe_stop(self.tpdo_timeout_s)
+        if self.power is not None:
+            self.power.safe_stop(self.tpdo_timeout_s)
 
     # ------------------------------------------------------------------ torque axis
     def torque_axis(self) -> CanTorqueAxis:
@@ -527,7 +637,7 @@ class DriveSession:
     # ------------------------------------------------------------------ tuning
     def read_tuning(self) -> dict:
         """PI and biquads from the drive by SDO: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
-        self._check_open()
+        self._ensure_connected()
         return self.tuning.read()
 
     def write_tuning(self, kp: float, ti: float, biquads) -> dict:
@@ -543,10 +653,21 @@ class DriveSession:
             The parameters the drive held before (as :meth:`read_tuning`).
         """
         self._check_open()
+        self._ensure_connected()
+        self._check_tuning_objects()
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
         return self.tuning.write(kp, ti, biquads)
+
+    def _check_tuning_objects(self) -> None:
+        profile = self.profile
+        if not profile.has_tuning_objects:
+            raise UsageError(f"the drive profile {profile.name!r} has no tuning objects: nothing "
+                             "vendor-specific is written")
+        if profile.tuning_objects() != TUNING_OBJECTS:
+            raise UsageError(f"the drive profile {profile.name!r}: this version writes only the tuning "
+                             "objects of the sim profile (PI 0x2100, biquads 0x2101..0x2104)")
 
     def restore_tuning(self, previous: dict) -> None:
         """Write back what :meth:`write_tuning` returned (:meth:`.tuning.TuningWriter.restore`)."""
@@ -577,12 +698,13 @@ class DriveSession:
     # ------------------------------------------------------------------ parameters / DCF
     def read_parameters(self) -> list[dict]:
         """Every readable object of the EDS read from the drive by SDO (:func:`.parameters.read_parameters`)."""
-        self._check_open()
+        self._ensure_connected()
         return parameters.read_parameters(self.sdo)
 
     def export_dcf(self, path) -> list[dict]:
         """The drive's current parameters read by SDO, written as a DCF (:func:`.parameters.export_dcf`)."""
         self._check_open()
+        self._ensure_connected()
         return parameters.export_dcf(self.sdo, self.eds_path, self.node_id, path)
 
 

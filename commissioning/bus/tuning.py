@@ -13,6 +13,7 @@ import struct
 from canopen.sdo.exceptions import SdoAbortedError
 
 from ..errors import BusError, CommissioningError, CommunicationTimeoutError, ParameterWriteError, UsageError
+from ..profiles.model import ObjectRef
 from .sdo import SdoAccess, abort_text, od_name
 
 PI_INDEX = 0x2100
@@ -26,6 +27,11 @@ PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 _BIQUAD_WRITE_ORDER = ((4, "zero"), (5, "new"), (4, "new"), (1, "new"), (2, "new"), (3, "new"))
 
 _REAL64 = struct.Struct("<d")
+
+#: The objects this writer touches, in the order a profile lists them (Kp, Ti, then each
+#: biquad's b0 b1 b2 a1 a2): only a profile with exactly these is written by it.
+TUNING_OBJECTS = (ObjectRef(PI_INDEX, 1), ObjectRef(PI_INDEX, 2)) + tuple(
+    ObjectRef(index, sub) for index in BIQUAD_INDICES for sub in range(1, 6))
 
 
 class TuningWriter:

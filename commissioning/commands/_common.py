@@ -109,18 +109,9 @@ def open_drive(s: Settings, console: Console) -> Iterator[OpenDrive]:
     with contextlib.ExitStack() as stack:
         plant_jm = None
         if s.simulated:
-            from sim.drive import SimulatedDrive
-            from sim.plant import load_plant
-
-            try:
-                plant = load_plant(s.plant)
-            except ValueError as exc:  # sim.plant.PlantError
-                raise UsageError(f"--plant: {exc}") from exc
-            plant_jm = float(plant.Jm)
-            interface = "virtual"
             channel = s.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
-            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=s.node_id,
-                                               plant=plant))
+            plant_jm = _start_simulator(s, channel, stack)
+            interface = "virtual"
             where = f"simulated drive ({s.plant} plant) on virtual bus {channel!r}"
         else:
             # python-can's environment (CAN_INTERFACE, ...) and config files fill what is not
@@ -139,11 +130,36 @@ def open_drive(s: Settings, console: Console) -> Iterator[OpenDrive]:
         elif interface == "virtual":
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
             extra["tpdo_timeout_s"] = VIRTUAL_TPDO_TIMEOUT_S
-        drive = stack.enter_context(DriveSession(bus, node_id=s.node_id, pacing=s.pacing, log_file=log_file,
-                                                 **extra))
+        drive = stack.enter_context(DriveSession(
+            bus, node_id=s.node_id, pacing=s.pacing, log_file=log_file, eds_path=s.eds, profile=s.profile,
+            store_pdo_mapping=s.store_pdo_mapping, rated_torque_nm=s.rated_torque,
+            increments_per_rev=s.increments_per_rev, **extra))
         console.note(f"connecting to node {s.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _start_simulator(s: Settings, channel: str, stack: contextlib.ExitStack) -> float:
+    """``--simulate``: the simulated drive on a virtual ``channel`` (closed with ``stack``).
+
+    The only place the tool builds a simulator (it never imports ``sim`` to talk to a drive);
+    the drive presents ``--eds`` / ``--profile`` when they are given. Returns the plant's Jm.
+    """
+    from sim.drive import SimulatedDrive
+    from sim.plant import load_plant
+
+    try:
+        plant = load_plant(s.plant)
+    except ValueError as exc:  # sim.plant.PlantError
+        raise UsageError(f"--plant: {exc}") from exc
+    presents = {}
+    if s.eds is not None:
+        presents["eds"] = str(s.eds)
+    if s.profile is not None:
+        presents["profile"] = s.profile
+    stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=s.node_id, plant=plant,
+                                       **presents))
+    return float(plant.Jm)
 
 
 def _python_can_configures(key: str) -> bool:
@@ -164,9 +180,15 @@ def _shutdown(bus: Any) -> None:
 
 def show_drive(console: Console, info: Any) -> None:
     console.say("Drive")
-    for name in ("device_name", "identity", "nmt_state", "state", "limits", "sample_time_s"):
+    for name in ("device_name", "identity", "profile", "nmt_state", "state", "limits", "sample_time_s",
+                 "resolutions"):
         if hasattr(info, name):
-            console.say(f"  {name.replace('_', ' '):<14} {_fmt(getattr(info, name))}")
+            value = getattr(info, name)
+            if name == "limits" and dataclasses.is_dataclass(value):
+                value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if f.name != "untrusted"}
+            console.say(f"  {name.replace('_', ' '):<14} {_fmt(value)}")
+    for why in (getattr(getattr(info, "limits", None), "untrusted", None) or {}).values():
+        console.say(f"  not a limit    {why}")
 
 
 def show_limits(console: Console, limits: Any) -> None:
@@ -284,6 +306,8 @@ def drive_record(info: Any, node_id: int) -> dict[str, Any]:
         "identity": dict(getattr(info, "identity", {}) or {}),
         "limits": limits_dict(limits) if limits is not None else None,
         "sample_time_s": getattr(info, "sample_time_s", None),
+        "profile": getattr(info, "profile", None) or None,
+        "resolutions": dict(getattr(info, "resolutions", {}) or {}),
     }
 
 

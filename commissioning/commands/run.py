@@ -59,6 +59,7 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
     try:
         with open_drive(s, console) as od:
             drive = od.drive
+            drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, od.info)
             got.limits = limits = resolve_limits(s, od.info.limits, od.plant_motor_inertia,
                                                  SIMULATED_TRAVEL_RAD if s.simulated else None)
@@ -85,7 +86,10 @@ def run(s: Settings, console: Console | None = None) -> dict[str, Any]:
                         "machine time")
             show_result(console, data)
             onset, written = 0.0, None
-            if may_write(s, console):
+            if not drive.profile.has_tuning_objects:
+                console.say(f"Not written: the drive profile {drive.profile.name!r} has no tuning objects; "
+                            "nothing vendor-specific is written (the parameters are in the outputs).")
+            elif may_write(s, console):
                 offset = _offset_from_start(axis.trace)
                 written = write_and_verify(od, data, limits, ts, console, s.keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s

@@ -1,4 +1,4 @@
-"""Bad input that never reaches a bus: plant files, the DBC, recorded traces.
+"""Bad input that never reaches a bus: plant files, the process data, recorded traces.
 
 Each case must fail with the tool's own error type and one clear line naming what is wrong
 (the CLI prints it as ``commission: error: ...``, exit 2). The CLI-level checks of the limits
@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from dbc import DBC_PATH
 from sim.plant import PlantError, load_plant
 
 # --- plant files --------------------------------------------------------------------------
@@ -67,57 +66,26 @@ def test_plant_file_that_is_a_folder(tmp_path):
         load_plant(tmp_path)
 
 
-# --- the DBC ------------------------------------------------------------------------------
-pdo = pytest.importorskip("commissioning.bus.pdo")
+# --- the process data ---------------------------------------------------------------------
+# The tool reads no DBC: it maps the PDOs its drive profile names and writes their DBC itself
+# (tests/test_bus_pdo.py refuses the mappings it cannot carry; tests/test_profiles.py the files).
 from commissioning.errors import UsageError
 
 
-def _dbc(tmp_path: Path, old: str, new: str) -> Path:
-    text = DBC_PATH.read_text()
-    assert old in text, old
-    path = tmp_path / "drive.dbc"
-    path.write_text(text.replace(old, new, 1))
-    return path
+def test_a_profile_whose_pdo_names_an_object_the_drive_lacks(tmp_path):
+    import canopen
 
+    from commissioning.bus import pdo
+    from commissioning.profiles import load_profile, resolve_units
 
-def test_the_shipped_dbc_loads_strictly():
-    codecs = pdo.load_process_data(1)
-    assert codecs.tpdo1.cob_id == 0x181
-    assert pdo.load_process_data(5).tpdo2.cob_id == 0x285
-
-
-@pytest.mark.parametrize("old,new,fragment", [
-    # strict loading: overlapping signals
-    (" SG_ ModesOfOperation : 16|8@1-", " SG_ ModesOfOperation : 8|8@1-", "overlap"),
-    # strict loading: a signal outside the frame's DLC
-    (" SG_ TorqueSetpointFine : 24|32@1-", " SG_ TorqueSetpointFine : 40|32@1-", "does not fit"),
-    # syntax
-    ("BO_ 513 RPDO1: 7 Master", "BO_ 513 RPDO1 7 Master", "cannot load the DBC"),
-    # a duplicate frame id (cantools only warns; the tool refuses)
-    ("BO_ 769 RPDO2: 8 Master", "BO_ 513 RPDO2: 8 Master", "0x201"),
-])
-def test_dbc_that_fails_strict_loading(tmp_path, old, new, fragment):
-    path = _dbc(tmp_path, old, new)
-    with pytest.raises(UsageError) as info:
-        pdo.load_process_data(1, path)
-    message = str(info.value)
-    assert fragment in message.lower() or fragment in message
-    assert "\n" not in message.strip()
-
-
-@pytest.mark.parametrize("old,new", [
-    ("BO_ 385 TPDO1: 7 Drive", "BO_ 386 TPDO1: 7 Drive"),  # no TPDO1 for node 1
-    ("(1E-006,0) [-2147.483648|2147.483647] \"rad/s\" Master",
-     "(1E-003,0) [-2147483.648|2147483.647] \"rad/s\" Master"),  # velocity scale off the contract
-])
-def test_dbc_that_breaks_the_contract(tmp_path, old, new):
-    with pytest.raises(UsageError, match="DBC|0x"):
-        pdo.load_process_data(1, _dbc(tmp_path, old, new))
-
-
-def test_missing_dbc(tmp_path):
-    with pytest.raises(UsageError, match="cannot load the DBC"):
-        pdo.load_process_data(1, tmp_path / "nope.dbc")
+    text = load_profile("sim").path.read_text().replace('"0x606C", "0x6064"', '"0x606C", "0x6063"')
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace('eds = "sim.eds"', f'eds = "{load_profile("sim").eds}"'))
+    profile = load_profile(path)
+    od = canopen.import_od(str(profile.eds), 1)
+    with pytest.raises(UsageError, match="0x6063") as info:
+        pdo.process_data(profile, od, resolve_units(profile, {(0x6076, 0): 10000}), 1)
+    assert "\n" not in str(info.value)
 
 
 # --- recorded traces given to `commission analyze` ------------------------------------------
