@@ -11,6 +11,11 @@ from pathlib import Path
 
 import pytest
 
+from click.testing import CliRunner
+
+from commissioning.bus import pdo
+from commissioning.cli import main
+from commissioning.errors import UsageError
 from sim.plant import PlantError, load_plant
 
 # --- plant files --------------------------------------------------------------------------
@@ -101,13 +106,6 @@ HEADER = "time_s,torque_nm,velocity_rad_s,position_rad,phase\n"
     ("", "is empty"),
 ])
 def test_analyze_a_bad_trace(tmp_path, text, fragment):
-    from click.testing import CliRunner
-
-    from commissioning.cli import main
-
-    method = pytest.importorskip("commissioning.method")
-    if not hasattr(method, "analyze"):
-        pytest.skip("commissioning.method.analyze has not landed yet")
     path = tmp_path / "trace.csv"
     path.write_text(text)
     result = CliRunner().invoke(main, ["analyze", str(path), "--torque-limit", "10", "--speed-limit", "300",
