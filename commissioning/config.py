@@ -75,6 +75,8 @@ class Settings:
     rated_torque: float | None = None
     increments_per_rev: float | None = None
     paper_mode: bool = False
+    pi_rule: str | None = None  # TuningOptions.pi_rule ("stiff" | "paper")
+    robustness: str | None = None  # TuningOptions.robustness ("low" | "normal" | "high")
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
 
@@ -95,7 +97,7 @@ _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia",
                "max_step", "tpdo_timeout", "rated_torque", "increments_per_rev")
 _INT_KEYS = ("bitrate", "node_id")
 _BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug", "store_pdo_mapping")
-_STR_KEYS = ("plant", "interface", "channel", "pacing", "profile")
+_STR_KEYS = ("plant", "interface", "channel", "pacing", "pi_rule", "robustness", "profile")
 _PATH_KEYS = ("out", "log_file", "eds")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
 _PACINGS = ("realtime", "lockstep")
@@ -257,10 +259,14 @@ def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
 
 
 def tuning_overrides(s: Settings) -> dict[str, Any]:
-    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode`` when given."""
+    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode``,
+    ``--pi-rule``, ``--robustness`` when given."""
     values = dict(s.tuning)
     if s.paper_mode:
         values["paper_mode"] = True
+    for key in ("pi_rule", "robustness"):
+        if getattr(s, key) is not None:
+            values[key] = getattr(s, key)
     return values
 
 

@@ -640,7 +640,7 @@ class DriveSession:
         self._ensure_connected()
         return self.tuning.read()
 
-    def write_tuning(self, kp: float, ti: float, biquads) -> dict:
+    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> dict:
         """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
 
         See :meth:`.tuning.TuningWriter.write`; refused (UsageError) while the drive is enabled.
@@ -658,7 +658,7 @@ class DriveSession:
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        return self.tuning.write(kp, ti, biquads)
+        return self.tuning.write(kp, ti, biquads, setpoint_biquads)
 
     def _check_tuning_objects(self) -> None:
         profile = self.profile
