@@ -667,7 +667,7 @@ class DriveSession:
                              "vendor-specific is written")
         if profile.tuning_objects() != TUNING_OBJECTS:
             raise UsageError(f"the drive profile {profile.name!r}: this version writes only the tuning "
-                             "objects of the sim profile (PI 0x2100, biquads 0x2101..0x2104)")
+                             "objects of the sim profile (PI 0x2100, biquads 0x2101..0x2106)")
 
     def restore_tuning(self, previous: dict) -> None:
         """Write back what :meth:`write_tuning` returned (:meth:`.tuning.TuningWriter.restore`)."""

@@ -32,9 +32,10 @@ _BIQUAD_WRITE_ORDER = ((4, "zero"), (5, "new"), (4, "new"), (1, "new"), (2, "new
 _REAL64 = struct.Struct("<d")
 
 #: The objects this writer touches, in the order a profile lists them (Kp, Ti, then each
-#: biquad's b0 b1 b2 a1 a2): only a profile with exactly these is written by it.
+#: biquad's b0 b1 b2 a1 a2, the forward ones and the set-point ones): only a profile with
+#: exactly these is written by it.
 TUNING_OBJECTS = (ObjectRef(PI_INDEX, 1), ObjectRef(PI_INDEX, 2)) + tuple(
-    ObjectRef(index, sub) for index in BIQUAD_INDICES for sub in range(1, 6))
+    ObjectRef(index, sub) for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES for sub in range(1, 6))
 
 
 class TuningWriter:
