@@ -140,7 +140,8 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
                plant: Any = None, bitrate: int | None = None, sample_time_s: float | None = None,
                pacing: str | None = None, tpdo_timeout_s: float | None = None,
                log_file: str | Path | None = None, keep_on_failure: bool = False,
-               report: Callable[[str], Any] | None = None, **session_options: Any) -> Result:
+               report: Callable[[str], Any] | None = None, eds: str | Path | None = None,
+               profile: Any = None, **session_options: Any) -> Result:
     """Commission one drive: identify the axis, tune its velocity loop, write it, check it.
 
     Parameters
@@ -171,7 +172,13 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
     sample_time_s : float or None
         Set the drive's cycle 0x1006 first (None: keep it).
     pacing, tpdo_timeout_s, log_file, **session_options
-        Passed to :class:`commissioning.bus.DriveSession`.
+        Passed to :class:`commissioning.bus.DriveSession` (``store_pdo_mapping``,
+        ``rated_torque_nm``, ``increments_per_rev``, ...).
+    eds : path or None
+        The drive's EDS or DCF (None: the drive profile's own object dictionary).
+    profile : str, path, DriveProfile or None
+        The drive profile (a shipped name such as ``"cia402"``, a TOML file); None: chosen by
+        the drive's identity 0x1018, ``cia402`` when no shipped profile matches.
     report : callable ``(line)`` or None
         Receives the report the CLI prints, line by line.
 
@@ -185,7 +192,7 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
     """
     conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
                       plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
-                      session_options=session_options)
+                      session_options=session_options, eds=eds, profile=profile)
     return run_commissioning(conn, given_limits(limits, API_NAMES), _options(options), write=write,
                              out=out, progress=progress, sample_time_s=sample_time_s,
                              keep_on_failure=keep_on_failure, console=_report(report), names=API_NAMES)
@@ -205,6 +212,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     try:
         with open_drive(conn, console) as od:
             drive = od.drive
+            if out_dir is not None:
+                drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, od.info)
             got.limits = limits = merge_limits(given, od.info.limits, od.plant_motor_inertia,
                                                SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
@@ -232,7 +241,10 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                         "machine time")
             show_result(console, data)
             onset, written = 0.0, None
-            if _decide(write, result, console):
+            if not drive.profile.has_tuning_objects:
+                console.say(f"Not written: the drive profile {drive.profile.name!r} has no tuning objects; "
+                            "nothing vendor-specific is written (the parameters are in the outputs).")
+            elif _decide(write, result, console):
                 offset = _offset_from_start(axis.trace)
                 written = write_and_verify(od, data, limits, ts, console, keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s

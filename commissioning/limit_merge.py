@@ -88,8 +88,11 @@ def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | N
     return (position_max_rad - position_min_rad) / 2.0
 
 
-def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str) -> float:
+def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str,
+             untrusted: str | None = None) -> float:
     if given is None:
+        if untrusted:  # the drive gave a value that is no limit: the operator's is needed
+            raise UsageError(f"{untrusted}: give {name}")
         if drive is None or not math.isfinite(drive) or drive <= 0:
             raise UsageError(f"the drive reports no {what}: give {name}")
         return float(drive)
@@ -111,7 +114,9 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
         (:func:`given_limits`).
     drive_limits : commissioning.bus.DriveLimits
         ``torque_nm`` (0x6072), ``speed_rad_s`` (0x6080), ``position_min_rad`` and
-        ``position_max_rad`` (0x607D), as the drive reports them (None: nothing to be tighter than).
+        ``position_max_rad`` (0x607D), as the drive reports them (None: nothing to be tighter than);
+        ``untrusted`` names the values it gave that are no limit (absent, 0, a file default such
+        as 50000 per mille): such a limit needs the caller's value.
     plant_motor_inertia : float or None
         Jm of the simulated plant, kg m^2: the default motor inertia of a simulated run.
         A real drive needs the nameplate value.
@@ -127,10 +132,11 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
     """
     from .method import Limits
 
+    untrusted = getattr(drive_limits, "untrusted", None) or {}
     torque = _tighter(names["torque_nm"], given.get("torque_nm"), drive_limits.torque_nm, "Nm",
-                      "torque limit (0x6072)")
+                      "torque limit (0x6072)", untrusted.get("torque_nm"))
     speed = _tighter(names["speed_rad_s"], given.get("speed_rad_s"), drive_limits.speed_rad_s, "rad/s",
-                     "speed limit (0x6080)")
+                     "speed limit (0x6080)", untrusted.get("speed_rad_s"))
     travel = drive_travel_rad(drive_limits.position_min_rad, drive_limits.position_max_rad)
     if travel is None and given.get("position_rad") is None and default_travel_rad is not None:
         travel = default_travel_rad
