@@ -34,7 +34,7 @@ import numpy as np
 from .axis import Trace
 from .errors import CommissioningError
 from .method.result import jsonable
-from .parameters import write_dcf_from_eds, write_parameter_list
+from .parameters import profile_has_tuning_objects, write_dcf_from_eds, write_parameter_list
 from .plots import db, filters_response, plot_bode, plot_traces, plot_verification
 
 RESULT_JSON = "result.json"
@@ -46,6 +46,8 @@ PARAMETERS_TXT = "parameters.txt"
 BODE_PNG = "bode.png"
 TRACES_PNG = "traces.png"
 VERIFICATION_PNG = "verification.png"
+#: The process data the tool mapped (cantools DBC): ``python -m cantools decode`` a --log-file.
+PROCESS_DATA_DBC = "process-data.dbc"
 
 class OutputError(CommissioningError, OSError):
     """An output file could not be written."""
@@ -107,7 +109,7 @@ def write_verification_csv(path: Path, step: Mapping[str, Sequence[float]]) -> N
 # --- the whole folder ---------------------------------------------------------------------
 
 OUTPUT_NAMES = (RESULT_JSON, TRACE_CSV, FRF_CSV, VERIFICATION_CSV, PARAMETERS_DCF, PARAMETERS_TXT,
-                BODE_PNG, TRACES_PNG, VERIFICATION_PNG)
+                BODE_PNG, TRACES_PNG, VERIFICATION_PNG, PROCESS_DATA_DBC)
 
 
 def prepare_out_dir(out_dir: str | Path) -> list[str]:
@@ -178,11 +180,11 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         _do(RESULT_JSON, write_result_json, result)
         if result.frf.omega_rad_s:
             _do(FRF_CSV, write_frf_csv, result)
-        if result.pi.kp is not None:
+        if result.pi.kp is not None and result.refusal is None:  # a refused result has no parameters
             _do(PARAMETERS_TXT, write_parameter_list, result)
             if drive is not None:
                 _do(PARAMETERS_DCF, lambda p: drive.export_dcf(p))
-            else:
+            elif profile_has_tuning_objects(result):
                 _do(PARAMETERS_DCF, write_dcf_from_eds, result, node_id)
     if step is not None:
         _do(VERIFICATION_CSV, write_verification_csv, step)

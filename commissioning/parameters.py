@@ -69,10 +69,12 @@ def write_dcf_from_eds(path: Path, result: Any, node_id: int = 1, eds_path: str 
     import canopen
     from canopen.objectdictionary import export_od
 
-    if eds_path is None:
-        from sim import (
-            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
-        )
+    if eds_path is None:  # the object dictionary of the result's drive profile (default: sim's)
+        from .profiles import load_profile
+
+        eds_path = load_profile(_profile_name(result)).eds
+        if eds_path is None:
+            raise CommissioningError("the result's drive profile ships no object dictionary for the DCF")
     od = canopen.import_od(str(eds_path), node_id)
     for index, sub, _name, value, _unit in tuned_parameters(result):
         var = od[index][sub]
@@ -82,3 +84,17 @@ def write_dcf_from_eds(path: Path, result: Any, node_id: int = 1, eds_path: str 
     cycle.value_raw = None
     cycle.value = int(round(float(result.sample_time_s) * 1e6))
     export_od(od, str(path), doc_type="dcf")
+
+
+def _profile_name(result: Any) -> str:
+    return (result.drive.profile if result.drive is not None else None) or "sim"
+
+
+def profile_has_tuning_objects(result: Any) -> bool:
+    """False for a result made through a profile with no tuning objects (cia402): no DCF then."""
+    from .profiles import load_profile
+
+    try:
+        return load_profile(_profile_name(result)).has_tuning_objects
+    except CommissioningError:  # a profile file no longer where it was: write what the EDS holds
+        return True

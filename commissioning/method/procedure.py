@@ -40,6 +40,7 @@ from .sections import (
     Noise,
     Peaks,
     PiGains,
+    Refusal,
     Resonance,
     StepRequestRecord,
     SupervisorRecord,
@@ -367,14 +368,23 @@ def resonance_records(d: design.Design) -> list[Resonance]:
     return out
 
 
-def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Friction, d: design.Design,
-                           kind: str, inertia: frf.InertiaReference, tp_measurable_s: float,
-                           options: TuningOptions) -> Model:
-    """(iv) The model, checked in the time domain (replay) and against the FRF's reliable points."""
+def model_estimate(m: FrfMeasurement, d: design.Design, kind: str, inertia: frf.InertiaReference,
+                   tp_measurable_s: float) -> Model:
+    """(iv) The model as the design estimated it, before it is checked (a refusal keeps it)."""
     w, est = m.grid_rad_s, m.estimate
-    k, tp = d.k, d.tp
     band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
-    coh_min = float(np.min(est.coherence[band]))
+    return Model(kind=kind, k=d.k, tp=d.tp, jtot_kg_m2=d.tp / d.k, omega_p_rad_s=d.omega_p,
+                 inertia_reference_kg_m2=inertia.jtot, inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
+                 tp_measurable_s=tp_measurable_s, fitted_on=d.fitted_on, k_raw=d.k_raw, tp_raw=d.tp_raw,
+                 min_coherence=float(np.min(est.coherence[band])), rational_fit=d.fit)
+
+
+def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Friction, d: design.Design,
+                           estimate: Model, inertia: frf.InertiaReference, options: TuningOptions) -> Model:
+    """(iv) The model, checked in the time domain (replay) and against the FRF's reliable points
+    (IdentificationError when the data do not support it)."""
+    w, est = m.grid_rad_s, m.estimate
+    k, tp = estimate.k, estimate.tp
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
     # The first-order model answers for the rigid-body motion only, below the first dip; where
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
@@ -393,7 +403,7 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
             f"{options.max_replay_error:.0%}")
     # the FRF must support the model: a rigid-body reference from its reliable points (after the
     # replay, so a model the motion refutes keeps that reason)
-    if kind == MODEL_INERTIA:
+    if estimate.kind == MODEL_INERTIA:
         _check_inertia(inertia, options)
         jtot, fitted_on = inertia.jtot, (f"inertia from Im(1/H) = omega Jtot, {inertia.n_points} "
                                          f"reliable points {inertia.omega_low_rad_s:.3g}.."
@@ -401,11 +411,8 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
     else:
         _check_model(w, m.continuous, est, m.sigma_db, d, options)
         jtot, fitted_on = tp / k, d.fitted_on
-    return Model(kind=kind, k=k, tp=tp, jtot_kg_m2=jtot, omega_p_rad_s=d.omega_p,
-                 inertia_reference_kg_m2=inertia.jtot, inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
-                 tp_measurable_s=tp_measurable_s, fitted_on=fitted_on, k_raw=d.k_raw,
-                 tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
-                 min_coherence=coh_min, replay_error=replay, rational_fit=d.fit)
+    return dataclasses.replace(estimate, jtot_kg_m2=jtot, fitted_on=fitted_on, k_filtered=d.k_filtered,
+                               tp_filtered=d.tp_filtered, replay_error=replay)
 
 
 def pi_gains(d: design.Design, ts: float, limits: Limits, noise: Noise, options: TuningOptions) -> PiGains:
@@ -515,37 +522,49 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
     Raises
     ------
     IdentificationError
-        With a one-line reason when the data do not give a trustworthy model.
+        With a one-line reason when the data do not give a trustworthy model. Its ``result``
+        attribute is the :class:`Result` as far as the analysis got (every estimate made so
+        far; ``refusal`` holds the reason), for the outputs of a refused run.
     """
     options = options or TuningOptions()
-    ts = float(sample_time_s)
-    warnings: list[str] = list((experiment_info or {}).get("warnings", []))
+    res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
+    try:
+        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
+    except IdentificationError as exc:
+        res.refusal = Refusal(reason=str(exc), exit_code=exc.exit_code)
+        exc.result = res
+        raise
+
+
+def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
+                  experiment_info: dict[str, Any] | None) -> Result:
+    """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
+    res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
     segs = Segments(trace)
-    noise = measure_noise(segs)
-    fr = measure_friction(segs, ts, noise, options, warnings)
-    plan = plan_record(segs, ts, limits)
+    res.noise = noise = measure_noise(segs)
+    res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
+    res.excitation = plan = plan_record(segs, ts, limits)
     m = measure_frf(segs, ts, noise, fr, options, warnings)
+    res.frf = m.record()
     given_step = limits.max_step_rad_s
     d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
+    res.limits = limits
+    res.resonances, res.biquads = resonance_records(d), list(d.biquads)
+    res.filters = Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
+                                         else ("default, stiff PI" if d.pi_rule == "stiff" else "default")))
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
-    model = check_identified_model(segs, m, ts, fr, d, kind, inertia, tp_measurable, options)
-    gains = pi_gains(d, ts, limits, noise, options)
-    spd = setpoint_filter(d, model, gains, ts, limits)
-    prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
-    requested = step_request(given_step, model, fr, limits, prediction, ts)
-    supervisor, peaks = supervision(segs, ts, limits, options, experiment_info)
-    if supervisor.acted:
+    res.model = model_estimate(m, d, kind, inertia, tp_measurable)
+    res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options)
+    res.pi = gains = pi_gains(d, ts, limits, noise, options)
+    res.margins = loop_margins(m, ts, gains, d.biquads)
+    res.setpoint_filter = spd = setpoint_filter(d, model, gains, ts, limits)
+    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
+    res.request = step_request(given_step, model, fr, limits, prediction, ts)
+    res.supervisor, res.peaks = supervision(segs, ts, limits, options, experiment_info)
+    if res.supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
                         "the identification used the torque actually commanded")
-    return Result(sample_time_s=ts, limits=limits, options=options, trace=trace, noise=noise,
-                  friction=fr, excitation=plan, frf=m.record(), resonances=resonance_records(d),
-                  biquads=list(d.biquads),
-                  filters=Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
-                                                 else ("default, stiff PI" if d.pi_rule == "stiff"
-                                                       else "default"))),
-                  setpoint_filter=spd,
-                  request=requested, model=model, pi=gains, margins=loop_margins(m, ts, gains, d.biquads),
-                  prediction=prediction, supervisor=supervisor, peaks=peaks, warnings=warnings)
+    return res
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,

@@ -29,6 +29,7 @@ from .sections import (
     Noise,
     Peaks,
     PiGains,
+    Refusal,
     Resonance,
     StepRequestRecord,
     SupervisorRecord,
@@ -43,7 +44,7 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal")
 
 
 def jsonable(obj: Any) -> Any:
@@ -94,6 +95,7 @@ class Result:
     # (the drive's pass-through) with eq. 13
     setpoint_filter: SetpointDesign | None = None
     request: StepRequestRecord | None = None  # the step: given or the default, its bounds
+    refusal: Refusal | None = None  # a refused analysis: its reason (the estimates up to there)
     model: Model = field(default_factory=Model)
     pi: PiGains = field(default_factory=PiGains)
     margins: Margins | None = None
@@ -170,6 +172,8 @@ class Result:
                 kw["filters"] = Filters.from_dict(d["filters"], f"{where}: filters")
             if d.get("setpoint_filter"):
                 kw["setpoint_filter"] = SetpointDesign.from_dict(d["setpoint_filter"])
+            if d.get("refusal") is not None:
+                kw["refusal"] = Refusal.from_dict(d["refusal"], f"{where}: refusal")
             if d.get("request") is not None:
                 kw["request"] = StepRequestRecord.from_dict(d["request"], f"{where}: request")
             if d.get("drive") is not None:

@@ -291,10 +291,21 @@ class Peaks(Section):
 @dataclass
 class DriveRecord(Section):
     """The drive a result was made on: node id, 0x1008 name, 0x1018 identity, its own limits,
-    its cycle 0x1006 (s) when found."""
+    its cycle 0x1006 (s) when found, the drive profile the tool used and its unit resolutions."""
 
     node_id: int | None = None
     device_name: str | None = None
     identity: dict = field(default_factory=dict)
     limits: dict | None = None
     sample_time_s: float | None = None
+    profile: str | None = None
+    resolutions: dict | None = None
+
+
+@dataclass
+class Refusal(Section):
+    """Why the analysis refused the data (one line) and the exit code it ends with; the result
+    then holds the estimates made up to there and no parameters."""
+
+    reason: str | None = None
+    exit_code: int | None = None
