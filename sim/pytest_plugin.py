@@ -37,6 +37,11 @@ DEFAULTS: dict[str, Any] = {"plant": "elastic", "node_id": 1, "seed": 1, "travel
                             "sample_time_s": None}
 
 
+#: SDO answer timeout of the fixture's own client, s: the drive runs in the test's process, where
+#: a loaded machine can delay its thread well past canopen's 0.3 s default.
+SDO_TIMEOUT_S = 2.0
+
+
 @dataclass
 class SimDriveHandle:
     """A simulated drive serving on a private virtual bus.
@@ -90,7 +95,9 @@ def _with_sdo_client(handle: SimDriveHandle, fn: Callable[[Any], Any]) -> Any:
     network = canopen.Network()
     network.connect(interface=handle.interface, channel=handle.channel)
     try:
-        return fn(network.add_node(handle.node_id, str(EDS_PATH)))
+        node = network.add_node(handle.node_id, str(EDS_PATH))
+        node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
+        return fn(node)
     finally:
         network.disconnect()
 
