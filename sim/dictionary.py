@@ -118,8 +118,11 @@ def stored_keys(profile: DriveProfile, values: dict) -> tuple[tuple[int, int], .
     return tuple(k for k in keys if k in values and not (k in seen or seen.add(k)))
 
 
-def cycle_keys(profile: DriveProfile) -> list[tuple[int, int]]:
+def cycle_keys(profile: DriveProfile, od: ObjectDictionary | None = None) -> list[tuple[int, int]]:
+    """The cycle object's keys (none where the drive has no cycle object, or ``od`` lacks it)."""
     c = profile.cycle
+    if od is not None and c.object is not None and c.object.index not in od:
+        return []
     if c.kind == "period_us":
         return [(c.object.index, 0)]
     if c.kind == "interpolation":
@@ -129,14 +132,16 @@ def cycle_keys(profile: DriveProfile) -> list[tuple[int, int]]:
 
 def cycle_of(profile: DriveProfile, values: dict, fixed_s: float) -> float:
     """Ts, s, as the cycle object says (a fixed-cycle drive: ``fixed_s``)."""
-    if profile.cycle.kind == "fixed":
-        return fixed_s
+    if profile.cycle.kind == "fixed" or not cycle_keys(profile) or cycle_keys(profile)[0] not in values:
+        return fixed_s  # no cycle object (in this file): the drive follows the SYNC
     return cycle_time_s(profile.cycle, values)
 
 
 def set_cycle(profile: DriveProfile, values: dict, sample_time_s: float) -> None:
     """Write the cycle object for ``sample_time_s`` (the power-on cycle)."""
-    for index, sub, value in cycle_values(profile.cycle, sample_time_s) if profile.cycle.kind != "fixed" else ():
+    if profile.cycle.kind == "fixed" or not cycle_keys(profile) or cycle_keys(profile)[0] not in values:
+        return
+    for index, sub, value in cycle_values(profile.cycle, sample_time_s):
         values[(index, sub)] = value
 
 

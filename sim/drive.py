@@ -166,7 +166,7 @@ class SimulatedDrive:
         self._defaults = dictionary.power_on_values(self.od)
         self._present = set(self._defaults)
         self._modes = dictionary.supported_modes(self.od, supported_modes)
-        self._cycle_keys = set(dictionary.cycle_keys(self.profile))
+        self._cycle_keys = set(dictionary.cycle_keys(self.profile, self.od))
         fixed = self.profile.cycle.fixed_us
         self._fixed_cycle_s = (fixed or dictionary.DEFAULT_CYCLE_US) * 1e-6
         self._power_on_cycle_s: float | None = None
@@ -256,7 +256,8 @@ class SimulatedDrive:
         if self._power_on_cycle_s is not None:
             self._fixed_cycle_s = self._power_on_cycle_s
             dictionary.set_cycle(self.profile, self._values, self._power_on_cycle_s)
-        elif self.profile.cycle.kind == "period_us" and not self._values.get((0x1006, 0)):
+        elif self.profile.cycle.kind == "period_us" and (0x1006, 0) in self._values and \
+                not self._values[(0x1006, 0)]:
             self._values[(0x1006, 0)] = dictionary.DEFAULT_CYCLE_US  # 0: "not used" (Elmo's file)
         self.pdo.invalidate()
         self._pending.clear()

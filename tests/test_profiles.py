@@ -152,6 +152,15 @@ def test_cycle_objects():
     assert cycle_time_s(akd, {(0x60C2, 1): 4, (0x60C2, 2): -3}) == pytest.approx(4e-3)  # canopen: signed
     with pytest.raises(UsageError, match="0x60C2"):
         cycle_values(akd, 2.5e-4)  # not whole ms
+    # cia402: 0x1006, or where the drive has none (EPOS4) the SYNC at the profile's fixed_us
+    cia = load_profile("cia402").cycle
+    assert cycle_time_s(cia, {(0x1006, 0): 2000}) == pytest.approx(2e-3)
+    assert cycle_time_s(cia, {}) == pytest.approx(1e-3)
+    epos4 = load_profile("epos4").cycle
+    assert epos4.object is None and cycle_time_s(epos4, {}) == pytest.approx(1e-3)
+    assert cycle_values(epos4, 1e-3) == []
+    with pytest.raises(UsageError, match="no cycle object"):
+        cycle_values(epos4, 2e-3)
 
 
 def test_cia402_units_from_the_drive_and_overrides():

@@ -82,6 +82,7 @@ def test_epos4_objects_in_its_units_and_its_default_pdos(channel):
             assert m.read(0x60A9) == 0x00B44700  # rpm
             assert m.read(0x1017) == 0  # the file's heartbeat: off
             assert drive.rated_torque_nm == pytest.approx(10.0)
+            assert drive.sample_time_s == pytest.approx(1e-3)  # no 0x1006: follows the SYNC
             m.node.tpdo.read()
             t1 = m.node.tpdo[1]
             assert t1.enabled and t1.trans_type == 255 and [v.index for v in t1.map] == [0x6041]

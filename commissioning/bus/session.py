@@ -426,9 +426,14 @@ class DriveSession:
         from ..profiles import cycle_time_s
 
         spec = self.profile.cycle
-        i = spec.object.index
-        subs = (0,) if spec.kind == "period_us" else (1, 2)
-        values = {(i, sub): self.sdo.read_ref(ObjectRef(i, sub), required=True) for sub in subs}
+        values = {}
+        if spec.kind != "fixed":  # fixed: no cycle object (EPOS4 0x0110), the drive follows the SYNC
+            i = spec.object.index
+            for sub in (0,) if spec.kind == "period_us" else (1, 2):
+                # a drive without the object runs at the profile's fixed_us, where it gives one
+                value = self.sdo.read_ref(ObjectRef(i, sub), required=spec.fixed_us is None)
+                if value is not None:
+                    values[(i, sub)] = value
         ts = cycle_time_s(spec, values)
         if not ts > 0:
             raise DriveFaultError(f"the drive reports a communication cycle {spec.object} of 0")

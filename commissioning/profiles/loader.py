@@ -177,8 +177,8 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
         if fixed_us is None or fixed_us <= 0:
             c.fail("fixed_us", "a drive without a cycle object (object) needs its fixed cycle in us")
         kind = "fixed"
-    elif fixed_us is not None:
-        c.fail("fixed_us", "give the cycle object or a fixed cycle, not both")
+    elif fixed_us is not None and fixed_us <= 0:
+        c.fail("fixed_us", f"must be a positive number of us, got {fixed_us}")
     elif cycle_obj.index not in (0x1006, 0x60C2):
         c.fail("object", f"the cycle is 0x1006 (us) or 0x60C2 (value, index), got {cycle_obj}")
     else:

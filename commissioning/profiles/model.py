@@ -106,7 +106,8 @@ class PositionSpec:
 class CycleSpec:
     """The cycle object: ``"period_us"`` (0x1006, UNSIGNED32 us), ``"interpolation"``
     (0x60C2: sub 1 value, sub 2 index, period = value x 10^index s), or ``"fixed"`` (the drive
-    has neither, e.g. EPOS4 firmware 0x0110: it runs at ``fixed_us`` and follows the SYNC)."""
+    has neither, e.g. EPOS4 firmware 0x0110: it runs at ``fixed_us`` and follows the SYNC). With
+    an object, ``fixed_us`` is the cycle of a drive that lacks that object."""
 
     object: ObjectRef | None
     kind: str

@@ -81,10 +81,12 @@ def velocity_si_unit_rad_s(code: int) -> float:
 
 
 def cycle_time_s(spec: CycleSpec, values: Mapping[tuple[int, int], int]) -> float:
-    """Ts, s, from the cycle object's values (0x1006 us; 0x60C2 value x 10^index)."""
-    if spec.kind == "fixed":
-        return spec.fixed_us * 1e-6
-    i = spec.object.index
+    """Ts, s, from the cycle object's values (0x1006 us; 0x60C2 value x 10^index); a profile's
+    ``fixed_us`` where the drive has no cycle object (its values absent)."""
+    i = spec.object.index if spec.object is not None else None
+    keys = [] if i is None else [(i, 0)] if spec.kind == "period_us" else [(i, 1), (i, 2)]
+    if spec.kind == "fixed" or (spec.fixed_us and not all(k in values for k in keys)):
+        return spec.fixed_us * 1e-6  # no cycle object (here): the drive follows the SYNC
     if spec.kind == "period_us":
         return values[(i, 0)] * 1e-6
     return values[(i, 1)] * 10.0 ** _signed8(values[(i, 2)])
