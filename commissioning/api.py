@@ -113,6 +113,14 @@ def _check_verification(result: Result, written: Any, out_dir: Path | None) -> N
         raise exc
 
 
+def _limit_travel(drive: Any, limits: Any, console: Any) -> None:
+    """The drive's own software position limits 0x607D around the start, for the session."""
+    window = drive.limit_travel(limits.position_rad)
+    if window is not None:
+        console.say(f"  drive's software position limits 0x607D set to {window[0]:.6g} .. {window[1]:.6g} rad "
+                    "for the session")
+
+
 def _offset_from_start(trace: Any) -> float:
     """How far the axis ended from where the experiment started, rad (the travel limit's origin)."""
     if not len(trace):
@@ -219,6 +227,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             check_feasible(limits, ts, options)  # before the axis is enabled
             clip_nm = drive.limit_torque(limits.torque_nm)
             console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
+            _limit_travel(drive, limits, console)
             got.axis = axis = drive.torque_axis()
             result = run_procedure(axis, limits, options, progress=progress)
             done = getattr(progress, "done", None)
@@ -450,6 +459,7 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
         if _decide(write, typed, console):
             clip_nm = od.drive.limit_torque(limits.torque_nm)
             console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
+            _limit_travel(od.drive, limits, console)
             try:
                 written = write_and_verify(od, data, limits, ts, console, keep_on_failure)
             except CommissioningError as exc:

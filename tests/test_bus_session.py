@@ -364,27 +364,60 @@ def test_velocity_step(session, sdo):
     assert_safe(sdo)
 
 
+def _settled(sdo: SdoClient, index: int, sub: int | None = None):
+    """A read the session's own traffic cannot have answered: both masters share the default SDO
+    channel, so an answer to the session still in flight may land in this client's queue; two
+    reads that agree are the drive's."""
+    last = sdo.read(index, sub)
+    for _ in range(5):
+        again = sdo.read(index, sub)
+        if again == last:
+            return again
+        last = again
+    return last
+
+
 def test_limit_torque_for_the_session(session, sdo):
     """0x6072 lowered to the operator's limit (whole per mille, rounded down), never raised,
     written back by restore_limits and by close."""
     session.connect()
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
     assert session.limit_torque(20.0) == pytest.approx(10.0)  # never above the drive's own
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
     assert session.limit_torque(4.2567) == pytest.approx(4.25)  # 0.1 % of the rated 10 Nm
-    assert sdo.read(0x6072) == 425
+    assert _settled(sdo, 0x6072) == 425
     assert session.limit_torque(3.0) == pytest.approx(3.0)
-    assert sdo.read(0x6072) == 300
+    assert _settled(sdo, 0x6072) == 300
     # the drive's loop clips there: a large step asks for more than 3 Nm
     session.write_tuning(0.5, 0.0, [])
     rec = session.velocity_step(50.0, 0.05, 1e-3)
     assert np.max(np.abs(rec["torque_nm"])) <= 3.0 + 1e-9
     assert np.max(np.abs(rec["torque_nm"])) > 2.9
     session.restore_limits()
-    assert sdo.read(0x6072) == 1000  # its own value, not the first lowered one
+    assert _settled(sdo, 0x6072) == 1000  # its own value, not the first lowered one
     session.limit_torque(5.0)
     session.close()
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
+
+
+def test_limit_travel_for_the_session(session, drive, sdo):
+    """0x607D set around the position now, the travel either way, inside the drive's own window;
+    written back by restore_limits and by close; the drive trips outside it."""
+    session.connect()
+    here = _settled(sdo, 0x6064)
+    assert session.limit_travel(2.0) == pytest.approx(((here - 200000) * 1e-5, (here + 200000) * 1e-5))
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 200000, here + 200000)
+    session.restore_limits()
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (0, 0)  # off again, as it was
+    sdo.node.sdo[0x607D][1].raw, sdo.node.sdo[0x607D][2].raw = here - 50000, here + 300000
+    session.limit_travel(2.0)  # never wider than the drive's own
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 50000, here + 200000)
+    axis = session.torque_axis()  # pushed past 0.5 rad the wrong way, the drive itself trips
+    with pytest.raises(DriveFaultError, match="8612|position"):
+        for _ in range(2000):
+            axis.apply(-0.5)
+    session.close()
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 50000, here + 300000)
 
 
 # ---------------------------------------------------------------------- log, DCF

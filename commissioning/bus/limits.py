@@ -1,8 +1,11 @@
-"""The drive's limits: read in SI, and the max torque 0x6072 lowered for the session.
+"""The drive's limits: read in SI, and the max torque 0x6072 and the travel 0x607D narrowed for the session.
 
 :func:`read_limits` reads 0x6072 (per mille of 0x6076), 0x6080 and 0x607D. :class:`TorqueCap`
 lowers 0x6072 to the operator's torque limit while the tool runs, so the drive's own loop and
 torque mode clip there in every phase, and writes the drive's own value back afterwards.
+:class:`TravelCap` sets the software position limits 0x607D around the start position, the
+operator's travel either way (within the drive's own window), so the drive itself trips should
+the tool's supervisor ever fail, and writes the drive's own window back afterwards.
 """
 
 from __future__ import annotations
@@ -14,6 +17,11 @@ from canopen.sdo.exceptions import SdoAbortedError
 
 from ..errors import CommissioningError, ParameterWriteError, UsageError
 from .sdo import SdoAccess, abort_text, od_name
+
+
+#: 0x6064 and 0x607D count in 1e-5 rad (the contract, docs/drive-interface.md).
+POSITION_RAD_PER_COUNT = 1e-5
+_INT32 = (-(2**31), 2**31 - 1)
 
 
 @dataclass(frozen=True)
@@ -46,7 +54,7 @@ def read_limits(sdo: SdoAccess) -> DriveLimits:
     if pmin is None or pmax is None or pmin >= pmax:
         pmin_rad = pmax_rad = None
     else:
-        pmin_rad, pmax_rad = pmin * 1e-5, pmax * 1e-5
+        pmin_rad, pmax_rad = pmin * POSITION_RAD_PER_COUNT, pmax * POSITION_RAD_PER_COUNT
     return DriveLimits(torque_nm=max_torque_permille / 1000.0 * rated_mnm * 1e-3,
                        speed_rad_s=max_rpm * 2.0 * math.pi / 60.0,
                        position_min_rad=pmin_rad, position_max_rad=pmax_rad)
@@ -111,3 +119,68 @@ class TorqueCap:
             raise ParameterWriteError(f"writing {od_name(index, None)} = {value} failed: {e}") from e
         if got != value:
             raise ParameterWriteError(f"read-back of {od_name(index, None)} gives {got}, written {value}")
+
+
+class TravelCap:
+    """0x607D narrowed to the operator's travel around the start position, and written back."""
+
+    def __init__(self, sdo: SdoAccess):
+        self.sdo = sdo
+        self.own: tuple[int, int] | None = None  # 0x607D:1, :2 before narrow(), to restore
+
+    def narrow(self, travel_rad: float) -> tuple[float, float] | None:
+        """Set 0x607D to the position now (0x6064) +- ``travel_rad``, within the drive's own
+        window when it has one; never wider.
+
+        Returns
+        -------
+        (float, float) or None
+            The window now set, rad; None when the drive has no 0x607D (the supervisor alone
+            keeps the travel then).
+
+        Raises
+        ------
+        ParameterWriteError
+            The drive refused a write, or it does not read back.
+        """
+        if not (isinstance(travel_rad, (int, float)) and math.isfinite(travel_rad) and travel_rad > 0):
+            raise UsageError(f"travel limit must be a positive number of rad, got {travel_rad!r}")
+        own = self.own
+        if own is None:
+            low, high = self.sdo.read_optional(0x607D, 1), self.sdo.read_optional(0x607D, 2)
+            if low is None or high is None:
+                return None
+            own = (int(low), int(high))
+        here = int(self.sdo.read(0x6064))
+        span = math.floor(travel_rad / POSITION_RAD_PER_COUNT + 1e-6)  # 2.0 / 1e-5 is 199999.99...
+        low, high = max(here - span, _INT32[0]), min(here + span, _INT32[1])
+        if own[0] < own[1]:  # the drive's own window is on: stay inside it
+            low, high = max(low, own[0]), min(high, own[1])
+        if low >= high:
+            raise UsageError(f"the axis is at {here * POSITION_RAD_PER_COUNT:g} rad, outside the drive's "
+                             f"software position limits 0x607D ({own[0] * POSITION_RAD_PER_COUNT:g}, "
+                             f"{own[1] * POSITION_RAD_PER_COUNT:g}) rad")
+        self.own = own
+        self._write_window(low, high)
+        return low * POSITION_RAD_PER_COUNT, high * POSITION_RAD_PER_COUNT
+
+    def restore(self) -> None:
+        """Write back the drive's own 0x607D after :meth:`narrow`, read it back; safe twice."""
+        own = self.own
+        if own is None:
+            return
+        self._write_window(*own)
+        self.own = None
+
+    def _write_window(self, low: int, high: int) -> None:
+        for sub, value in ((1, low), (2, high)):
+            try:
+                self.sdo.write(0x607D, sub, value)
+                got = self.sdo.read(0x607D, sub)
+            except SdoAbortedError as e:
+                raise ParameterWriteError(f"the drive refused {od_name(0x607D, sub)} = {value}: SDO abort "
+                                          f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
+            except CommissioningError as e:
+                raise ParameterWriteError(f"writing {od_name(0x607D, sub)} = {value} failed: {e}") from e
+            if got != value:
+                raise ParameterWriteError(f"read-back of {od_name(0x607D, sub)} gives {got}, written {value}")

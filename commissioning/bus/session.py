@@ -57,7 +57,7 @@ from ..errors import (
 from . import parameters
 from .cia402 import Command, Mode, State
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
-from .limits import DriveLimits, TorqueCap, read_limits
+from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import load_process_data
 from .power import Cia402Power
@@ -196,6 +196,7 @@ class DriveSession:
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
+        self.travel_cap = TravelCap(self.sdo)
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -240,8 +241,9 @@ class DriveSession:
         self.close()
 
     def close(self) -> None:
-        """Safe stop if we hold the drive enabled, write back the drive's own max torque (after
-        :meth:`limit_torque`), stop listening, close the log; safe twice.
+        """Safe stop if we hold the drive enabled, write back the drive's own max torque and
+        software position limits (after :meth:`limit_torque`, :meth:`limit_travel`), stop
+        listening, close the log; safe twice.
 
         The bus is left open (it is the caller's).
         """
@@ -250,11 +252,11 @@ class DriveSession:
         try:
             if self.power.mode is not None or not self.power.safe and self._connected:
                 self.safe_stop()
-            if self.torque_cap.own is not None:
+            if self.torque_cap.own is not None or self.travel_cap.own is not None:
                 try:
                     self.restore_limits()
                 except Exception:
-                    logger.exception("writing back the drive's own max torque 0x6072 failed")
+                    logger.exception("writing back the drive's own limits 0x6072, 0x607D failed")
         finally:
             self._closed = True
             self.power.closed = True
@@ -570,9 +572,21 @@ class DriveSession:
         self._ensure_connected()
         return self.torque_cap.lower(torque_nm)
 
+    def limit_travel(self, travel_rad: float) -> tuple[float, float] | None:
+        """Set the drive's software position limits 0x607D to the position now +- ``travel_rad``
+        for this session (within its own window; :meth:`.limits.TravelCap.narrow`), so the drive
+        itself trips should the travel ever pass. Returns the window in rad, or None when the
+        drive has no 0x607D. Written back by :meth:`restore_limits` (and by :meth:`close`)."""
+        self._ensure_connected()
+        return self.travel_cap.narrow(travel_rad)
+
     def restore_limits(self) -> None:
-        """Write back the drive's own 0x6072 after :meth:`limit_torque`, read it back; safe twice."""
-        self.torque_cap.restore()
+        """Write back the drive's own 0x6072 and 0x607D after :meth:`limit_torque` and
+        :meth:`limit_travel`, read them back; safe twice."""
+        try:
+            self.torque_cap.restore()
+        finally:
+            self.travel_cap.restore()
 
     # ------------------------------------------------------------------ parameters / DCF
     def read_parameters(self) -> list[dict]:

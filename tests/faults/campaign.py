@@ -50,6 +50,7 @@ class DriveReport:
     tuning: dict[tuple[int, int], float]
     stored: bool  # the drive's store file exists
     max_torque_permille: int  # 0x6072
+    position_window: tuple[int, int]  # 0x607D:1, :2
 
     @property
     def operation_enabled(self) -> bool:
@@ -109,6 +110,7 @@ class Rig:
                 tuning={(i, s): node.sdo[i][s].raw for i, s in TUNING},
                 stored=self.store_path.exists(),
                 max_torque_permille=node.sdo[0x6072].raw,
+                position_window=(node.sdo[0x607D][1].raw, node.sdo[0x607D][2].raw),
             )
         finally:
             network.disconnect()

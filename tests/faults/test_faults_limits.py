@@ -31,6 +31,13 @@ from commissioning.method.supervisor import Supervisor
 
 DRIVE_SPEED_RAD_S = 3000 * 2 * math.pi / 60
 DRIVE_MAX_TORQUE_PERMILLE = 1000  # the simulated drive's own 0x6072
+DRIVE_POSITION_WINDOW = (0, 0)  # its own 0x607D: off
+
+
+def assert_own_limits(report) -> None:
+    """The session's 0x6072 and 0x607D were written back: the drive's own values again."""
+    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE, report.max_torque_permille
+    assert report.position_window == DRIVE_POSITION_WINDOW, report.position_window
 
 
 @pytest.fixture(autouse=True)
@@ -81,7 +88,7 @@ def test_torque_limit_holds_in_the_verification_step(rig_factory, plant):
     assert_step_within(step, 5.0, DRIVE_SPEED_RAD_S, 500.0, trace.position_rad[0])
     assert "0x6072 lowered to 5 Nm" in result.output
     report = rig.assert_safe()
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE  # the drive's own value back
+    assert_own_limits(report)  # the drive's own 0x6072 and 0x607D back
     data = json.loads((rig.out / "result.json").read_text())
     if result.exit_code == 0:
         assert report.stored and report.tuning == tuning_of(data)
@@ -106,7 +113,7 @@ def test_limits_too_tight_to_proceed_are_refused_before_moving(rig_factory, opti
     assert not (rig.out / "trace.csv").exists()  # not one cycle ran
     report = rig.assert_safe()
     rig.assert_untouched(report)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 def _limits(**kw) -> Limits:
@@ -190,7 +197,7 @@ def test_failed_verification_writes_the_previous_parameters_back(rig_factory, ri
                        step["position_rad"][0])
     report = rig.assert_safe()
     rig.assert_untouched(report)  # the tuning the drive had, read back; nothing stored
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 def test_keep_on_failure_stores_on_the_operators_word(rig_factory, rigid_result, tmp_path):
@@ -201,7 +208,7 @@ def test_keep_on_failure_stores_on_the_operators_word(rig_factory, rigid_result,
     assert "stored although the verification failed" in line, line
     report = rig.assert_safe()
     assert report.stored and report.tuning == tuning_of(rigid_result)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE  # not the session's 0x6072
+    assert_own_limits(report)  # not the session's 0x6072 and 0x607D
 
 
 def test_passed_verification_is_stored(rig_factory, rigid_result, tmp_path):
@@ -213,7 +220,7 @@ def test_passed_verification_is_stored(rig_factory, rigid_result, tmp_path):
         < result.output.index("Stored (0x1010)")
     report = rig.assert_safe()
     assert report.stored and report.tuning == tuning_of(rigid_result)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 @pytest.mark.parametrize("change", ["missing", "huge-step", "empty-time", "past-speed-limit"])
@@ -236,7 +243,7 @@ def test_apply_checks_the_prediction_before_writing(rig_factory, rigid_result, t
     assert ("predicted to reach" in line) if change == "past-speed-limit" else ("prediction" in line), line
     report = rig.assert_safe()
     rig.assert_untouched(report)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 # --- 11: whatever fails mid-run, the partial trace is written ------------------------------
@@ -258,7 +265,7 @@ def test_any_exception_mid_run_leaves_the_partial_trace(rig_factory, monkeypatch
     assert_trace_within(trace, 10.0, DRIVE_SPEED_RAD_S, 500.0)
     report = rig.assert_safe()
     rig.assert_untouched(report)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 # --- 13: repeated signals -----------------------------------------------------------------
@@ -293,7 +300,7 @@ def test_three_sigints_stop_the_axis_and_write_the_data(rig_factory):
     assert_trace_within(read_partial_trace(rig.out), 10.0, DRIVE_SPEED_RAD_S, 500.0)
     report = rig.assert_safe()
     rig.assert_untouched(report)
-    assert report.max_torque_permille == DRIVE_MAX_TORQUE_PERMILLE
+    assert_own_limits(report)
 
 
 @pytest.mark.slow
