@@ -21,7 +21,7 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal")
 
 
 def jsonable(obj: Any) -> Any:
@@ -67,6 +67,7 @@ class Result:
     # (the drive's pass-through) with eq. 13
     setpoint_filter: dict = field(default_factory=dict)
     request: dict = field(default_factory=dict)  # the step: given or the default, its bounds
+    refusal: dict | None = None  # a refused analysis: its reason (the estimates up to there)
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
