@@ -196,3 +196,79 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
               f"{want.overshoot:.1%}), peak torque {got.peak_torque_nm:.3g} Nm (predicted "
               f"{want.peak_torque_nm:.3g})")
     return Verification(True, reason, step, got, want, tolerances)
+
+
+# --- the load-torque disturbance ------------------------------------------------------------
+
+#: measured against predicted: the speed drop within this fraction (plus a noise allowance of
+#: ``DISTURBANCE_NOISE_ATOL`` times the standstill noise's RMS), the recovery within this
+#: fraction or ``TIME_CONSTANT_ATOL_SAMPLES`` sample times
+DISTURBANCE_RTOL = 0.10
+DISTURBANCE_NOISE_ATOL = 3.0
+
+
+@dataclass(frozen=True)
+class DisturbanceFigures:
+    """Figures of a load-torque step: the speed before it (rad/s), its largest drop (rad/s)
+    and the recovery time (s; NaN when the speed did not recover within the record)."""
+
+    speed_before_rad_s: float
+    peak_drop_rad_s: float
+    recovery_s: float
+
+
+@dataclass(frozen=True)
+class DisturbanceVerification:
+    """Outcome of the disturbance check; ``to_dict()`` is ``verification.disturbance``."""
+
+    passed: bool
+    reason: str
+    offset_nm: float
+    measured: DisturbanceFigures
+    predicted: DisturbanceFigures
+    tolerances: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for part in ("measured", "predicted"):
+            d[part] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                       for k, v in d[part].items()}
+        return d
+
+
+def verify_disturbance(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
+                       sample_time_s: float, noise_rms_rad_s: float = 0.0) -> DisturbanceVerification:
+    """Compare a measured load-torque step (``DriveSession.velocity_step`` with an offset: its
+    ``time_s``, ``velocity_rad_s``, ``offset_nm``) with ``result["disturbance"]``: the speed drop
+    within :data:`DISTURBANCE_RTOL` (plus :data:`DISTURBANCE_NOISE_ATOL` x the noise RMS), the
+    recovery within :data:`DISTURBANCE_RTOL` or :data:`TIME_CONSTANT_ATOL_SAMPLES` samples."""
+    from .method.response import disturbance_figures
+
+    def figures(t, v, off) -> DisturbanceFigures:
+        _, v0, drop, rec = disturbance_figures(t, v, off)
+        return DisturbanceFigures(v0, drop, rec)
+
+    want = figures(prediction["time_s"], prediction["velocity_rad_s"], prediction["offset_profile_nm"])
+    offset = float(prediction["offset_nm"])
+    nan = DisturbanceFigures(math.nan, math.nan, math.nan)
+    if "offset_nm" not in measured:
+        return DisturbanceVerification(False, "the record has no torque offset", offset, nan, want, {})
+    got = figures(measured["time_s"], measured["velocity_rad_s"], measured["offset_nm"])
+    drop_tol = DISTURBANCE_RTOL * want.peak_drop_rad_s + DISTURBANCE_NOISE_ATOL * noise_rms_rad_s
+    rec_tol = max(DISTURBANCE_RTOL * want.recovery_s, TIME_CONSTANT_ATOL_SAMPLES * sample_time_s)
+    tolerances = {"peak_drop_rad_s": float(drop_tol), "recovery_s": float(rec_tol)}
+    reasons = []
+    if not abs(got.peak_drop_rad_s - want.peak_drop_rad_s) <= drop_tol:
+        reasons.append(f"speed drop {got.peak_drop_rad_s:.4g} rad/s, predicted {want.peak_drop_rad_s:.4g} "
+                       f"(tolerance {drop_tol:.3g})")
+    if not math.isfinite(got.recovery_s):
+        reasons.append("the speed did not recover within the record")
+    elif math.isfinite(want.recovery_s) and not abs(got.recovery_s - want.recovery_s) <= rec_tol:
+        reasons.append(f"recovery {1e3 * got.recovery_s:.1f} ms, predicted {1e3 * want.recovery_s:.1f} ms "
+                       f"(tolerance {1e3 * rec_tol:.1f} ms)")
+    if reasons:
+        return DisturbanceVerification(False, "; ".join(reasons), offset, got, want, tolerances)
+    reason = (f"a {offset:.3g} Nm load step at {got.speed_before_rad_s:.4g} rad/s: speed drop "
+              f"{got.peak_drop_rad_s:.4g} rad/s (predicted {want.peak_drop_rad_s:.4g}), recovery "
+              f"{1e3 * got.recovery_s:.1f} ms (predicted {1e3 * want.recovery_s:.1f})")
+    return DisturbanceVerification(True, reason, offset, got, want, tolerances)

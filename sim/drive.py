@@ -498,7 +498,8 @@ class SimulatedDrive:
             return clipped
         if mode == dictionary.MODE_CSV:
             w_ref = self.presentation.velocity_target_rad_s(self._values, self._units)
-            tau, self._clipped = self.loop.step(w_ref, self._measurement.velocity_rad_s, t_max)
+            offset = self.presentation.torque_offset_nm(self._values, self._units)
+            tau, self._clipped = self.loop.step(w_ref, self._measurement.velocity_rad_s, t_max, offset)
             return tau
         return 0.0
 

@@ -84,8 +84,10 @@ class VelocityLoop:
         for bq in self.biquads + self.setpoint_biquads:
             bq.reset()
 
-    def step(self, w_ref_rad_s: float, w_meas_rad_s: float, t_max_nm: float) -> tuple[float, bool]:
-        """One cycle of the loop; return ``(tau, clipped)`` with the torque demand tau in Nm."""
+    def step(self, w_ref_rad_s: float, w_meas_rad_s: float, t_max_nm: float,
+             offset_nm: float = 0.0) -> tuple[float, bool]:
+        """One cycle of the loop; return ``(tau, clipped)`` with the torque demand tau in Nm.
+        ``offset_nm`` (the torque offset of CSV) joins the filters' output before the clip."""
         for bq in self.setpoint_biquads:
             w_ref_rad_s = bq.step(w_ref_rad_s)
         e = w_ref_rad_s - w_meas_rad_s
@@ -95,6 +97,7 @@ class VelocityLoop:
         y = u
         for bq in self.biquads:
             y = bq.step(y)
+        y += offset_nm
         tau = min(max(y, -t_max_nm), t_max_nm)
         clipped = tau != y
         if clipped and math.copysign(1.0, e) == math.copysign(1.0, y):

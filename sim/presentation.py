@@ -120,6 +120,17 @@ class Presentation:
             tau += values.get(t.offset.key, 0) * units.torque_nm_per_count
         return tau
 
+    def torque_offset_nm(self, values: dict, units: DriveUnits) -> float:
+        """Cyclic synchronous velocity: the torque offset added to the loop's output, Nm (the
+        fine target 0x2010 and the CiA 402 offset 0x60B2, those the profile has)."""
+        t = self.profile.torque
+        tau = 0.0
+        if t.fine_target is not None:
+            tau += values.get(t.fine_target.object.key, 0) * t.fine_target.scale_nm
+        if t.offset is not None:
+            tau += values.get(t.offset.key, 0) * units.torque_nm_per_count
+        return tau
+
     def velocity_target_rad_s(self, values: dict, units: DriveUnits) -> float:
         ref = self.profile.velocity.target
         return values.get(ref.key, 0) * units.velocity_rad_s_per_count if ref is not None else 0.0

@@ -146,6 +146,12 @@ def test_elastic_end_to_end(elastic_run):
     assert "Set-point filter lag" in r.stdout
     assert result["verification"]["passed"] is True
     assert result["verification"]["measured"]["peak_torque_nm"] < result["limits"]["torque_nm"]
+    # the load-torque step (a braking torque offset in CSV, over the virtual bus): the speed
+    # drop and the recovery as predicted, within 10 %
+    dist = result["verification"]["disturbance"]
+    assert dist["passed"] is True and dist["offset_nm"] < 0
+    assert dist["measured"]["peak_drop_rad_s"] == pytest.approx(dist["predicted"]["peak_drop_rad_s"], rel=0.1)
+    assert "Load-torque step PASSED" in r.stdout
     for key in ("kf",):
         assert math.isfinite(result["friction"][key])
     for lv in result["excitation"]["levels"]:

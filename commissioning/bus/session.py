@@ -447,7 +447,8 @@ class DriveSession:
 
     # ------------------------------------------------------------------ velocity step
     def velocity_step(self, step_rad_s: float, duration_s: float, sample_time_s: float | None = None, *,
-                      hold_s: float | None = None, return_s: float | None = None) -> dict[str, np.ndarray]:
+                      hold_s: float | None = None, return_s: float | None = None,
+                      offset_nm: float = 0.0, offset_from_s: float | None = None) -> dict[str, np.ndarray]:
         """Closed-loop step in cyclic synchronous velocity (9) with the drive's own loop.
 
         Holds a zero set-point for ``hold_s`` (default a tenth of ``duration_s``, at least one
@@ -467,13 +468,20 @@ class DriveSession:
             Time at zero set-point before the step, s.
         return_s : float or None
             Time at zero set-point after the step, s.
+        offset_nm : float
+            A torque offset (the fine torque 0x2010 of RPDO1, which CSV adds to the loop's
+            output) from ``offset_from_s`` after the step until the step ends: a load-torque
+            disturbance, Nm.
+        offset_from_s : float or None
+            When the offset starts, s after the step (None: no offset).
 
         Returns
         -------
         dict of numpy arrays, one value per cycle
             ``time_s`` (k * Ts at the end of cycle k = 1..N; the step starts at
             ``n_hold * Ts``), ``velocity_rad_s`` (0x606C), ``torque_nm`` (0x2011),
-            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064).
+            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064),
+            ``offset_nm`` (the torque offset of that cycle).
 
         Raises
         ------
@@ -494,6 +502,14 @@ class DriveSession:
         n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
         cyclic = self.cyclic
         step_raw = cyclic.velocity_counts(step_rad_s)
+        n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
+        if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
+            raise UsageError(f"offset_nm must be a finite number, got {offset_nm!r}")
+        offset_raw = cyclic.torque_counts(offset_nm) if n_offset < n_step else 0
+        if not -2**31 <= offset_raw < 2**31:  # the fine torque is an INTEGER32
+            raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO")
+        offset_applied = offset_raw * cyclic.torque_scale
+        off = np.zeros(n_total)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
         sp = np.empty(n_total)
@@ -511,6 +527,10 @@ class DriveSession:
             for k in range(n_total):
                 target = step_raw if n_hold <= k < n_step else 0
                 cyclic.set_target_velocity(target)
+                if k == n_offset or (k == n_step and n_offset < n_step):
+                    on = k < n_step
+                    cyclic.set_command(Command.ENABLE_OPERATION, mode, offset_raw if on else 0)
+                off[k] = offset_applied if n_offset <= k < n_step else 0.0
                 self._cycle(mode, True)
                 vel[k] = cyclic.velocity_rad_s
                 tq[k] = cyclic.torque_actual_nm
@@ -518,11 +538,11 @@ class DriveSession:
                 pos[k] = cyclic.position_rad
             k = n_total
         except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
-            e.record = _step_record(vel, tq, sp, pos, k, ts)
+            e.record = _step_record(vel, tq, sp, pos, k, ts, off)
             self.safe_stop()
             raise
         self.safe_stop()
-        return _step_record(vel, tq, sp, pos, n_total, ts)
+        return _step_record(vel, tq, sp, pos, n_total, ts, off)
 
     # ------------------------------------------------------------------ tuning
     def read_tuning(self) -> dict:
@@ -586,6 +606,9 @@ class DriveSession:
         return parameters.export_dcf(self.sdo, self.eds_path, self.node_id, path)
 
 
-def _step_record(vel, tq, sp, pos, n, ts) -> dict[str, np.ndarray]:
-    return {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
-            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
+def _step_record(vel, tq, sp, pos, n, ts, off=None) -> dict[str, np.ndarray]:
+    out = {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
+           "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
+    if off is not None and np.any(off[:n]):
+        out["offset_nm"] = off[:n].copy()
+    return out

@@ -475,12 +475,22 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     except ValueError:
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
-    if not v.passed and not keep_on_failure:
+    passed, reason = v.passed, v.reason
+    if v.passed and result.get("disturbance"):
+        moved = step["position_rad"][-1] - step["position_rad"][0] if step.get("position_rad") else 0.0
+        dv = _verify_disturbance(drive, result, limits, sample_time_s, console, previous,
+                                 abs(offset_rad) + abs(moved))
+        if dv is not None:
+            result["verification"]["disturbance"] = dv.to_dict()
+            if not dv.passed:
+                passed, reason = False, f"load-torque step: {dv.reason}"
+                result["verification"].update(passed=False, reason=reason)
+    if not passed and not keep_on_failure:
         try:
             drive.restore_tuning(previous)
         except ParameterWriteError as exc:
             exc.record = step
-            exc.args = (f"verification failed ({v.reason}); {exc}",) + exc.args[1:]
+            exc.args = (f"verification failed ({reason}); {exc}",) + exc.args[1:]
             raise
         holds = ("the drive holds its previous parameters again (written back and read back); "
                  "nothing was stored")
@@ -488,13 +498,47 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
         return Written(step, onset, False, holds)
     drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
     drive.store_tuning(previous)
-    if v.passed:
+    if passed:
         holds = "the new parameters are stored"
         console.say("Stored (0x1010).")
     else:
         holds = "the new parameters are stored although the verification failed (--keep-on-failure)"
         console.say("Stored (0x1010) although the verification failed: --keep-on-failure.")
     return Written(step, onset, True, holds)
+
+
+def _verify_disturbance(drive: Any, result: dict[str, Any], limits: Any, sample_time_s: float,
+                        console: Console, previous: dict, away_rad: float):
+    """The load-torque step of ``result["disturbance"]`` on the drive (CSV, the torque offset
+    of RPDO1), judged by :func:`commissioning.verification.verify_disturbance`; None (with a
+    note) when its travel would not fit in what is left of the travel limit ``away_rad`` from
+    the start."""
+    from ..verification import verify_disturbance
+
+    dist = result["disturbance"]
+    speed, settle, after = float(dist["speed_rad_s"]), float(dist["settle_s"]), float(dist["after_s"])
+    duration = settle + after
+    hold = 0.1 * duration
+    travel = abs(speed) * 1.2 * (2.0 * duration + hold)  # there, and back to rest
+    if travel > float(limits.position_rad) - away_rad or abs(speed) * 1.2 > float(limits.speed_rad_s):
+        console.say(f"Load-torque step not run: {travel:.4g} rad of travel at {speed:g} rad/s does not fit "
+                    f"the {float(limits.position_rad) - away_rad:.4g} rad left")
+        return None
+    try:
+        rec = drive.velocity_step(speed, duration, sample_time_s, hold_s=hold,
+                                  offset_nm=float(dist["offset_nm"]), offset_from_s=settle)
+    except BaseException as exc:
+        note = _put_back(drive, previous)
+        if isinstance(exc, CommissioningError):
+            exc.args = (f"{exc}; {note}",) + exc.args[1:]
+        else:
+            console.note(note)
+        raise
+    rec = {k: [float(x) for x in v] for k, v in rec.items()}
+    noise = float((result.get("noise") or {}).get("velocity_rms_rad_s") or 0.0)
+    dv = verify_disturbance(rec, dist, sample_time_s, noise)
+    console.say(f"Load-torque step {'PASSED' if dv.passed else 'FAILED'}: {dv.reason}")
+    return dv
 
 
 def _put_back(drive: Any, previous: dict) -> str:

@@ -401,6 +401,8 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                                      limits.max_step_rad_s, fit_on_compensated=True,
                                      duration_s=window, setpoint_biquads=sp_coef)
     res.prediction = pred.to_dict()
+    res.disturbance = _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits, ts,
+                                           float(pred.time_s[-1]))
     # the step the axis can make (torque), and its travel: refused here, before anything is
     # written, with the figures
     req = request.resolve_step(given_step, k, tp, kf, load, limits.torque_nm, limits.speed_rad_s,
@@ -424,6 +426,38 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                         "the identification used the torque actually commanded")
     res.warnings = warnings
     return res
+
+
+#: the disturbance test: at half the largest step, a braking torque offset of this fraction of
+#: the torque limit (less where holding the speed already needs much of it)
+DISTURBANCE_SHARE = 0.1
+#: ... the loop's torque (hold plus twice the offset) stays within this share of the limit
+DISTURBANCE_TORQUE_SHARE = 0.9
+
+
+def _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits: Limits, ts: float,
+                         window_s: float) -> dict[str, Any]:
+    """The load-torque disturbance the verification runs, predicted on the model (the fitted
+    one with its resonances when there is one): at half the largest step, held one step
+    window, then a braking offset (:data:`DISTURBANCE_SHARE`) for another window. Empty when
+    holding that speed leaves no room for an offset within the torque."""
+    speed = 0.5 * limits.max_step_rad_s
+    hold = abs(speed / k) + kf + abs(load)
+    room = (DISTURBANCE_TORQUE_SHARE * limits.torque_nm - hold) / 2.0
+    magnitude = min(DISTURBANCE_SHARE * limits.torque_nm, room)
+    if not magnitude >= 0.01 * limits.torque_nm:
+        return {}
+    loop = response.DriveLoop(kp, ti, coef, limits.torque_nm, ts, sp_coef)
+    if d.fit is not None:
+        plant = response.StateSpacePlant(*d.fit.polynomials(), ts)
+        plant_step = plant.step
+    else:
+        first = response.FirstOrderPlant(k, tp, ts)
+        inverse = response.InverseBiquads(coef)
+        plant_step = (lambda tau: first.step(inverse.step(tau))) if coef else first.step
+    after = max(0.2, window_s)
+    pred = response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
+    return pred.to_dict()
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,

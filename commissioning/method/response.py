@@ -67,13 +67,14 @@ class DriveLoop:
             x = y
         return x
 
-    def step(self, w_ref: float, w_meas: float) -> float:
-        """Torque for the next cycle, Nm."""
+    def step(self, w_ref: float, w_meas: float, offset_nm: float = 0.0) -> float:
+        """Torque for the next cycle, Nm (``offset_nm``: the torque offset of CSV, added to the
+        filters' output before the clip)."""
         w_ref = self._cascade(self.setpoint_coef, self.setpoint_state, w_ref)
         e = w_ref - w_meas
         inc = self.kp * self.ts / self.ti * e if self.ti else 0.0
         self.integral += inc
-        x = self._cascade(self.coef, self.state, self.kp * e + self.integral)
+        x = self._cascade(self.coef, self.state, self.kp * e + self.integral) + offset_nm
         tau = min(self.tmax, max(-self.tmax, x))
         if tau != x and math.copysign(1.0, e) == math.copysign(1.0, x):
             self.integral -= inc
@@ -284,3 +285,88 @@ def residual_oscillation(time_s: np.ndarray, velocity_rad_s: np.ndarray, t_from_
     if not np.any(band):
         return math.nan
     return float(2.0 * np.max(np.abs(spec[band])) / n)
+
+
+# --- the load-torque disturbance ------------------------------------------------------------
+
+#: the recovery is over when the speed's deviation is back below this fraction of its peak
+RECOVERY_FRACTION = 0.2
+#: the speed before the disturbance is the mean over this long before its onset, s
+BEFORE_S = 0.05
+
+
+def disturbance_figures(time_s, velocity_rad_s, offset_nm) -> tuple[float, float, float, float]:
+    """``(onset_s, speed_before_rad_s, peak_drop_rad_s, recovery_s)`` of a load-torque step.
+
+    The onset is the first sample with a non-zero ``offset_nm``; the speed before, the mean over
+    :data:`BEFORE_S` before it; the drop, the largest deviation from it in the direction the
+    offset pushes (a braking offset slows the axis); the recovery, the time from the onset until
+    the deviation stays below :data:`RECOVERY_FRACTION` of the peak (NaN: never within the
+    record)."""
+    t = np.asarray(time_s, float)
+    v = np.asarray(velocity_rad_s, float)
+    off = np.asarray(offset_nm, float)
+    on = np.flatnonzero(off != 0)
+    if on.size == 0:
+        raise ValueError("the record has no torque offset")
+    i0 = int(on[0])
+    onset = float(t[i0 - 1]) if i0 > 0 else float(t[0])  # the offset acts from the cycle before
+    ts = float(t[1] - t[0]) if t.size > 1 else 1.0
+    before = v[max(0, i0 - max(1, round(BEFORE_S / ts))):i0]
+    v0 = float(np.mean(before)) if before.size else 0.0
+    active = np.flatnonzero(off[i0:] != 0)
+    i1 = i0 + int(active[-1]) + 1
+    # positive: pushed the offset's way (a braking offset slows the axis)
+    drop = float(np.max((v[i0:i1] - v0) * math.copysign(1.0, float(off[i0]))))
+    dev = np.abs(v[i0:i1] - v0)
+    peak_at = int(np.argmax(dev))
+    above = np.flatnonzero(dev[peak_at:] >= RECOVERY_FRACTION * dev[peak_at])
+    last = peak_at + int(above[-1])
+    recovery = math.nan if last >= dev.size - 1 else float(t[i0 + last + 1] - onset)
+    return onset, v0, drop, recovery
+
+
+@dataclass
+class DisturbancePrediction:
+    """A load-torque step in CSV: the loop at ``speed_rad_s`` (reached through the set-point
+    filter from rest and held ``settle_s``) when ``offset_nm`` joins its torque for
+    ``after_s``. Arrays over the whole record (``time_s`` from the set-point step)."""
+
+    speed_rad_s: float
+    offset_nm: float
+    settle_s: float
+    after_s: float
+    time_s: np.ndarray
+    velocity_rad_s: np.ndarray
+    torque_nm: np.ndarray
+    offset_profile_nm: np.ndarray
+    peak_drop_rad_s: float
+    recovery_s: float
+
+    def to_dict(self) -> dict:
+        return dict(speed_rad_s=self.speed_rad_s, offset_nm=self.offset_nm, settle_s=self.settle_s,
+                    after_s=self.after_s, time_s=self.time_s.tolist(),
+                    velocity_rad_s=self.velocity_rad_s.tolist(), torque_nm=self.torque_nm.tolist(),
+                    offset_profile_nm=self.offset_profile_nm.tolist(),
+                    peak_drop_rad_s=self.peak_drop_rad_s, recovery_s=self.recovery_s)
+
+
+def predict_disturbance(plant_step: Callable[[float], float], loop: DriveLoop, speed_rad_s: float,
+                        offset_nm: float, settle_s: float, after_s: float) -> DisturbancePrediction:
+    """Run ``loop`` on ``plant_step(torque) -> measured speed`` (from rest): a set-point of
+    ``speed_rad_s`` from the first cycle, the offset from ``settle_s`` on; its figures by
+    :func:`disturbance_figures`."""
+    ts = loop.ts
+    n_settle, n_after = round(settle_s / ts), round(after_s / ts)
+    n = n_settle + n_after
+    t = np.arange(1, n + 1) * ts
+    vel, tor = np.empty(n), np.empty(n)
+    off = np.where(np.arange(n) >= n_settle, float(offset_nm), 0.0)
+    v = 0.0
+    for k in range(n):
+        tau = loop.step(speed_rad_s, v, float(off[k]))
+        v = plant_step(tau)
+        vel[k], tor[k] = v, tau
+    _, _, drop, recovery = disturbance_figures(t, vel, off)
+    return DisturbancePrediction(float(speed_rad_s), float(offset_nm), float(settle_s), float(after_s),
+                                 t, vel, tor, off, drop, recovery)

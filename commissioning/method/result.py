@@ -21,7 +21,7 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "disturbance")
 
 
 def jsonable(obj: Any) -> Any:
@@ -66,6 +66,8 @@ class Result:
     # the speed set-point filter (stiff PI): its biquads and what its design predicted; empty
     # (the drive's pass-through) with eq. 13
     setpoint_filter: dict = field(default_factory=dict)
+    # the load-torque disturbance the verification runs, predicted (response.DisturbancePrediction)
+    disturbance: dict = field(default_factory=dict)
     request: dict = field(default_factory=dict)  # the step: given or the default, its bounds
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)

@@ -1,0 +1,94 @@
+"""The stiff PI (issue 13): the margins it keeps, checked on the TRUE plants (the exact response
+of the sampled axis from sim/plant.py's parameters, not the tool's own figures), the set-point
+filter on the simulated plant, and the disturbance check's verdicts."""
+
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.closed_loop import sampled_frf
+from benchmarks.plants import by_name
+from commissioning.axis import SimulatedAxis
+from commissioning.method import Limits, TuningOptions, margins, pi, resonance, response, run_procedure
+from commissioning.verification import verify_disturbance
+from sim.physics import PlantSimulator
+
+LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
+
+
+@functools.cache
+def tuned(name, seed, robustness="normal"):
+    bp = by_name(name)
+    return run_procedure(SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed), LIMITS,
+                         TuningOptions(robustness=robustness))
+
+
+def true_margins(name, r):
+    """The drive's loop with the result's PI and biquads on the true sampled plant, one cycle of
+    delay, 0.1 rad/s to 0.98 of Nyquist."""
+    bp = by_name(name)
+    ts = bp.sample_time_s
+    w = np.geomspace(0.1, 0.98 * math.pi / ts, 3000)
+    quads = [resonance.Biquad.from_dict(b) for b in r.biquads]
+    loop = margins.loop_gain(w, sampled_frf(bp.plant, w, ts), pi.pi_response(r.pi["kp"], r.pi["ti"], w, ts),
+                             resonance.cascade_response(quads, w, ts), ts)
+    return margins.margins(w, loop, ts)
+
+
+@pytest.mark.parametrize("name", ["rigid", "elastic", "heavy", "light", "stiff", "flexible", "three-mass"])
+def test_the_margins_hold_on_the_true_plant(name):
+    r = tuned(name, 1)
+    assert r.pi["rule"] == "stiff"
+    mg = true_margins(name, r)
+    assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg
+    # and it is stiffer than eq. 13: the integral gain at least 2.5 times the paper's (2.7 on
+    # three-mass, whose second mode limits it; 9-30 elsewhere)
+    assert r.pi["kp"] / r.pi["ti"] > 2.5 * (LIMITS.torque_nm / LIMITS.max_step_rad_s) / r.model["tp"]
+
+
+def test_robustness_trades_speed_for_margins():
+    low, high = tuned("rigid", 1, "low"), tuned("rigid", 1, "high")
+    normal = tuned("rigid", 1)
+    assert low.pi["integral_gain_nm_rad"] > normal.pi["integral_gain_nm_rad"] > high.pi["integral_gain_nm_rad"]
+    mg = true_margins("rigid", high)
+    assert mg.gain_margin_db >= 12.0 and mg.phase_margin_deg >= 50.0 and mg.sensitivity_peak <= 1.4
+
+
+@pytest.mark.parametrize("name", ["rigid", "elastic", "flexible"])
+def test_the_largest_step_stays_within_the_torque_on_the_plant(name):
+    """The set-point filter on the simulated plant (friction, noise): the step of 200 rad/s
+    never reaches the torque limit (the clip never acts) and overshoots at most 5 %."""
+    bp = by_name(name)
+    r = tuned(name, 1)
+    sim = PlantSimulator(bp.plant, bp.sample_time_s, seed=4)
+    coef = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r.biquads]
+    sp = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r.setpoint_filter["biquads"]]
+    loop = response.DriveLoop(r.pi["kp"], r.pi["ti"], coef, LIMITS.torque_nm, bp.sample_time_s, sp)
+    t, v, u = response.closed_loop_step(loop, lambda tau: sim.step(tau).velocity_rad_s, 200.0, 600)
+    assert np.max(np.abs(u)) < LIMITS.torque_nm
+    assert response.step_metrics(t, v, 200.0)[1] <= 0.05
+    assert np.mean(v[-100:]) == pytest.approx(200.0, rel=0.01)
+
+
+def test_disturbance_check_fails_a_loop_softer_than_predicted():
+    """The verdict compares the measured drop with the prediction: the same record passes
+    against its own prediction and fails against a loop twice as stiff."""
+    r = tuned("rigid", 1)
+    pred = r.disturbance
+    bp = by_name("rigid")
+    sim = PlantSimulator(bp.plant, bp.sample_time_s, seed=3)
+    sp = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r.setpoint_filter["biquads"]]
+
+    def measure(kp):
+        loop = response.DriveLoop(kp, r.pi["ti"], [], LIMITS.torque_nm, bp.sample_time_s, sp)
+        sim.reset()
+        m = response.predict_disturbance(lambda tau: sim.step(tau).velocity_rad_s, loop, pred["speed_rad_s"],
+                                         pred["offset_nm"], pred["settle_s"], pred["after_s"])
+        return dict(time_s=m.time_s, velocity_rad_s=m.velocity_rad_s, offset_nm=m.offset_profile_nm)
+
+    ok = verify_disturbance(measure(r.pi["kp"]), pred, bp.sample_time_s, r.noise["velocity_rms_rad_s"])
+    assert ok.passed, ok.reason
+    soft = verify_disturbance(measure(0.5 * r.pi["kp"]), pred, bp.sample_time_s, r.noise["velocity_rms_rad_s"])
+    assert not soft.passed and "speed drop" in soft.reason
