@@ -401,8 +401,9 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                                      limits.max_step_rad_s, fit_on_compensated=True,
                                      duration_s=window, setpoint_biquads=sp_coef)
     res.prediction = pred.to_dict()
-    res.disturbance = _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits, ts,
-                                           float(pred.time_s[-1]))
+    if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
+        res.disturbance = _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits, ts,
+                                               float(pred.time_s[-1]))
     # the step the axis can make (torque), and its travel: refused here, before anything is
     # written, with the figures
     req = request.resolve_step(given_step, k, tp, kf, load, limits.torque_nm, limits.speed_rad_s,
