@@ -35,7 +35,6 @@ _UNITS = {"torque_nm": "Nm", "speed_rad_s": "rad/s", "position_rad": "rad", "max
           "motor_inertia_kg_m2": "kg m^2"}
 
 #: Fraction of the speed limit used as the largest set-point step when none is given.
-DEFAULT_MAX_STEP_FRACTION = 2.0 / 3.0  # Table 1 of the paper: 200 of 300 rad/s
 
 #: Travel limit of a simulated run when the drive has no software position limits (Table 1).
 SIMULATED_TRAVEL_RAD = 500.0
@@ -89,8 +88,11 @@ def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | N
     return (position_max_rad - position_min_rad) / 2.0
 
 
-def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str) -> float:
+def _tighter(name: str, given: float | None, drive: float | None, unit: str, what: str,
+             untrusted: str | None = None) -> float:
     if given is None:
+        if untrusted:  # the drive gave a value that is no limit: the operator's is needed
+            raise UsageError(f"{untrusted}: give {name}")
         if drive is None or not math.isfinite(drive) or drive <= 0:
             raise UsageError(f"the drive reports no {what}: give {name}")
         return float(drive)
@@ -112,7 +114,9 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
         (:func:`given_limits`).
     drive_limits : commissioning.bus.DriveLimits
         ``torque_nm`` (0x6072), ``speed_rad_s`` (0x6080), ``position_min_rad`` and
-        ``position_max_rad`` (0x607D), as the drive reports them (None: nothing to be tighter than).
+        ``position_max_rad`` (0x607D), as the drive reports them (None: nothing to be tighter than);
+        ``untrusted`` names the values it gave that are no limit (absent, 0, a file default such
+        as 50000 per mille): such a limit needs the caller's value.
     plant_motor_inertia : float or None
         Jm of the simulated plant, kg m^2: the default motor inertia of a simulated run.
         A real drive needs the nameplate value.
@@ -128,20 +132,19 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
     """
     from .method import Limits
 
+    untrusted = getattr(drive_limits, "untrusted", None) or {}
     torque = _tighter(names["torque_nm"], given.get("torque_nm"), drive_limits.torque_nm, "Nm",
-                      "torque limit (0x6072)")
+                      "torque limit (0x6072)", untrusted.get("torque_nm"))
     speed = _tighter(names["speed_rad_s"], given.get("speed_rad_s"), drive_limits.speed_rad_s, "rad/s",
-                     "speed limit (0x6080)")
+                     "speed limit (0x6080)", untrusted.get("speed_rad_s"))
     travel = drive_travel_rad(drive_limits.position_min_rad, drive_limits.position_max_rad)
     if travel is None and given.get("position_rad") is None and default_travel_rad is not None:
         travel = default_travel_rad
     position = _tighter(names["position_rad"], given.get("position_rad"), travel, "rad",
                         "travel (its software position limits 0x607D are off)" if travel is None
                         else "travel within its software position limits (0x607D)")
-    max_step = given.get("max_step_rad_s")
-    if max_step is None:
-        max_step = speed * DEFAULT_MAX_STEP_FRACTION
-    if max_step > speed * (1 + 1e-12):
+    max_step = given.get("max_step_rad_s")  # None: the analysis sizes it for the axis
+    if max_step is not None and max_step > speed * (1 + 1e-12):
         raise UsageError(f"{names['max_step_rad_s']} {max_step:g} rad/s is above the speed limit "
                          f"{speed:g} rad/s")
     inertia = given.get("motor_inertia_kg_m2")
@@ -151,4 +154,5 @@ def merge_limits(given: Mapping[str, float | None], drive_limits: Any,
         raise UsageError(f"{names['motor_inertia_kg_m2']} is required for a real drive (the motor's "
                          "nameplate inertia, kg m^2; the drive has no object for it)")
     return Limits(torque_nm=torque, speed_rad_s=speed, position_rad=position,
-                  max_step_rad_s=float(max_step), motor_inertia_kg_m2=float(inertia))
+                  max_step_rad_s=None if max_step is None else float(max_step),
+                  motor_inertia_kg_m2=float(inertia))

@@ -21,7 +21,7 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "disturbance")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance")
 
 
 def jsonable(obj: Any) -> Any:
@@ -69,6 +69,7 @@ class Result:
     # the load-torque disturbance the verification runs, predicted (response.DisturbancePrediction)
     disturbance: dict = field(default_factory=dict)
     request: dict = field(default_factory=dict)  # the step: given or the default, its bounds
+    refusal: dict | None = None  # a refused analysis: its reason (the estimates up to there)
     model: dict = field(default_factory=dict)
     pi: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
