@@ -5,6 +5,9 @@ software position limits (0x607D) in the drive's units, and refuses values that 
 (absent, zero, a file default such as 50000 per mille). :class:`TorqueCap`
 lowers 0x6072 to the operator's torque limit while the tool runs, so the drive's own loop and
 torque mode clip there in every phase, and writes the drive's own value back afterwards.
+:class:`TravelCap` sets the software position limits (0x607D) around the start position, the
+operator's travel either way (inside the drive's own window), so the drive itself trips should
+the tool's supervisor ever fail, and writes the drive's own window back afterwards.
 """
 
 from __future__ import annotations
@@ -177,3 +180,85 @@ class TorqueCap:
             raise ParameterWriteError(f"writing {ref} = {value} failed: {e}") from e
         if got != value:
             raise ParameterWriteError(f"read-back of {ref} gives {got}, written {value}")
+
+
+class TravelCap:
+    """The software position limits (0x607D) narrowed to the operator's travel around the start
+    position for the session, and written back."""
+
+    def __init__(self, sdo: SdoAccess):
+        self.sdo = sdo
+        self.own: tuple[int, int] | None = None  # sub 1, sub 2 before narrow(), to restore
+        self.limits_ref: ObjectRef | None = ObjectRef(0x607D)
+        self.actual_ref: ObjectRef = ObjectRef(0x6064)
+        self.rad_per_count = 1e-5
+
+    def configure(self, limits_ref: ObjectRef | None, actual_ref: ObjectRef, rad_per_count: float) -> None:
+        """The profile's software position limits (None: the drive has none), its actual
+        position, and rad per count of both."""
+        self.limits_ref = limits_ref if limits_ref is not None and self.sdo.has_ref(limits_ref) else None
+        self.actual_ref = actual_ref
+        self.rad_per_count = rad_per_count
+
+    def _sub(self, sub: int) -> ObjectRef:
+        return type(self.limits_ref)(self.limits_ref.index, sub)
+
+    def narrow(self, travel_rad: float) -> tuple[float, float] | None:
+        """Set the limits to the actual position +- ``travel_rad``, inside the drive's own
+        window when it has one; never wider.
+
+        Returns
+        -------
+        (float, float) or None
+            The window now set, rad; None when the drive has no software position limits (the
+            supervisor alone keeps the travel then).
+
+        Raises
+        ------
+        ParameterWriteError
+            The drive refused a write, or it does not read back.
+        """
+        if not (isinstance(travel_rad, (int, float)) and math.isfinite(travel_rad) and travel_rad > 0):
+            raise UsageError(f"travel limit must be a positive number of rad, got {travel_rad!r}")
+        if self.limits_ref is None:
+            return None
+        own = self.own
+        if own is None:
+            low, high = self.sdo.read_ref(self._sub(1)), self.sdo.read_ref(self._sub(2))
+            if low is None or high is None:
+                return None
+            own = (int(low), int(high))
+        here = int(self.sdo.read_ref(self.actual_ref, required=True))
+        span = math.floor(travel_rad / self.rad_per_count + 1e-6)  # 2.0 / 1e-5 is 199999.99...
+        low, high = max(here - span, _INT32_EXTREMES[0]), min(here + span, _INT32_EXTREMES[1])
+        if own[0] < own[1]:  # the drive's own window is on: stay inside it
+            low, high = max(low, own[0]), min(high, own[1])
+        if low >= high:
+            raise UsageError(f"the axis is at {here * self.rad_per_count:g} rad, outside the drive's "
+                             f"software position limits {self.limits_ref} ({own[0] * self.rad_per_count:g}, "
+                             f"{own[1] * self.rad_per_count:g} rad)")
+        self.own = own
+        self._write_window(low, high)
+        return low * self.rad_per_count, high * self.rad_per_count
+
+    def restore(self) -> None:
+        """Write back the drive's own window after :meth:`narrow`, read it back; safe twice."""
+        own = self.own
+        if own is None:
+            return
+        self._write_window(*own)
+        self.own = None
+
+    def _write_window(self, low: int, high: int) -> None:
+        for sub, value in ((1, low), (2, high)):
+            ref = self._sub(sub)
+            try:
+                self.sdo.write_ref(ref, value)
+                got = self.sdo.read_ref(ref, required=True)
+            except SdoAbortedError as e:
+                raise ParameterWriteError(f"the drive refused {ref} = {value}: SDO abort "
+                                          f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
+            except CommissioningError as e:
+                raise ParameterWriteError(f"writing {ref} = {value} failed: {e}") from e
+            if got != value:
+                raise ParameterWriteError(f"read-back of {ref} gives {got}, written {value}")
