@@ -559,12 +559,49 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     res.margins = loop_margins(m, ts, gains, d.biquads)
     res.setpoint_filter = spd = setpoint_filter(d, model, gains, ts, limits)
     res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
+    if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
+        res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
     res.request = step_request(given_step, model, fr, limits, prediction, ts)
     res.supervisor, res.peaks = supervision(segs, ts, limits, options, experiment_info)
     if res.supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
                         "the identification used the torque actually commanded")
     return res
+
+
+#: the disturbance test: at half the largest step, a braking torque offset of this fraction of
+#: the torque limit (less where holding the speed already needs much of it)
+DISTURBANCE_SHARE = 0.1
+#: ... the loop's torque (hold plus twice the offset) stays within this share of the limit
+DISTURBANCE_TORQUE_SHARE = 0.9
+
+
+def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpoint.SetpointDesign | None,
+                        fr: Friction, limits: Limits, ts: float,
+                        window_s: float) -> response.DisturbancePrediction | None:
+    """The load-torque disturbance the verification runs, predicted on the model (the fitted
+    one with its resonances when there is one): at half the largest step, held one step
+    window, then a braking offset (:data:`DISTURBANCE_SHARE`) for another window. None when
+    holding that speed leaves no room for an offset within the torque."""
+    k, tp, kf, load = model.k, model.tp, fr.kf, fr.load_torque_nm
+    coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]
+    sp_coef = setpoint.coefficients(spd.biquads) if spd is not None else []
+    speed = 0.5 * limits.max_step_rad_s
+    hold = abs(speed / k) + kf + abs(load)
+    room = (DISTURBANCE_TORQUE_SHARE * limits.torque_nm - hold) / 2.0
+    magnitude = min(DISTURBANCE_SHARE * limits.torque_nm, room)
+    if not magnitude >= 0.01 * limits.torque_nm:
+        return None
+    loop = response.DriveLoop(gains.kp, gains.ti, coef, limits.torque_nm, ts, sp_coef)
+    if d.fit is not None:
+        plant = response.StateSpacePlant(*d.fit.polynomials(), ts)
+        plant_step = plant.step
+    else:
+        first = response.FirstOrderPlant(k, tp, ts)
+        inverse = response.InverseBiquads(coef)
+        plant_step = (lambda tau: first.step(inverse.step(tau))) if coef else first.step
+    after = max(0.2, window_s)
+    return response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,

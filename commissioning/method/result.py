@@ -17,7 +17,7 @@ from ..errors import UsageError
 from .limits import Limits, TuningOptions
 from .margins import Margins
 from .resonance import Biquad
-from .response import StepPrediction
+from .response import DisturbancePrediction, StepPrediction
 from .setpoint import SetpointDesign
 from .sections import (
     DriveRecord,
@@ -44,7 +44,9 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance")
+# optional sections written as {} when there is none (absent only where a file read lacked them)
+_EMPTY_WHEN_NONE = ("setpoint_filter", "disturbance")
 
 
 def jsonable(obj: Any) -> Any:
@@ -94,6 +96,9 @@ class Result:
     # the speed set-point filter (stiff PI): its biquads and what its design predicted; None
     # (the drive's pass-through) with eq. 13
     setpoint_filter: SetpointDesign | None = None
+    # the load-torque disturbance the verification runs, predicted (None in paper mode, or with no
+    # room for an offset within the torque)
+    disturbance: DisturbancePrediction | None = None
     request: StepRequestRecord | None = None  # the step: given or the default, its bounds
     refusal: Refusal | None = None  # a refused analysis: its reason (the estimates up to there)
     model: Model = field(default_factory=Model)
@@ -122,8 +127,8 @@ class Result:
         absent = getattr(self, "_absent", frozenset())  # optional keys the file read lacked
         for k in _KEYS + _OPTIONAL_KEYS:
             v = getattr(self, k)
-            if k == "setpoint_filter" and v is None and k not in absent:
-                d[k] = {}  # none (eq. 13): the drive's pass-through
+            if k in _EMPTY_WHEN_NONE and v is None and k not in absent:
+                d[k] = {}  # none (a set-point filter: the drive's pass-through)
                 continue
             if v is None and k in _OPTIONAL_KEYS:
                 continue
@@ -172,6 +177,8 @@ class Result:
                 kw["filters"] = Filters.from_dict(d["filters"], f"{where}: filters")
             if d.get("setpoint_filter"):
                 kw["setpoint_filter"] = SetpointDesign.from_dict(d["setpoint_filter"])
+            if d.get("disturbance"):
+                kw["disturbance"] = DisturbancePrediction.from_dict(d["disturbance"])
             if d.get("refusal") is not None:
                 kw["refusal"] = Refusal.from_dict(d["refusal"], f"{where}: refusal")
             if d.get("request") is not None:
