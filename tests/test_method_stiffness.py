@@ -31,7 +31,7 @@ def true_margins(name, r):
     bp = by_name(name)
     ts = bp.sample_time_s
     w = np.geomspace(0.1, 0.98 * math.pi / ts, 3000)
-    quads = [resonance.Biquad.from_dict(b) for b in r.biquads]
+    quads = list(r.biquads)
     loop = margins.loop_gain(w, sampled_frf(bp.plant, w, ts), pi.pi_response(r.pi.kp, r.pi.ti, w, ts),
                              resonance.cascade_response(quads, w, ts), ts)
     return margins.margins(w, loop, ts)
