@@ -85,3 +85,28 @@ def test_the_prediction_is_the_drives_loop_on_the_model():
     assert abs(vel[-1] - step) < 0.01 * step  # and settled: a loop that works, not a divergence
     assert np.max(np.abs(tau - pred.torque_nm)) <= TOL
     assert np.max(np.abs(vel - pred.velocity_rad_s)) <= TOL
+
+
+def _setpoint_biquads():
+    """Two set-point biquads: a second-order low-pass at 60 rad/s and a notch at 150 rad/s."""
+    out = []
+    for num, den, w in (((0.0, 0.0, 60.0**2), (1.0, 2 * 0.8 * 60.0, 60.0**2), 60.0),
+                        ((1.0, 2 * 0.05 * 150.0, 150.0**2), (1.0, 2 * 0.7 * 150.0, 150.0**2), 150.0)):
+        b, a = resonance.bilinear_prewarped(num, den, w, TS)
+        out.append((float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2])))
+    return out
+
+
+def test_the_prediction_with_the_set_point_filter():
+    """The same, with both set-point biquads of the drive in use (0x2105, 0x2106)."""
+    quads, sp = _four_biquads(), _setpoint_biquads()
+    num, den = _plant_tf()
+    step = 40.0
+    pred = response.predict_step_on_model(num, den, KP, TI, quads, TMAX, TS, step,
+                                          duration_s=N * TS, setpoint_biquads=sp)
+    loop = _drive_loop(quads)
+    loop.setpoint_biquads = [Biquad(*q) for q in sp]
+    tau, vel = simulate_loop(loop, np.full(N, step), response.StateSpacePlant(num, den, TS).step, TMAX)
+    assert abs(vel[-1] - step) < 0.01 * step
+    assert np.max(np.abs(tau - pred.torque_nm)) <= TOL
+    assert np.max(np.abs(vel - pred.velocity_rad_s)) <= TOL
