@@ -115,6 +115,7 @@ def check(plant, seed):
     return r
 
 
+@pytest.mark.slow  # 20 identifications, about 10-17 s
 def test_limits_kept_identification_true_or_refused_and_mostly_identified():
     outcomes = []
 

@@ -22,6 +22,7 @@ def _patient(patient_session):
     """Every case runs the tool with the patient session (conftest.py)."""
 
 
+@pytest.mark.slow  # about 20 s: the friction phase searches up to the torque limit
 def test_stiction_above_the_torque_limit(rig_factory):
     """It never moves: identification failed (exit 8), said so, nothing written."""
     rig = rig_factory(dict(PRESETS["rigid"], Kf=12.0))
