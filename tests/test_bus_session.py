@@ -119,13 +119,17 @@ def test_connect_identity_limits(session, drive):
         torque_nm=drive.value(0x6072) / 1000 * drive.value(0x6076) * 1e-3,
         speed_rad_s=drive.value(0x6080) * 2 * math.pi / 60,
         position_min_rad=pmin * 1e-5 if pmin < pmax else None,
-        position_max_rad=pmax * 1e-5 if pmin < pmax else None)
+        position_max_rad=pmax * 1e-5 if pmin < pmax else None,
+        untrusted={} if pmin < pmax else {"position_rad": f"0x607D is off (min {pmin} >= max {pmax})"})
     assert info.limits.torque_nm == pytest.approx(10.0)
+    assert info.profile == "sim"  # chosen by the identity 0x1018
+    assert info.resolutions == {"torque_nm": 1e-6, "velocity_rad_s": 1e-6, "position_rad": 1e-5}
     assert info.sample_time_s == pytest.approx(1e-3)
     assert session.pacing == "lockstep"  # default on the virtual bus
 
 
 def test_connect_reports_software_position_limits(session, sdo):
+    session.connect()  # the object dictionary is the profile's, chosen on connecting
     session.node.sdo[0x607D][1].raw = -5_000_000
     session.node.sdo[0x607D][2].raw = 7_000_000
     limits = session.connect().limits
@@ -364,27 +368,60 @@ def test_velocity_step(session, sdo):
     assert_safe(sdo)
 
 
+def _settled(sdo: SdoClient, index: int, sub: int | None = None):
+    """A read the session's own traffic cannot have answered: both masters share the default SDO
+    channel, so an answer to the session still in flight may land in this client's queue; two
+    reads that agree are the drive's."""
+    last = sdo.read(index, sub)
+    for _ in range(5):
+        again = sdo.read(index, sub)
+        if again == last:
+            return again
+        last = again
+    return last
+
+
 def test_limit_torque_for_the_session(session, sdo):
     """0x6072 lowered to the operator's limit (whole per mille, rounded down), never raised,
     written back by restore_limits and by close."""
     session.connect()
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
     assert session.limit_torque(20.0) == pytest.approx(10.0)  # never above the drive's own
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
     assert session.limit_torque(4.2567) == pytest.approx(4.25)  # 0.1 % of the rated 10 Nm
-    assert sdo.read(0x6072) == 425
+    assert _settled(sdo, 0x6072) == 425
     assert session.limit_torque(3.0) == pytest.approx(3.0)
-    assert sdo.read(0x6072) == 300
+    assert _settled(sdo, 0x6072) == 300
     # the drive's loop clips there: a large step asks for more than 3 Nm
     session.write_tuning(0.5, 0.0, [])
     rec = session.velocity_step(50.0, 0.05, 1e-3)
     assert np.max(np.abs(rec["torque_nm"])) <= 3.0 + 1e-9
     assert np.max(np.abs(rec["torque_nm"])) > 2.9
     session.restore_limits()
-    assert sdo.read(0x6072) == 1000  # its own value, not the first lowered one
+    assert _settled(sdo, 0x6072) == 1000  # its own value, not the first lowered one
     session.limit_torque(5.0)
     session.close()
-    assert sdo.read(0x6072) == 1000
+    assert _settled(sdo, 0x6072) == 1000
+
+
+def test_limit_travel_for_the_session(session, drive, sdo):
+    """0x607D set around the position now, the travel either way, inside the drive's own window;
+    written back by restore_limits and by close; the drive trips outside it."""
+    session.connect()
+    here = _settled(sdo, 0x6064)
+    assert session.limit_travel(2.0) == pytest.approx(((here - 200000) * 1e-5, (here + 200000) * 1e-5))
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 200000, here + 200000)
+    session.restore_limits()
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (0, 0)  # off again, as it was
+    sdo.node.sdo[0x607D][1].raw, sdo.node.sdo[0x607D][2].raw = here - 50000, here + 300000
+    session.limit_travel(2.0)  # never wider than the drive's own
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 50000, here + 200000)
+    axis = session.torque_axis()  # pushed past 0.5 rad the wrong way, the drive itself trips
+    with pytest.raises(DriveFaultError, match="8612|position"):
+        for _ in range(2000):
+            axis.apply(-0.5)
+    session.close()
+    assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 50000, here + 300000)
 
 
 # ---------------------------------------------------------------------- log, DCF
@@ -431,7 +468,9 @@ def test_export_dcf(session, tmp_path):
 
 
 def test_pdo_frames_are_the_dbc_frames(session):
+    """The frames the tool maps for the sim profile are those of the simulator's dbc/drive.dbc."""
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    session.connect()
     session.cyclic.set_command(0x000F, 10, -1234567)
     decoded = db.get_message_by_frame_id(0x201).decode(bytes(session.cyclic.rpdo1.data))
     assert decoded["Controlword"] == 0x000F

@@ -98,6 +98,8 @@ class Connection:
     log_file: str | Path | None = None
     session_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     plant_option: str = "plant"  # how the caller names the plant, for the messages
+    eds: str | Path | None = None  # the drive's EDS/DCF (None: the profile's own)
+    profile: Any = None  # drive profile name, TOML path or DriveProfile (None: by identity 0x1018)
 
     @property
     def simulated(self) -> bool:
@@ -106,9 +108,13 @@ class Connection:
     @classmethod
     def from_settings(cls, s: Settings) -> Connection:
         """The connection ``commission`` options describe (``--simulate`` serves ``--plant``)."""
+        session = {k: v for k, v in (("store_pdo_mapping", s.store_pdo_mapping or None),
+                                     ("rated_torque_nm", s.rated_torque),
+                                     ("increments_per_rev", s.increments_per_rev)) if v is not None}
         return cls(interface=s.interface, channel=s.channel, bitrate=s.bitrate, node_id=s.node_id,
                    plant=s.plant if s.simulated else None, pacing=s.pacing,
-                   tpdo_timeout_s=s.tpdo_timeout, log_file=s.log_file, plant_option="--plant")
+                   tpdo_timeout_s=s.tpdo_timeout, log_file=s.log_file, plant_option="--plant",
+                   eds=s.eds, profile=s.profile, session_options=session)
 
 
 @dataclasses.dataclass
@@ -140,22 +146,9 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
             if c.interface not in (None, "virtual"):
                 raise UsageError(f"the simulated drive runs on a virtual bus; it cannot use interface "
                                  f"{c.interface}")
-            from sim.drive import SimulatedDrive
-            from sim.plant import PlantParameters, load_plant
-
-            if isinstance(c.plant, PlantParameters):
-                plant, plant_name = c.plant, "given"
-            else:
-                try:
-                    plant = load_plant(c.plant)
-                except ValueError as exc:  # sim.plant.PlantError
-                    raise UsageError(f"{c.plant_option}: {exc}") from exc
-                plant_name = str(c.plant)
-            plant_jm = float(plant.Jm)
-            interface = "virtual"
             channel = c.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
-            stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=c.node_id,
-                                               plant=plant))
+            plant_jm, plant_name = _start_simulator(c, channel, stack)
+            interface = "virtual"
             where = f"simulated drive ({plant_name} plant) on virtual bus {channel!r}"
         elif c.bus is not None:
             bus = c.bus
@@ -179,10 +172,37 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
             extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
         drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
-                                                 **extra))
+                                                 eds_path=c.eds, profile=c.profile, **extra))
         console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _start_simulator(c: Connection, channel: str, stack: contextlib.ExitStack) -> tuple[float, str]:
+    """The simulated drive on a virtual ``channel`` (closed with ``stack``); (its plant's Jm, name).
+
+    The only place the tool builds a simulator (it never imports ``sim`` to talk to a drive);
+    the drive presents ``c.eds`` / ``c.profile`` when they are given.
+    """
+    from sim.drive import SimulatedDrive
+    from sim.plant import PlantParameters, load_plant
+
+    if isinstance(c.plant, PlantParameters):
+        plant, plant_name = c.plant, "given"
+    else:
+        try:
+            plant = load_plant(c.plant)
+        except ValueError as exc:  # sim.plant.PlantError
+            raise UsageError(f"{c.plant_option}: {exc}") from exc
+        plant_name = str(c.plant)
+    presents = {}
+    if c.eds is not None:
+        presents["eds"] = str(c.eds)
+    if c.profile is not None:
+        presents["profile"] = c.profile if isinstance(c.profile, str) else getattr(c.profile, "path", c.profile)
+    stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=c.node_id, plant=plant,
+                                       **presents))
+    return float(plant.Jm), plant_name
 
 
 def _is_virtual(bus: Any, interface: str | None) -> bool:
@@ -210,15 +230,25 @@ def _shutdown(bus: Any) -> None:
 
 def show_drive(console: Console, info: Any) -> None:
     console.say("Drive")
-    for name in ("device_name", "identity", "nmt_state", "state", "limits", "sample_time_s"):
+    for name in ("device_name", "identity", "profile", "nmt_state", "state", "limits", "sample_time_s",
+                 "resolutions"):
         if hasattr(info, name):
-            console.say(f"  {name.replace('_', ' '):<14} {_fmt(getattr(info, name))}")
+            value = getattr(info, name)
+            if name == "limits" and dataclasses.is_dataclass(value):
+                value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if f.name != "untrusted"}
+            console.say(f"  {name.replace('_', ' '):<14} {_fmt(value)}")
+    for why in (getattr(getattr(info, "limits", None), "untrusted", None) or {}).values():
+        console.say(f"  not a limit    {why}")
+
+
+def _step_text(step_rad_s: float | None) -> str:
+    return "what the axis can do" if step_rad_s is None else f"{step_rad_s:g} rad/s"
 
 
 def show_limits(console: Console, limits: Any) -> None:
     console.say("Limits used")
     console.say(f"  torque {limits.torque_nm:g} Nm, speed {limits.speed_rad_s:g} rad/s, "
-                f"travel {limits.position_rad:g} rad, largest step {limits.max_step_rad_s:g} rad/s, "
+                f"travel {limits.position_rad:g} rad, largest step {_step_text(limits.max_step_rad_s)}, "
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 
@@ -346,6 +376,8 @@ def drive_record(info: Any, node_id: int) -> dict[str, Any]:
         "identity": dict(getattr(info, "identity", {}) or {}),
         "limits": limits_dict(limits) if limits is not None else None,
         "sample_time_s": getattr(info, "sample_time_s", None),
+        "profile": getattr(info, "profile", None) or None,
+        "resolutions": dict(getattr(info, "resolutions", {}) or {}),
     }
 
 
@@ -475,12 +507,22 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
     except ValueError:
         onset = float(step["time_s"][0]) if step["time_s"] else 0.0
     console.say(f"Verification    {'PASSED' if v.passed else 'FAILED'}: {v.reason}")
-    if not v.passed and not keep_on_failure:
+    passed, reason = v.passed, v.reason
+    if v.passed and result.get("disturbance"):
+        moved = step["position_rad"][-1] - step["position_rad"][0] if step.get("position_rad") else 0.0
+        dv = _verify_disturbance(drive, result, limits, sample_time_s, console, previous,
+                                 abs(offset_rad) + abs(moved))
+        if dv is not None:
+            result["verification"]["disturbance"] = dv.to_dict()
+            if not dv.passed:
+                passed, reason = False, f"load-torque step: {dv.reason}"
+                result["verification"].update(passed=False, reason=reason)
+    if not passed and not keep_on_failure:
         try:
             drive.restore_tuning(previous)
         except ParameterWriteError as exc:
             exc.record = step
-            exc.args = (f"verification failed ({v.reason}); {exc}",) + exc.args[1:]
+            exc.args = (f"verification failed ({reason}); {exc}",) + exc.args[1:]
             raise
         holds = ("the drive holds its previous parameters again (written back and read back); "
                  "nothing was stored")
@@ -488,13 +530,47 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
         return Written(step, onset, False, holds)
     drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
     drive.store_tuning(previous)
-    if v.passed:
+    if passed:
         holds = "the new parameters are stored"
         console.say("Stored (0x1010).")
     else:
         holds = "the new parameters are stored although the verification failed (--keep-on-failure)"
         console.say("Stored (0x1010) although the verification failed: --keep-on-failure.")
     return Written(step, onset, True, holds)
+
+
+def _verify_disturbance(drive: Any, result: dict[str, Any], limits: Any, sample_time_s: float,
+                        console: Console, previous: dict, away_rad: float):
+    """The load-torque step of ``result["disturbance"]`` on the drive (CSV, the torque offset
+    of RPDO1), judged by :func:`commissioning.verification.verify_disturbance`; None (with a
+    note) when its travel would not fit in what is left of the travel limit ``away_rad`` from
+    the start."""
+    from ..verification import verify_disturbance
+
+    dist = result["disturbance"]
+    speed, settle, after = float(dist["speed_rad_s"]), float(dist["settle_s"]), float(dist["after_s"])
+    duration = settle + after
+    hold = 0.1 * duration
+    travel = abs(speed) * 1.2 * (2.0 * duration + hold)  # there, and back to rest
+    if travel > float(limits.position_rad) - away_rad or abs(speed) * 1.2 > float(limits.speed_rad_s):
+        console.say(f"Load-torque step not run: {travel:.4g} rad of travel at {speed:g} rad/s does not fit "
+                    f"the {float(limits.position_rad) - away_rad:.4g} rad left")
+        return None
+    try:
+        rec = drive.velocity_step(speed, duration, sample_time_s, hold_s=hold,
+                                  offset_nm=float(dist["offset_nm"]), offset_from_s=settle)
+    except BaseException as exc:
+        note = _put_back(drive, previous)
+        if isinstance(exc, CommissioningError):
+            exc.args = (f"{exc}; {note}",) + exc.args[1:]
+        else:
+            console.note(note)
+        raise
+    rec = {k: [float(x) for x in v] for k, v in rec.items()}
+    noise = float((result.get("noise") or {}).get("velocity_rms_rad_s") or 0.0)
+    dv = verify_disturbance(rec, dist, sample_time_s, noise)
+    console.say(f"Load-torque step {'PASSED' if dv.passed else 'FAILED'}: {dv.reason}")
+    return dv
 
 
 def _put_back(drive: Any, previous: dict) -> str:

@@ -153,14 +153,27 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     Raises
     ------
     IdentificationError
-        With a one-line reason when the data do not give a trustworthy model.
+        With a one-line reason when the data do not give a trustworthy model. Its ``result``
+        attribute is the :class:`Result` as far as the analysis got (every estimate made so
+        far; ``refusal`` holds the reason), for the outputs of a refused run.
     """
     options = options or TuningOptions()
-    ts = float(sample_time_s)
+    res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
+    try:
+        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
+    except IdentificationError as exc:
+        res.refusal = dict(reason=str(exc), exit_code=exc.exit_code)
+        exc.result = res
+        raise
+
+
+def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
+                  experiment_info: dict[str, Any] | None) -> Result:
+    """:func:`analyze`, filling ``res`` as it goes."""
     warnings: list[str] = list((experiment_info or {}).get("warnings", []))
+    res.warnings = warnings  # the same list: a refusal keeps the warnings so far
     cols = trace.arrays()
     blocks = _blocks(list(trace.phase))
-    res = Result(sample_time_s=ts, limits=limits, options=options, trace=trace)
 
     def seg(label: str) -> dict[str, np.ndarray]:
         a, b = blocks[label]
@@ -315,6 +328,12 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
     k, tp, wp = d.k, d.tp, d.omega_p
     band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
     coh_min = float(np.min(est.coherence[band]))
+    # the estimates so far (a refusal below keeps them)
+    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=tp / k, omega_p_rad_s=wp,
+                     inertia_reference_kg_m2=inertia.jtot,
+                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot, tp_measurable_s=tp_measurable,
+                     fitted_on=d.fitted_on, k_raw=d.k_raw, tp_raw=d.tp_raw, min_coherence=coh_min,
+                     rational_fit=None if d.fit is None else d.fit.to_dict())
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
     # The first-order model answers for the rigid-body motion only, below the first dip; where
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
@@ -401,6 +420,9 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                                      limits.max_step_rad_s, fit_on_compensated=True,
                                      duration_s=window, setpoint_biquads=sp_coef)
     res.prediction = pred.to_dict()
+    if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
+        res.disturbance = _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits, ts,
+                                               float(pred.time_s[-1]))
     # the step the axis can make (torque), and its travel: refused here, before anything is
     # written, with the figures
     req = request.resolve_step(given_step, k, tp, kf, load, limits.torque_nm, limits.speed_rad_s,
@@ -424,6 +446,38 @@ def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningO
                         "the identification used the torque actually commanded")
     res.warnings = warnings
     return res
+
+
+#: the disturbance test: at half the largest step, a braking torque offset of this fraction of
+#: the torque limit (less where holding the speed already needs much of it)
+DISTURBANCE_SHARE = 0.1
+#: ... the loop's torque (hold plus twice the offset) stays within this share of the limit
+DISTURBANCE_TORQUE_SHARE = 0.9
+
+
+def _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits: Limits, ts: float,
+                         window_s: float) -> dict[str, Any]:
+    """The load-torque disturbance the verification runs, predicted on the model (the fitted
+    one with its resonances when there is one): at half the largest step, held one step
+    window, then a braking offset (:data:`DISTURBANCE_SHARE`) for another window. Empty when
+    holding that speed leaves no room for an offset within the torque."""
+    speed = 0.5 * limits.max_step_rad_s
+    hold = abs(speed / k) + kf + abs(load)
+    room = (DISTURBANCE_TORQUE_SHARE * limits.torque_nm - hold) / 2.0
+    magnitude = min(DISTURBANCE_SHARE * limits.torque_nm, room)
+    if not magnitude >= 0.01 * limits.torque_nm:
+        return {}
+    loop = response.DriveLoop(kp, ti, coef, limits.torque_nm, ts, sp_coef)
+    if d.fit is not None:
+        plant = response.StateSpacePlant(*d.fit.polynomials(), ts)
+        plant_step = plant.step
+    else:
+        first = response.FirstOrderPlant(k, tp, ts)
+        inverse = response.InverseBiquads(coef)
+        plant_step = (lambda tau: first.step(inverse.step(tau))) if coef else first.step
+    after = max(0.2, window_s)
+    pred = response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
+    return pred.to_dict()
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
