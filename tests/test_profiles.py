@@ -325,3 +325,23 @@ def test_the_readme_worked_example_is_a_valid_profile(tmp_path):
     assert plan.values()[(0x2300, 1)] == pytest.approx(1000.0)  # 0.5 Nm/(rad/s) / 0.5 Nm/A, mA
     assert plan.values()[(0x2300, 2)] == pytest.approx(20.0)  # ms
     assert len(plan.placement.placed) == 1
+
+
+def test_frequency_damping_slot_beckhoff_like_round_trip():
+    """A slot set by frequency and damping (Beckhoff-like): d = 1/(2 Q), the drive's discrete
+    filter is the designed one."""
+    from dataclasses import replace
+
+    from commissioning.profiles import realise, slot_values
+
+    akd = load_profile("akd").slots("forward")[0]
+    objs = {"fz": ObjectRef(0x3163, 1), "dz": ObjectRef(0x3163, 2), "fp": ObjectRef(0x3163, 3),
+            "dp": ObjectRef(0x3163, 4)}
+    slot = replace(akd, form="frequency_damping", objects=objs,
+                   off={"fz": 1000.0, "dz": 0.7, "fp": 1000.0, "dp": 0.7})
+    for bq in _designs():
+        v = slot_values(slot, bq, TS)
+        q = slot_values(akd, bq, TS)
+        assert v["dz"] == pytest.approx(1 / (2 * q["qz"])) and v["dp"] == pytest.approx(1 / (2 * q["qp"]))
+        np.testing.assert_allclose(realise(slot, v, TS), (bq.b0, bq.b1, bq.b2, bq.a1, bq.a2), rtol=1e-9, atol=1e-12)
+    assert realise(slot, slot.off, TS) == (1.0, 0.0, 0.0, 0.0, 0.0)  # the empty slot
