@@ -311,6 +311,8 @@ def _edit_trace(lines: list[str], ops: list[tuple]) -> bytes:
     for op, where, text, factor in ops:
         n = len(lines)
         k = 1 + where % max(1, n - 1)
+        if n < 2 and op not in ("bom", "binary", "crlf", "truncate"):
+            continue  # a row edit needs a row (an earlier truncation may have left none)
         if op == "quote":
             lines[k] = '"' + lines[k]
         elif op == "field":

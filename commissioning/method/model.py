@@ -30,7 +30,7 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3,
     Raises
     ------
     IdentificationError
-        When the magnitude never falls 3 dB below k on the grid.
+        When the magnitude never falls 3 dB below k on the grid, or k is not positive.
     """
     w = np.asarray(omega_rad_s, float)
     a = 20.0 * np.log10(np.abs(np.asarray(h)))
@@ -39,6 +39,9 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3,
         keep[:n_low] = True
         w, h, a = w[keep], np.asarray(h)[keep], a[keep]
     k = float(np.mean(np.abs(h[:n_low])))
+    if not (math.isfinite(k) and k > 0):  # the speed never answered the torque (a flat record)
+        raise IdentificationError(f"the measured response at the lowest frequencies is {k:g} rad/s/Nm: "
+                                  "no static gain to fit")
     level = 20.0 * math.log10(k) - HALF_POWER_DB
     below = np.flatnonzero(a[n_low:] < level)
     if below.size == 0:
