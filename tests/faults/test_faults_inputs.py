@@ -274,3 +274,19 @@ def test_plant_file_out_of_bounds(tmp_path, name, text, fragment):
     path.write_text(text)
     r = _invoke(["--plant", path, "--out", tmp_path / "out", "--yes"])
     assert fragment in one_line_error(r, 2)
+
+
+def test_a_torque_sample_of_3e18_nm_is_an_identification_error(base, tmp_path):
+    """Found by ``benchmarks.fuzz_inputs`` (seed 1, case 2310): one friction sample's torque
+    2.85e18 Nm left the FRF zero at the lowest frequencies, and the fit took log10(0) (exit 1)."""
+    def edit(lines: list[str]) -> str:
+        cells = lines[853].split(",")
+        assert cells[4].strip() == "friction-", cells
+        cells[1] = "2.853584675194482e+18"
+        lines = list(lines)
+        lines[853] = ",".join(cells)
+        return "".join(lines)
+
+    folder = _copy_with_trace(base, tmp_path, edit, with_result=False)
+    r = _invoke(["analyze", folder / "trace.csv", "--out", tmp_path / "out", *LIMITS])
+    assert "no static gain to fit" in one_line_error(r, 8)
