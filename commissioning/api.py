@@ -140,7 +140,8 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
                plant: Any = None, bitrate: int | None = None, sample_time_s: float | None = None,
                pacing: str | None = None, tpdo_timeout_s: float | None = None,
                log_file: str | Path | None = None, keep_on_failure: bool = False,
-               report: Callable[[str], Any] | None = None, **session_options: Any) -> Result:
+               report: Callable[[str], Any] | None = None, eds: str | Path | None = None,
+               profile: Any = None, **session_options: Any) -> Result:
     """Commission one drive: identify the axis, tune its velocity loop, write it, check it.
 
     Parameters
@@ -153,7 +154,8 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
         The drive's CANopen node id, 1..127.
     limits : Limits, mapping or None
         The operator's limits (fields of :class:`~commissioning.Limits`); those not given are the
-        drive's own (0x6072, 0x6080, 0x607D), ``max_step_rad_s`` 2/3 of the speed limit. A real
+        drive's own (0x6072, 0x6080, 0x607D), ``max_step_rad_s`` what the axis can do (sized by the
+        analysis, :mod:`commissioning.method.request`; at most 2/3 of the speed limit). A real
         drive needs ``motor_inertia_kg_m2``; one with 0x607D off needs ``position_rad``.
     options : TuningOptions, mapping or None
         The method's constants (None: the paper's defaults).
@@ -170,7 +172,13 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
     sample_time_s : float or None
         Set the drive's cycle 0x1006 first (None: keep it).
     pacing, tpdo_timeout_s, log_file, **session_options
-        Passed to :class:`commissioning.bus.DriveSession`.
+        Passed to :class:`commissioning.bus.DriveSession` (``store_pdo_mapping``,
+        ``rated_torque_nm``, ``increments_per_rev``, ...).
+    eds : path or None
+        The drive's EDS or DCF (None: the drive profile's own object dictionary).
+    profile : str, path, DriveProfile or None
+        The drive profile (a shipped name such as ``"cia402"``, a TOML file); None: chosen by
+        the drive's identity 0x1018, ``cia402`` when no shipped profile matches.
     report : callable ``(line)`` or None
         Receives the report the CLI prints, line by line.
 
@@ -184,7 +192,7 @@ def commission(interface: str | None = None, channel: Any = None, node_id: int =
     """
     conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
                       plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
-                      session_options=session_options)
+                      session_options=session_options, eds=eds, profile=profile)
     return run_commissioning(conn, given_limits(limits, API_NAMES), _options(options), write=write,
                              out=out, progress=progress, sample_time_s=sample_time_s,
                              keep_on_failure=keep_on_failure, console=_report(report), names=API_NAMES)
@@ -204,6 +212,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     try:
         with open_drive(conn, console) as od:
             drive = od.drive
+            if out_dir is not None:
+                drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, od.info)
             got.limits = limits = merge_limits(given, od.info.limits, od.plant_motor_inertia,
                                                SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
@@ -211,8 +221,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 console.note(f"motor inertia not given: using the simulated plant's Jm "
                              f"{od.plant_motor_inertia:g} kg m^2")
             if given.get("max_step_rad_s") is None:
-                console.note(f"{names['max_step_rad_s']} not given: using 2/3 of the speed limit, "
-                             f"{limits.max_step_rad_s:g} rad/s")
+                console.note(f"{names['max_step_rad_s']} not given: the largest step the axis can "
+                             "make, sized from the model (at most 2/3 of the speed limit)")
             ts = set_sample_time(od, sample_time_s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
@@ -231,7 +241,10 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                         "machine time")
             show_result(console, data)
             onset, written = 0.0, None
-            if _decide(write, result, console):
+            if not drive.profile.has_tuning_objects:
+                console.say(f"Not written: the drive profile {drive.profile.name!r} has no tuning objects; "
+                            "nothing vendor-specific is written (the parameters are in the outputs).")
+            elif _decide(write, result, console):
                 offset = _offset_from_start(axis.trace)
                 written = write_and_verify(od, data, limits, ts, console, keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s
@@ -243,15 +256,22 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 console.say(f"Outputs         {len(paths)} files in {out_dir}")
             console.say(f"Wall time       {time.monotonic() - t0:.1f} s for the whole run "
                         f"({len(axis.trace) * ts:.2f} s of experiment machine time)")
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "record", None) is not None:  # interrupted in the verification step
+            got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
         where = (f"data so far in {out_dir}" if _save_partial(out_dir, got, conn.node_id, console)
                  else "nothing was recorded yet")
         raise InterruptedByOperator(f"interrupted: the axis was stopped and disabled; {where}") from None
-    except CommissioningError as exc:
+    except Exception as exc:  # any failure, a bug or a MemoryError too: the data recorded first
         if getattr(exc, "record", None) is not None:  # a failed verification step keeps its data
             got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
+        if got.data is None and getattr(exc, "result", None) is not None:
+            got.data = exc.result.to_dict()  # a refused analysis: the estimates and the reason
         if _save_partial(out_dir, got, conn.node_id, console):
-            exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
+            if isinstance(exc, CommissioningError):
+                exc.args = (f"{exc} (data so far in {out_dir})",) + exc.args[1:]
+            else:
+                exc.add_note(f"data so far in {out_dir}")
         raise
     _check_verification(result, written, out_dir)
     return result
@@ -267,9 +287,15 @@ def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: An
     try:
         outputs.write_outputs(out_dir, trace=trace, result=got.data, step=got.step, node_id=node_id,
                               limits=limits_dict(got.limits) if got.limits is not None else None)
-    except CommissioningError as exc:  # the original failure matters more; say this one too
+    except Exception as exc:  # the original failure matters more; say this one too
         console.note(f"also: {exc}")
-        return False
+        if trace is None:
+            return False
+        try:  # the trace alone, the one output every failure must leave
+            outputs.write_outputs(out_dir, trace=trace, node_id=node_id)
+        except Exception as again:
+            console.note(f"also: {again}")
+            return False
     return True
 
 

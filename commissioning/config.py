@@ -69,7 +69,14 @@ class Settings:
     yes: bool = False
     dry_run: bool = False
     keep_on_failure: bool = False
+    eds: Path | None = None
+    profile: str | None = None
+    store_pdo_mapping: bool = False
+    rated_torque: float | None = None
+    increments_per_rev: float | None = None
     paper_mode: bool = False
+    pi_rule: str | None = None  # TuningOptions.pi_rule ("stiff" | "paper")
+    robustness: str | None = None  # TuningOptions.robustness ("low" | "normal" | "high")
     debug: bool = False
     tuning: dict[str, Any] = field(default_factory=dict)
 
@@ -87,11 +94,11 @@ class Settings:
 
 
 _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia", "sample_time",
-               "max_step", "tpdo_timeout")
+               "max_step", "tpdo_timeout", "rated_torque", "increments_per_rev")
 _INT_KEYS = ("bitrate", "node_id")
-_BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug")
-_STR_KEYS = ("plant", "interface", "channel", "pacing")
-_PATH_KEYS = ("out", "log_file")
+_BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug", "store_pdo_mapping")
+_STR_KEYS = ("plant", "interface", "channel", "pacing", "pi_rule", "robustness", "profile")
+_PATH_KEYS = ("out", "log_file", "eds")
 _KNOWN = set(_FLOAT_KEYS + _INT_KEYS + _BOOL_KEYS + _STR_KEYS + _PATH_KEYS + ("tuning",))
 _PACINGS = ("realtime", "lockstep")
 
@@ -198,6 +205,8 @@ def check_settings(s: Settings) -> None:
     check_positive("--sample-time", s.sample_time, "seconds")
     check_positive("--max-step", s.max_step, "rad/s")
     check_positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
+    check_positive("--rated-torque", s.rated_torque, "Nm")
+    check_positive("--increments-per-rev", s.increments_per_rev, "increments")
     _at_most("--motor-inertia", s.motor_inertia, MAX_MOTOR_INERTIA_KG_M2, "kg m^2")
     _at_most("--sample-time", s.sample_time, MAX_SAMPLE_TIME_S, "s")
     _at_most("--tpdo-timeout", s.tpdo_timeout, MAX_TPDO_TIMEOUT_S, "s")
@@ -218,6 +227,12 @@ def check_settings(s: Settings) -> None:
         raise UsageError(f"--simulate runs on a virtual bus; it cannot use --interface {s.interface}")
     if s.yes and s.dry_run:
         raise UsageError("--yes and --dry-run contradict each other: pick one")
+    if s.eds is not None and not Path(s.eds).is_file():
+        raise UsageError(f"--eds {s.eds}: no such file")
+    if s.profile is not None:
+        from .profiles import load_profile
+
+        load_profile(s.profile)  # a bad profile is a usage error before any bus is opened
 
 
 def settings_limits(s: Settings) -> dict[str, float | None]:
@@ -244,10 +259,14 @@ def tuning_options(s: Settings, base: Mapping[str, Any] | None = None):
 
 
 def tuning_overrides(s: Settings) -> dict[str, Any]:
-    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode`` when given."""
+    """The tuning options the operator set: the ``[tuning]`` table, and ``--paper-mode``,
+    ``--pi-rule``, ``--robustness`` when given."""
     values = dict(s.tuning)
     if s.paper_mode:
         values["paper_mode"] = True
+    for key in ("pi_rule", "robustness"):
+        if getattr(s, key) is not None:
+            values[key] = getattr(s, key)
     return values
 
 

@@ -41,6 +41,8 @@ PARAMETERS_TXT = "parameters.txt"
 BODE_PNG = "bode.png"
 TRACES_PNG = "traces.png"
 VERIFICATION_PNG = "verification.png"
+#: The process data the tool mapped (cantools DBC): ``python -m cantools decode`` a --log-file.
+PROCESS_DATA_DBC = "process-data.dbc"
 
 #: Tuning objects of the drive (docs/drive-interface.md): (index, sub, name, unit).
 TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
@@ -49,9 +51,13 @@ TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
 ) + tuple(
     (0x2101 + n, sub + 1, f"biquad {n + 1} {coef}", "-")
     for n in range(4) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
+) + tuple(
+    (0x2105 + n, sub + 1, f"set-point biquad {n + 1} {coef}", "-")
+    for n in range(2) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
 )
 PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 MAX_BIQUADS = 4
+MAX_SETPOINT_BIQUADS = 2
 
 
 class OutputError(CommissioningError, OSError):
@@ -63,22 +69,34 @@ class OutputError(CommissioningError, OSError):
 # --- tuned parameters ---------------------------------------------------------------------
 
 def tuned_parameters(result: Mapping[str, Any]) -> list[tuple[int, int, str, float, str]]:
-    """The drive parameters of a result: ``(index, sub, name, value, unit)``, all 22 of them.
+    """The drive parameters of a result: ``(index, sub, name, value, unit)``, all 32 of them.
 
-    Biquads the result does not use are pass-through (1, 0, 0, 0, 0).
+    Biquads the result does not use are pass-through (1, 0, 0, 0, 0); so is the set-point
+    filter of a result without one.
     """
     pi = result["pi"]
-    quads = [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
+    quads = biquad_tuples(result)
     if len(quads) > MAX_BIQUADS:
         raise CommissioningError(f"the result has {len(quads)} biquads; the drive has {MAX_BIQUADS}")
     quads += [PASS_THROUGH] * (MAX_BIQUADS - len(quads))
-    values = [float(pi["kp"]), float(pi["ti"])] + [c for q in quads for c in q]
+    sp = setpoint_tuples(result)
+    if len(sp) > MAX_SETPOINT_BIQUADS:
+        raise CommissioningError(f"the result has {len(sp)} set-point biquads; the drive has "
+                                 f"{MAX_SETPOINT_BIQUADS}")
+    sp += [PASS_THROUGH] * (MAX_SETPOINT_BIQUADS - len(sp))
+    values = [float(pi["kp"]), float(pi["ti"])] + [c for q in quads + sp for c in q]
     return [(i, s, n, v, u) for (i, s, n, u), v in zip(TUNING_OBJECTS, values)]
 
 
 def biquad_tuples(result: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
     """The result's discrete biquads as ``(b0, b1, b2, a1, a2)`` tuples (for ``write_tuning``)."""
     return [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in result.get("biquads") or []]
+
+
+def setpoint_tuples(result: Mapping[str, Any]) -> list[tuple[float, float, float, float, float]]:
+    """The result's speed set-point biquads as ``(b0, b1, b2, a1, a2)`` (none with eq. 13)."""
+    sp = result.get("setpoint_filter") or {}
+    return [tuple(float(b[k]) for k in ("b0", "b1", "b2", "a1", "a2")) for b in sp.get("biquads") or []]
 
 
 def write_parameter_list(path: Path, result: Mapping[str, Any]) -> None:
@@ -97,10 +115,12 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
     import canopen
     from canopen.objectdictionary import export_od
 
-    if eds_path is None:
-        from sim import (
-            EDS_PATH as eds_path,  # the drive's object dictionary ships with sim/
-        )
+    if eds_path is None:  # the object dictionary of the result's drive profile (default: sim's)
+        from .profiles import load_profile
+
+        eds_path = load_profile((result.get("drive") or {}).get("profile") or "sim").eds
+        if eds_path is None:
+            raise CommissioningError("the result's drive profile ships no object dictionary for the DCF")
     od = canopen.import_od(str(eds_path), node_id)
     for index, sub, _name, value, _unit in tuned_parameters(result):
         var = od[index][sub]
@@ -110,6 +130,17 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
     cycle.value_raw = None
     cycle.value = int(round(float(result["sample_time_s"]) * 1e6))
     export_od(od, str(path), doc_type="dcf")
+
+
+def _profile_has_tuning_objects(result: Mapping[str, Any]) -> bool:
+    """False for a result made through a profile with no tuning objects (cia402): no DCF then."""
+    from .profiles import load_profile
+
+    name = (result.get("drive") or {}).get("profile") or "sim"
+    try:
+        return load_profile(name).has_tuning_objects
+    except CommissioningError:  # a profile file no longer where it was: write what the EDS holds
+        return True
 
 
 # --- result, trace, FRF --------------------------------------------------------------------
@@ -304,7 +335,7 @@ def plot_verification(path: Path, step: Mapping[str, Sequence[float]], predictio
 # --- the whole folder ---------------------------------------------------------------------
 
 OUTPUT_NAMES = (RESULT_JSON, TRACE_CSV, FRF_CSV, VERIFICATION_CSV, PARAMETERS_DCF, PARAMETERS_TXT,
-                BODE_PNG, TRACES_PNG, VERIFICATION_PNG)
+                BODE_PNG, TRACES_PNG, VERIFICATION_PNG, PROCESS_DATA_DBC)
 
 
 def prepare_out_dir(out_dir: str | Path) -> list[str]:
@@ -375,11 +406,11 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         _do(RESULT_JSON, write_result_json, result)
         if result.get("frf"):
             _do(FRF_CSV, write_frf_csv, result)
-        if result.get("pi"):
+        if result.get("pi") and not result.get("refusal"):  # a refused result has no parameters
             _do(PARAMETERS_TXT, write_parameter_list, result)
             if drive is not None:
                 _do(PARAMETERS_DCF, lambda p: drive.export_dcf(p))
-            else:
+            elif _profile_has_tuning_objects(result):
                 _do(PARAMETERS_DCF, write_dcf_from_eds, result, node_id)
     if step is not None:
         _do(VERIFICATION_CSV, write_verification_csv, step)

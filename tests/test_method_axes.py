@@ -20,9 +20,10 @@ def limits_for(plant):
                   motor_inertia_kg_m2=plant.Jm)
 
 
-def tune(params, seed=1):
+def tune(params, seed=1, **options):
     plant = PlantParameters(**params)
-    return plant, run_procedure(SimulatedAxis(plant, TS, seed=seed), limits_for(plant), TuningOptions())
+    return plant, run_procedure(SimulatedAxis(plant, TS, seed=seed), limits_for(plant),
+                                TuningOptions(**options))
 
 
 #: "commission: internal error: ValueError: zero-size array to reduction operation minimum":
@@ -37,7 +38,7 @@ HEAVY_SLOW = dict(Jm=2.9e-4, JL=0.0315, i=5, Kf=0.028, Bm=0.0079, te=2.5e-4, noi
 
 
 def test_nearly_frictionless_axis_is_tuned_on_its_inertia():
-    plant, r = tune(CRASHED)
+    plant, r = tune(CRASHED, pi_rule="paper")  # eq. 13 on the inertia model
     assert r.model["kind"] == MODEL_INERTIA
     assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
     assert r.model["tp"] / r.model["k"] == pytest.approx(r.model["jtot_kg_m2"])
@@ -91,7 +92,8 @@ def test_without_max_step_the_step_is_what_the_axis_can_do_and_verifies(params):
     assert req["step_rad_s"] <= 0.8 * req["torque_bound_rad_s"] * (1 + 1e-9)
     assert req["step_rad_s"] < 200.0  # the 2/3 of the speed limit it was before
     assert req["travel_rad"] <= 500.0
-    assert r.pi["kp"] == pytest.approx(10.0 / req["step_rad_s"])
+    # the stiff PI; its set-point filter keeps that step within the torque
+    assert r.pi["rule"] == "stiff" and r.prediction["peak_torque_nm"] < 10.0
     assert r.prediction["step_rad_s"] == req["step_rad_s"]
     v = simulate_verification(plant, r, TS, seed=5)
     assert v.passed, v.reason
