@@ -67,8 +67,9 @@ class _DefaultRunGroup(click.Group):
         except Exception as exc:  # a bug of ours: still one line, the traceback only on request
             if debug:
                 traceback.print_exc()
-            notes = "".join(f"; {n}" for n in getattr(exc, "__notes__", ()))
-            click.echo(f"{PROG}: internal error: {_one_line(f'{type(exc).__name__}: {exc}{notes}')} "
+            what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            what += "".join(f"; {n}" for n in getattr(exc, "__notes__", ()))  # where the data went
+            click.echo(f"{PROG}: internal error: {_one_line(what)} "
                        "(run with --debug for the traceback)", err=True)
             sys.exit(1)
         if standalone_mode:
