@@ -2,7 +2,7 @@
 
 After the gains are written the drive runs a set-point step of ``--max-step`` in cyclic
 synchronous velocity mode; :func:`verify_step` compares what it measured with the prediction of
-``result["prediction"]`` (the designed loop on the identified model).
+``result.prediction`` (the designed loop on the identified model).
 
 Figures, each measured from the step onset (the first sample whose set-point is at least half
 the step):
