@@ -228,7 +228,9 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             console.say(f"  sample time {ts * 1e3:g} ms")
             check_feasible(limits, ts, options)  # before the axis is enabled
             clip_nm = drive.limit_torque(limits.torque_nm)
-            console.say(f"  drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the session")
+            console.say(f"  drive's max torque {drive.torque_cap.ref} lowered to {clip_nm:g} Nm for the session"
+                        if drive.torque_cap.ref is not None else
+                        "  the drive has no max torque object: its own loop is not capped")
             got.axis = axis = drive.torque_axis()
             result = run_procedure(axis, limits, options, progress=progress)
             done = getattr(progress, "done", None)

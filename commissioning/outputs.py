@@ -133,14 +133,17 @@ def write_dcf_from_eds(path: Path, result: Mapping[str, Any], node_id: int = 1,
 
 
 def _profile_has_tuning_objects(result: Mapping[str, Any]) -> bool:
-    """False for a result made through a profile with no tuning objects (cia402): no DCF then."""
+    """Whether the EDS-based DCF applies: the result's drive profile holds the tuning objects
+    this module fills in (:data:`TUNING_OBJECTS`, the sim profile's); False for ``cia402`` (no
+    tuning objects) and for vendor profiles (their objects are in the drive's own units)."""
     from .profiles import load_profile
 
     name = (result.get("drive") or {}).get("profile") or "sim"
     try:
-        return load_profile(name).has_tuning_objects
-    except CommissioningError:  # a profile file no longer where it was: write what the EDS holds
-        return True
+        objects = load_profile(name).tuning_objects()
+    except CommissioningError:  # a profile file no longer where it was
+        return False
+    return {(o.index, o.subindex) for o in objects} >= {(i, sub) for i, sub, _n, _u in TUNING_OBJECTS}
 
 
 # --- result, trace, FRF --------------------------------------------------------------------

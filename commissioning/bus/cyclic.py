@@ -98,7 +98,10 @@ class CyclicExchange:
         self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
         self.rpdo1 = self._rx[0][0]
         self.torque_scale = pd.frame_of("torque").scale("torque")
-        self.velocity_target_scale = pd.frame_of("target_velocity").scale("target_velocity")
+        #: False for a drive without a target velocity in its RPDOs (no velocity step then).
+        self.has_target_velocity = "target_velocity" in self._rx_role
+        self.velocity_target_scale = (pd.frame_of("target_velocity").scale("target_velocity")
+                                      if self.has_target_velocity else None)
         self._torque_actual_scale = pd.frame_of("torque_actual").scale("torque_actual")
         self._velocity_scale = pd.frame_of("velocity").scale("velocity")
         self._position_scale = pd.frame_of("position").scale("position")
@@ -126,7 +129,12 @@ class CyclicExchange:
         self._pack(self._rx_every)  # every role set here sits in one of these
 
     def set_target_velocity(self, velocity_raw: int = 0) -> None:
-        """Target velocity (counts); struct.error if it does not fit."""
+        """Target velocity (counts); struct.error if it does not fit. Without a mapped target
+        velocity only 0 is taken (nothing to send)."""
+        if not self.has_target_velocity:
+            if velocity_raw:
+                raise struct.error("no target velocity is mapped")
+            return
         values, i = self._rx_role["target_velocity"]
         values[i] = velocity_raw
         self._pack(self._rx)

@@ -30,8 +30,10 @@ SYNC_COB_ID = 0x080
 RPDO_COB_BASE = (0x200, 0x300, 0x400, 0x500)
 TPDO_COB_BASE = (0x180, 0x280, 0x380, 0x480)
 
-#: What the session writes: role -> where the profile names its object.
+#: What the session writes (the target velocity only for the velocity step: a drive without
+#: cyclic synchronous velocity maps none).
 RPDO_ROLES = ("controlword", "mode", "torque", "target_velocity")
+REQUIRED_RPDO_ROLES = ("controlword", "mode", "torque")
 #: What the session reads.
 TPDO_ROLES = ("statusword", "mode_display", "torque_actual", "velocity", "position")
 
@@ -188,7 +190,7 @@ def process_data(profile, od, units, node_id: int) -> ProcessData:
         frames[kind] = tuple(out)
     pd = ProcessData(node_id, frames["RPDO"], frames["TPDO"])
     where = f"drive profile {profile.name!r}"
-    for role in RPDO_ROLES + TPDO_ROLES:
+    for role in REQUIRED_RPDO_ROLES + TPDO_ROLES:
         try:
             pd.frame_of(role)
         except KeyError:

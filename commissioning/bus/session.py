@@ -422,10 +422,25 @@ class DriveSession:
             raise UsageError("connect() first: the process data are known once the PDOs are mapped")
         return write_dbc(self.pd, path)
 
+    def cycle_spec(self):
+        """The profile's cycle object, as this drive's dictionary has it: a profile that names
+        0x1006 uses 0x60C2 (the interpolation period) on a drive that has only that."""
+        from ..profiles import CycleSpec
+
+        spec = self.profile.cycle
+        if spec.kind == "period_us" and not self.sdo.has_ref(spec.object):
+            if self.sdo.has(0x60C2, 1) and self.sdo.has(0x60C2, 2):
+                return CycleSpec(ObjectRef(0x60C2), "interpolation", spec.index_exponent)
+            raise UsageError(f"the drive has no cycle object ({spec.object} and 0x60C2 absent): its drive "
+                             f"profile must give the cycle (fixed_us), not {self.profile.name!r}")
+        return spec
+
     def _read_sample_time(self) -> float:
         from ..profiles import cycle_time_s
 
-        spec = self.profile.cycle
+        spec = self.cycle_spec()
+        if spec.kind == "fixed":
+            return cycle_time_s(spec, {})
         i = spec.object.index
         subs = (0,) if spec.kind == "period_us" else (1, 2)
         values = {(i, sub): self.sdo.read_ref(ObjectRef(i, sub), required=True) for sub in subs}
@@ -461,7 +476,7 @@ class DriveSession:
         us = round(sample_time_s * 1e6)
         if us < 1 or abs(us * 1e-6 - sample_time_s) > 1e-12 + 1e-9 * sample_time_s:
             raise UsageError(f"sample time {sample_time_s!r} s is not a whole number of microseconds")
-        writes = cycle_values(self.profile.cycle, sample_time_s)
+        writes = cycle_values(self.cycle_spec(), sample_time_s)
         try:
             with self.sdo.patient(self.sample_time_sdo_timeout_s):
                 for index, sub, value in writes:
@@ -603,6 +618,9 @@ class DriveSession:
         n_step = n_hold + max(1, round(duration_s / ts))
         n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
         cyclic = self.cyclic
+        if not cyclic.has_target_velocity:
+            raise UsageError(f"the drive profile {self.profile.name!r} maps no target velocity: no "
+                             "closed-loop velocity step on this drive")
         step_raw = cyclic.velocity_counts(step_rad_s)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
