@@ -58,7 +58,7 @@ from ..errors import (
 from . import parameters
 from .cia402 import Command, Mode, State
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
-from .limits import DriveLimits, TorqueCap, read_limits
+from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
@@ -221,6 +221,7 @@ class DriveSession:
         self.pdo_setup: PdoSetup | None = None
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
+        self.travel_cap = TravelCap(self.sdo)
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -285,11 +286,11 @@ class DriveSession:
         try:
             if self.power is not None and (self.power.mode is not None or not self.power.safe and self._connected):
                 self.safe_stop()
-            if self.torque_cap.own is not None:
+            if self.torque_cap.own is not None or self.travel_cap.own is not None:
                 try:
                     self.restore_limits()
                 except Exception:
-                    logger.exception("writing back the drive's own max torque failed")
+                    logger.exception("writing back the drive's own max torque or position limits failed")
             if self.pdo_setup is not None and self.pdo_setup.saved:
                 try:
                     self._finish_pdo_mapping()
@@ -393,6 +394,8 @@ class DriveSession:
             self.cyclic = CyclicExchange(self.bus, self.pd, self.watch, self.pacing, self._log)
             self.power = Cia402Power(self.sdo, self.cyclic, self.watch, safe_stop_objects(profile))
             self.torque_cap.configure(profile.torque.max, self.units.torque_nm_per_count)
+            self.travel_cap.configure(profile.position.limits, profile.position.actual,
+                                      self.units.position_rad_per_count)
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         state = self.read_state()
         self.limits = self.read_limits()
@@ -424,13 +427,16 @@ class DriveSession:
 
     def cycle_spec(self):
         """The profile's cycle object, as this drive's dictionary has it: a profile that names
-        0x1006 uses 0x60C2 (the interpolation period) on a drive that has only that."""
+        0x1006 uses 0x60C2 (the interpolation period) on a drive that has only that, and the
+        profile's ``fixed_us`` on a drive with neither."""
         from ..profiles import CycleSpec
 
         spec = self.profile.cycle
-        if spec.kind == "period_us" and not self.sdo.has_ref(spec.object):
-            if self.sdo.has(0x60C2, 1) and self.sdo.has(0x60C2, 2):
-                return CycleSpec(ObjectRef(0x60C2), "interpolation", spec.index_exponent)
+        if spec.kind != "fixed" and not self.sdo.has_ref(ObjectRef(spec.object.index, 0 if spec.kind == "period_us" else 1)):
+            if spec.kind == "period_us" and self.sdo.has(0x60C2, 1) and self.sdo.has(0x60C2, 2):
+                return CycleSpec(ObjectRef(0x60C2), "interpolation", spec.index_exponent, spec.fixed_us)
+            if spec.fixed_us is not None:  # the profile says the cycle of a drive without the object
+                return CycleSpec(None, "fixed", spec.index_exponent, spec.fixed_us)
             raise UsageError(f"the drive has no cycle object ({spec.object} and 0x60C2 absent): its drive "
                              f"profile must give the cycle (fixed_us), not {self.profile.name!r}")
         return spec
@@ -439,7 +445,7 @@ class DriveSession:
         from ..profiles import cycle_time_s
 
         spec = self.cycle_spec()
-        if spec.kind == "fixed":
+        if spec.kind == "fixed":  # no cycle object (EPOS4 0x0110): the drive follows the SYNC
             return cycle_time_s(spec, {})
         i = spec.object.index
         subs = (0,) if spec.kind == "period_us" else (1, 2)
@@ -572,7 +578,8 @@ class DriveSession:
 
     # ------------------------------------------------------------------ velocity step
     def velocity_step(self, step_rad_s: float, duration_s: float, sample_time_s: float | None = None, *,
-                      hold_s: float | None = None, return_s: float | None = None) -> dict[str, np.ndarray]:
+                      hold_s: float | None = None, return_s: float | None = None,
+                      offset_nm: float = 0.0, offset_from_s: float | None = None) -> dict[str, np.ndarray]:
         """Closed-loop step in cyclic synchronous velocity (9) with the drive's own loop.
 
         Holds a zero set-point for ``hold_s`` (default a tenth of ``duration_s``, at least one
@@ -592,13 +599,20 @@ class DriveSession:
             Time at zero set-point before the step, s.
         return_s : float or None
             Time at zero set-point after the step, s.
+        offset_nm : float
+            A torque offset (the fine torque 0x2010 of RPDO1, which CSV adds to the loop's
+            output) from ``offset_from_s`` after the step until the step ends: a load-torque
+            disturbance, Nm.
+        offset_from_s : float or None
+            When the offset starts, s after the step (None: no offset).
 
         Returns
         -------
         dict of numpy arrays, one value per cycle
             ``time_s`` (k * Ts at the end of cycle k = 1..N; the step starts at
             ``n_hold * Ts``), ``velocity_rad_s`` (0x606C), ``torque_nm`` (0x2011),
-            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064).
+            ``setpoint_rad_s`` (the 0x60FF of that cycle), ``position_rad`` (0x6064),
+            ``offset_nm`` (the torque offset of that cycle).
 
         Raises
         ------
@@ -622,6 +636,14 @@ class DriveSession:
             raise UsageError(f"the drive profile {self.profile.name!r} maps no target velocity: no "
                              "closed-loop velocity step on this drive")
         step_raw = cyclic.velocity_counts(step_rad_s)
+        n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
+        if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
+            raise UsageError(f"offset_nm must be a finite number, got {offset_nm!r}")
+        offset_raw = cyclic.torque_counts(offset_nm) if n_offset < n_step else 0
+        if not -2**31 <= offset_raw < 2**31:  # the fine torque is an INTEGER32
+            raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO")
+        offset_applied = offset_raw * cyclic.torque_scale
+        off = np.zeros(n_total)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
         sp = np.empty(n_total)
@@ -639,6 +661,10 @@ class DriveSession:
             for k in range(n_total):
                 target = step_raw if n_hold <= k < n_step else 0
                 cyclic.set_target_velocity(target)
+                if k == n_offset or (k == n_step and n_offset < n_step):
+                    on = k < n_step
+                    cyclic.set_command(Command.ENABLE_OPERATION, mode, offset_raw if on else 0)
+                off[k] = offset_applied if n_offset <= k < n_step else 0.0
                 self._cycle(mode, True)
                 vel[k] = cyclic.velocity_rad_s
                 tq[k] = cyclic.torque_actual_nm
@@ -646,11 +672,11 @@ class DriveSession:
                 pos[k] = cyclic.position_rad
             k = n_total
         except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
-            e.record = _step_record(vel, tq, sp, pos, k, ts)
+            e.record = _step_record(vel, tq, sp, pos, k, ts, off)
             self.safe_stop()
             raise
         self.safe_stop()
-        return _step_record(vel, tq, sp, pos, n_total, ts)
+        return _step_record(vel, tq, sp, pos, n_total, ts, off)
 
     # ------------------------------------------------------------------ tuning
     def read_tuning(self) -> dict:
@@ -709,9 +735,21 @@ class DriveSession:
         self._ensure_connected()
         return self.torque_cap.lower(torque_nm)
 
+    def limit_travel(self, travel_rad: float) -> tuple[float, float] | None:
+        """Set the drive's software position limits (0x607D) to the position now +- ``travel_rad``
+        for this session (inside its own window; :meth:`.limits.TravelCap.narrow`), so the drive
+        itself trips should the travel ever pass. Returns the window in rad, or None when the
+        drive has none. Written back by :meth:`restore_limits` (and by :meth:`close`)."""
+        self._ensure_connected()
+        return self.travel_cap.narrow(travel_rad)
+
     def restore_limits(self) -> None:
-        """Write back the drive's own 0x6072 after :meth:`limit_torque`, read it back; safe twice."""
-        self.torque_cap.restore()
+        """Write back the drive's own max torque and software position limits after
+        :meth:`limit_torque` and :meth:`limit_travel`, read them back; safe twice."""
+        try:
+            self.torque_cap.restore()
+        finally:
+            self.travel_cap.restore()
 
     # ------------------------------------------------------------------ parameters / DCF
     def read_parameters(self) -> list[dict]:
@@ -726,6 +764,9 @@ class DriveSession:
         return parameters.export_dcf(self.sdo, self.eds_path, self.node_id, path)
 
 
-def _step_record(vel, tq, sp, pos, n, ts) -> dict[str, np.ndarray]:
-    return {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
-            "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
+def _step_record(vel, tq, sp, pos, n, ts, off=None) -> dict[str, np.ndarray]:
+    out = {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
+           "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
+    if off is not None and np.any(off[:n]):
+        out["offset_nm"] = off[:n].copy()
+    return out
