@@ -91,10 +91,13 @@ def _profile_name(result: Any) -> str:
 
 
 def profile_has_tuning_objects(result: Any) -> bool:
-    """False for a result made through a profile with no tuning objects (cia402): no DCF then."""
+    """Whether the EDS-based DCF applies: the result's drive profile holds the tuning objects
+    this module fills in (:data:`TUNING_OBJECTS`, the sim profile's); False for ``cia402`` (no
+    tuning objects) and for vendor profiles (their objects are in the drive's own units)."""
     from .profiles import load_profile
 
     try:
-        return load_profile(_profile_name(result)).has_tuning_objects
-    except CommissioningError:  # a profile file no longer where it was: write what the EDS holds
-        return True
+        objects = load_profile(_profile_name(result)).tuning_objects()
+    except CommissioningError:  # a profile file no longer where it was
+        return False
+    return {(o.index, o.subindex) for o in objects} >= {(i, sub) for i, sub, _n, _u in TUNING_OBJECTS}
