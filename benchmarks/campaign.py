@@ -171,7 +171,7 @@ def judge(plant: PlantParameters, result, sample_time_s: float) -> tuple[dict[st
 def simulate_verification(plant: PlantParameters, result, sample_time_s: float, seed: int):
     """The closed-loop step the tool runs after writing, with the drive's own loop on the
     physics (the drive's timing), judged by :func:`commissioning.verification.verify_step`."""
-    from sim.loop import PASS_THROUGH, Biquad, VelocityLoop, simulate_loop
+    from sim.loop import PASS_THROUGH, BiquadFilter, VelocityLoop, simulate_loop
     from sim.physics import PlantSimulator
 
     r = result.to_dict()
@@ -182,7 +182,7 @@ def simulate_verification(plant: PlantParameters, result, sample_time_s: float, 
           for b in (r.get("setpoint_filter") or {}).get("biquads", [])]
     sp += [PASS_THROUGH] * (2 - len(sp))
     loop = VelocityLoop(kp=r["pi"]["kp"], ti=r["pi"]["ti"], sample_time_s=sample_time_s,
-                        biquads=[Biquad(*q) for q in quads], setpoint_biquads=[Biquad(*q) for q in sp])
+                        biquads=[BiquadFilter(*q) for q in quads], setpoint_biquads=[BiquadFilter(*q) for q in sp])
     sim = PlantSimulator(plant, sample_time_s, seed=seed)
     duration = float(pred["time_s"][-1]) - float(pred["time_s"][0])
     n_hold = max(1, round(0.1 * duration / sample_time_s))

@@ -20,7 +20,7 @@ from commissioning.method.margins import Margins, loop_gain, margins
 from commissioning.method.pi import pi_response
 from commissioning.method.resonance import cascade_response
 from commissioning.method.response import residual_oscillation
-from sim.loop import PASS_THROUGH, Biquad, VelocityLoop, simulate_loop
+from sim.loop import PASS_THROUGH, BiquadFilter, VelocityLoop, simulate_loop
 from sim.physics import PlantSimulator
 from sim.plant import PlantParameters, frf_extrema, linear_model
 
@@ -42,7 +42,7 @@ def drive_loop(kp: float, ti_s: float, biquads, sample_time_s: float, setpoint_b
         raise ValueError(f"the drive has two set-point biquad slots, got {len(sp)}")
     sp += [PASS_THROUGH] * (2 - len(sp))
     return VelocityLoop(kp=float(kp), ti=float(ti_s), sample_time_s=sample_time_s,
-                        biquads=[Biquad(*q) for q in quads], setpoint_biquads=[Biquad(*q) for q in sp])
+                        biquads=[BiquadFilter(*q) for q in quads], setpoint_biquads=[BiquadFilter(*q) for q in sp])
 
 
 def sampled_frf(plant: PlantParameters, omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
@@ -77,7 +77,7 @@ def true_margins(plant: PlantParameters, tuning: Tuning, sample_time_s: float) -
     instead of a measured FRF, from 0.1 rad/s to 0.98 of the Nyquist frequency.
     """
     w = np.geomspace(0.1, 0.98 * math.pi / sample_time_s, 2000)
-    quads = [Biquad(*q) for q in tuning.biquads]
+    quads = [BiquadFilter(*q) for q in tuning.biquads]
     loop = loop_gain(w, sampled_frf(plant, w, sample_time_s),
                      pi_response(tuning.kp, tuning.ti_s, w, sample_time_s),
                      cascade_response(quads, w, sample_time_s), sample_time_s)

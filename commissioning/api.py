@@ -44,6 +44,7 @@ from .config import merge_tuning_options
 from .errors import CommissioningError, InterruptedByOperator, UsageError, VerificationFailedError
 from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
 from .method import Limits, Result, TuningOptions
+from .method.experiment import ProgressCallback
 from .method.sections import DriveRecord
 
 #: Relative difference below which a re-analysis "reproduces" the earlier gains.
@@ -52,8 +53,6 @@ REPRODUCE_RTOL = 1e-6
 #: ``write``: True, False, or a function of the result that decides (the CLI asks the operator).
 WriteDecision = bool | Callable[[Result], bool]
 
-#: ``progress(phase, fraction)``: phase names of :mod:`commissioning.method`, fraction 0..1.
-ProgressCallback = Callable[[str, float], None]
 
 
 class Report:
@@ -219,20 +218,20 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     out_dir = _prepare_out(out, console, conn.log_file, names)
     got = _Partial()
     try:
-        with open_drive(conn, console) as od:
-            drive = od.drive
+        with open_drive(conn, console) as opened:
+            drive = opened.drive
             if out_dir is not None:
                 drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
-            show_drive(console, od.info)
-            got.limits = limits = merge_limits(given, od.info.limits, od.plant_motor_inertia,
+            show_drive(console, opened.info)
+            got.limits = limits = merge_limits(given, opened.info.limits, opened.plant_motor_inertia,
                                                SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
-            if given.get("motor_inertia_kg_m2") is None and od.plant_motor_inertia is not None:
+            if given.get("motor_inertia_kg_m2") is None and opened.plant_motor_inertia is not None:
                 console.note(f"motor inertia not given: using the simulated plant's Jm "
-                             f"{od.plant_motor_inertia:g} kg m^2")
+                             f"{opened.plant_motor_inertia:g} kg m^2")
             if given.get("max_step_rad_s") is None:
                 console.note(f"{names['max_step_rad_s']} not given: the largest step the axis can "
                              "make, sized from the model (at most 2/3 of the speed limit)")
-            ts = set_sample_time(od, sample_time_s)
+            ts = set_sample_time(opened, sample_time_s)
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
             check_feasible(limits, ts, options)  # before the axis is enabled
@@ -247,7 +246,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             if done is not None:
                 done()
             drive.safe_stop()
-            result.drive = drive_record(od.info, conn.node_id)
+            result.drive = drive_record(opened.info, conn.node_id)
             got.result = result
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
                         "machine time")
@@ -258,7 +257,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                             "nothing vendor-specific is written (the parameters are in the outputs).")
             elif _decide(write, result, console):
                 offset = _offset_from_start(axis.trace)
-                written = write_and_verify(od, result, limits, ts, console, keep_on_failure, offset)
+                written = write_and_verify(opened, result, limits, ts, console, keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s
             if out_dir is not None:
                 paths = outputs.write_outputs(out_dir, trace=axis.trace, result=result, step=got.step,
@@ -463,23 +462,23 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
     data["verification"] = None
     typed = Result.from_dict(data, where)
     out_dir = _prepare_out(out, console, conn.log_file, names)
-    with open_drive(conn, console) as od:
-        show_drive(console, od.info)
-        check_same_model(typed, od.info)
-        typed.drive = drive_record(od.info, conn.node_id)
-        limits = merge_limits(designed, od.info.limits, od.plant_motor_inertia,
+    with open_drive(conn, console) as opened:
+        show_drive(console, opened.info)
+        check_same_model(typed, opened.info)
+        typed.drive = drive_record(opened.info, conn.node_id)
+        limits = merge_limits(designed, opened.info.limits, opened.plant_motor_inertia,
                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
         show_limits(console, limits)
         check_verification_step(typed.prediction, limits)  # before anything is written
-        ts = set_sample_time(od, ts_result)
+        ts = set_sample_time(opened, ts_result)
         show_result(console, typed)
         written = None
         if _decide(write, typed, console):
-            clip_nm = od.drive.limit_torque(limits.torque_nm)
+            clip_nm = opened.drive.limit_torque(limits.torque_nm)
             console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
-            _limit_travel(od.drive, limits, console)
+            _limit_travel(opened.drive, limits, console)
             try:
-                written = write_and_verify(od, typed, limits, ts, console, keep_on_failure)
+                written = write_and_verify(opened, typed, limits, ts, console, keep_on_failure)
             except CommissioningError as exc:
                 if getattr(exc, "record", None) is not None and out_dir is not None:
                     step = {k: [float(x) for x in v] for k, v in exc.record.items()}
@@ -489,7 +488,7 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
         if out_dir is not None:
             paths = outputs.write_outputs(out_dir, result=typed, step=written.step if written else None,
                                           step_onset_s=written.onset_s if written else 0.0,
-                                          drive=od.drive if written else None, node_id=conn.node_id)
+                                          drive=opened.drive if written else None, node_id=conn.node_id)
             console.say(f"Outputs         {len(paths)} files in {out_dir}")
     _check_verification(typed, written, out_dir)
     return typed

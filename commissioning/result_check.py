@@ -314,7 +314,7 @@ def _frf(f: _Fields, d: Mapping[str, Any], ts: float) -> tuple[np.ndarray, np.nd
 
 def _model(f: _Fields, d: Mapping[str, Any]):
     """The model section; returns the fitted model with its resonances when there is one."""
-    from .method.model import Mode, RationalFit
+    from .method.model import ResonanceMode, RationalFit
 
     sec = f.section(d, "model", "model")
     f.number(sec, "k", "model.k", lo=0.0, lo_open=True)
@@ -328,7 +328,7 @@ def _model(f: _Fields, d: Mapping[str, Any]):
     for n, m in enumerate(f.array(fit, "modes", f"{p}.modes")):
         if not isinstance(m, dict):
             raise f.fail(f"{p}.modes[{n}]", f"must be an object, got {_show(m)}")
-        modes.append(Mode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
+        modes.append(ResonanceMode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
                              for k in ("omega_zero", "zeta_zero", "omega_pole", "zeta_pole")}))
     rms = f.number(fit, "rms_error", f"{p}.rms_error", lo=0.0, required=False)
     top = f.number(fit, "band_top_rad_s", f"{p}.band_top_rad_s", lo=0.0, lo_open=True, required=False)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import enum
 
 
-class State(enum.Enum):
+class DeviceState(enum.Enum):
     """Power states; the value is the statusword pattern of bits 0-3, 5, 6."""
 
     NOT_READY_TO_SWITCH_ON = 0x00
@@ -24,10 +24,10 @@ class State(enum.Enum):
     @property
     def torque_enabled(self) -> bool:
         """True where the drive applies the torque of its mode (not zero torque)."""
-        return self is State.OPERATION_ENABLED
+        return self is DeviceState.OPERATION_ENABLED
 
 
-class Command(enum.Enum):
+class DeviceCommand(enum.Enum):
     """Device-control commands decoded from controlword bits 0-3 (fault reset: bit 7 edge)."""
 
     SHUTDOWN = "shutdown"
@@ -51,36 +51,36 @@ CW_FAULT_RESET = 1 << 7
 # (mask, value) on controlword bits 0-3, tried in order (CiA 402 table "device control commands").
 # "Switch on" and "disable operation" share the pattern 0b0111; which one it is depends on the
 # state (SWITCHED_ON from READY_TO_SWITCH_ON, or from OPERATION_ENABLED).
-_PATTERNS: tuple[tuple[int, int, Command], ...] = (
-    (0b0010, 0b0000, Command.DISABLE_VOLTAGE),  # bit 1 = 0
-    (0b0110, 0b0010, Command.QUICK_STOP),  # bit 1 = 1, bit 2 = 0
-    (0b0111, 0b0110, Command.SHUTDOWN),  # 0b x110
-    (0b1111, 0b0111, Command.SWITCH_ON),
-    (0b1111, 0b1111, Command.SWITCH_ON_ENABLE),
+_PATTERNS: tuple[tuple[int, int, DeviceCommand], ...] = (
+    (0b0010, 0b0000, DeviceCommand.DISABLE_VOLTAGE),  # bit 1 = 0
+    (0b0110, 0b0010, DeviceCommand.QUICK_STOP),  # bit 1 = 1, bit 2 = 0
+    (0b0111, 0b0110, DeviceCommand.SHUTDOWN),  # 0b x110
+    (0b1111, 0b0111, DeviceCommand.SWITCH_ON),
+    (0b1111, 0b1111, DeviceCommand.SWITCH_ON_ENABLE),
 )
 
 # (state, command) -> (next state, CiA 402 transition number). Absent pairs: no change.
-TRANSITIONS: dict[tuple[State, Command], tuple[State, int]] = {
-    (State.SWITCH_ON_DISABLED, Command.SHUTDOWN): (State.READY_TO_SWITCH_ON, 2),
-    (State.READY_TO_SWITCH_ON, Command.SWITCH_ON): (State.SWITCHED_ON, 3),
-    (State.READY_TO_SWITCH_ON, Command.SWITCH_ON_ENABLE): (State.OPERATION_ENABLED, 34),
-    (State.READY_TO_SWITCH_ON, Command.DISABLE_VOLTAGE): (State.SWITCH_ON_DISABLED, 7),
-    (State.READY_TO_SWITCH_ON, Command.QUICK_STOP): (State.SWITCH_ON_DISABLED, 7),
-    (State.SWITCHED_ON, Command.ENABLE_OPERATION): (State.OPERATION_ENABLED, 4),
-    (State.SWITCHED_ON, Command.SHUTDOWN): (State.READY_TO_SWITCH_ON, 6),
-    (State.SWITCHED_ON, Command.DISABLE_VOLTAGE): (State.SWITCH_ON_DISABLED, 10),
-    (State.SWITCHED_ON, Command.QUICK_STOP): (State.SWITCH_ON_DISABLED, 10),
-    (State.OPERATION_ENABLED, Command.DISABLE_OPERATION): (State.SWITCHED_ON, 5),
-    (State.OPERATION_ENABLED, Command.SHUTDOWN): (State.READY_TO_SWITCH_ON, 8),
-    (State.OPERATION_ENABLED, Command.DISABLE_VOLTAGE): (State.SWITCH_ON_DISABLED, 9),
-    (State.OPERATION_ENABLED, Command.QUICK_STOP): (State.QUICK_STOP_ACTIVE, 11),
-    (State.QUICK_STOP_ACTIVE, Command.DISABLE_VOLTAGE): (State.SWITCH_ON_DISABLED, 12),
-    (State.QUICK_STOP_ACTIVE, Command.ENABLE_OPERATION): (State.OPERATION_ENABLED, 16),
-    (State.FAULT, Command.FAULT_RESET): (State.SWITCH_ON_DISABLED, 15),
+TRANSITIONS: dict[tuple[DeviceState, DeviceCommand], tuple[DeviceState, int]] = {
+    (DeviceState.SWITCH_ON_DISABLED, DeviceCommand.SHUTDOWN): (DeviceState.READY_TO_SWITCH_ON, 2),
+    (DeviceState.READY_TO_SWITCH_ON, DeviceCommand.SWITCH_ON): (DeviceState.SWITCHED_ON, 3),
+    (DeviceState.READY_TO_SWITCH_ON, DeviceCommand.SWITCH_ON_ENABLE): (DeviceState.OPERATION_ENABLED, 34),
+    (DeviceState.READY_TO_SWITCH_ON, DeviceCommand.DISABLE_VOLTAGE): (DeviceState.SWITCH_ON_DISABLED, 7),
+    (DeviceState.READY_TO_SWITCH_ON, DeviceCommand.QUICK_STOP): (DeviceState.SWITCH_ON_DISABLED, 7),
+    (DeviceState.SWITCHED_ON, DeviceCommand.ENABLE_OPERATION): (DeviceState.OPERATION_ENABLED, 4),
+    (DeviceState.SWITCHED_ON, DeviceCommand.SHUTDOWN): (DeviceState.READY_TO_SWITCH_ON, 6),
+    (DeviceState.SWITCHED_ON, DeviceCommand.DISABLE_VOLTAGE): (DeviceState.SWITCH_ON_DISABLED, 10),
+    (DeviceState.SWITCHED_ON, DeviceCommand.QUICK_STOP): (DeviceState.SWITCH_ON_DISABLED, 10),
+    (DeviceState.OPERATION_ENABLED, DeviceCommand.DISABLE_OPERATION): (DeviceState.SWITCHED_ON, 5),
+    (DeviceState.OPERATION_ENABLED, DeviceCommand.SHUTDOWN): (DeviceState.READY_TO_SWITCH_ON, 8),
+    (DeviceState.OPERATION_ENABLED, DeviceCommand.DISABLE_VOLTAGE): (DeviceState.SWITCH_ON_DISABLED, 9),
+    (DeviceState.OPERATION_ENABLED, DeviceCommand.QUICK_STOP): (DeviceState.QUICK_STOP_ACTIVE, 11),
+    (DeviceState.QUICK_STOP_ACTIVE, DeviceCommand.DISABLE_VOLTAGE): (DeviceState.SWITCH_ON_DISABLED, 12),
+    (DeviceState.QUICK_STOP_ACTIVE, DeviceCommand.ENABLE_OPERATION): (DeviceState.OPERATION_ENABLED, 16),
+    (DeviceState.FAULT, DeviceCommand.FAULT_RESET): (DeviceState.SWITCH_ON_DISABLED, 15),
 }
 
 
-def decode_command(controlword: int, previous_controlword: int, state: State) -> Command | None:
+def decode_command(controlword: int, previous_controlword: int, state: DeviceState) -> DeviceCommand | None:
     """The command a controlword gives in ``state`` (None: no command pattern matched).
 
     Fault reset is the rising edge of bit 7 and takes precedence, as in CiA 402; while bit 7
@@ -88,31 +88,31 @@ def decode_command(controlword: int, previous_controlword: int, state: State) ->
     """
     if controlword & CW_FAULT_RESET:
         rising = not previous_controlword & CW_FAULT_RESET
-        return Command.FAULT_RESET if rising else None
+        return DeviceCommand.FAULT_RESET if rising else None
     for mask, value, command in _PATTERNS:
         if controlword & mask == value:
             break
     else:
         return None
-    if command is Command.SWITCH_ON and state is State.OPERATION_ENABLED:
-        return Command.DISABLE_OPERATION
-    if command is Command.SWITCH_ON_ENABLE and state in (State.SWITCHED_ON, State.QUICK_STOP_ACTIVE):
-        return Command.ENABLE_OPERATION
+    if command is DeviceCommand.SWITCH_ON and state is DeviceState.OPERATION_ENABLED:
+        return DeviceCommand.DISABLE_OPERATION
+    if command is DeviceCommand.SWITCH_ON_ENABLE and state in (DeviceState.SWITCHED_ON, DeviceState.QUICK_STOP_ACTIVE):
+        return DeviceCommand.ENABLE_OPERATION
     return command
 
 
-def next_state(state: State, command: Command | None) -> State:
+def next_state(state: DeviceState, command: DeviceCommand | None) -> DeviceState:
     """The state after ``command`` in ``state`` (unchanged where the table has no transition)."""
     if command is None:
         return state
     return TRANSITIONS.get((state, command), (state, 0))[0]
 
 
-def statusword(state: State, *, target_reached: bool = False, internal_limit: bool = False,
+def statusword(state: DeviceState, *, target_reached: bool = False, internal_limit: bool = False,
                warning: bool = False) -> int:
     """Statusword 0x6041 for ``state``: state pattern, voltage enabled, remote, flags."""
     word = state.value | SW_REMOTE
-    if state not in (State.NOT_READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED, State.FAULT):
+    if state not in (DeviceState.NOT_READY_TO_SWITCH_ON, DeviceState.SWITCH_ON_DISABLED, DeviceState.FAULT):
         word |= SW_VOLTAGE_ENABLED
     if target_reached:
         word |= SW_TARGET_REACHED

@@ -36,8 +36,8 @@ from canopen.sdo import SdoAbortedError
 from commissioning.profiles import DriveProfile
 
 from . import dictionary
-from .cia402 import State, decode_command, next_state, statusword
-from .loop import Biquad, VelocityLoop
+from .cia402 import DeviceState, decode_command, next_state, statusword
+from .loop import BiquadFilter, VelocityLoop
 from .pdo import EVENT_TYPES, PdoEngine, PdoLengthError, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
 from .plant import PlantParameters
@@ -185,7 +185,7 @@ class SimulatedDrive:
         self._values: dict[tuple[int, int], Any] = {}
         self._pending: dict[tuple[int, int], Any] = {}
         self.pdo = PdoEngine(self.od, self._values)
-        self.state = State.NOT_READY_TO_SWITCH_ON
+        self.state = DeviceState.NOT_READY_TO_SWITCH_ON
         self._power_on()
 
         if bus is None:
@@ -265,8 +265,8 @@ class SimulatedDrive:
         self._syncs = 0
         self.time_s = 0.0
         self._units = self.presentation.units(self._values)
-        self.loop = VelocityLoop(biquads=[Biquad() for _ in self.profile.slots("forward")],
-                                 setpoint_biquads=[Biquad() for _ in self.profile.slots("command")])
+        self.loop = VelocityLoop(biquads=[BiquadFilter() for _ in self.profile.slots("forward")],
+                                 setpoint_biquads=[BiquadFilter() for _ in self.profile.slots("command")])
         self._sync_loop_parameters()
         if getattr(self, "simulator", None) is None:  # power-on, not a reset node
             self.simulator = PlantSimulator(self.plant, self.sample_time_s, seed=self._seed)
@@ -275,7 +275,7 @@ class SimulatedDrive:
         self.torque_demand_nm = 0.0
         self._clipped = False
         # transition 1 (NOT READY TO SWITCH ON -> SWITCH ON DISABLED) is automatic
-        self._set_state(State.SWITCH_ON_DISABLED)
+        self._set_state(DeviceState.SWITCH_ON_DISABLED)
         self._publish()
 
     # --- object values -------------------------------------------------------------------
@@ -397,8 +397,8 @@ class SimulatedDrive:
                 self.node.nmt.send_command(NMT_RESET_NODE)  # boot-up frame
                 self.node.nmt.send_command(NMT_ENTER_PRE_OPERATIONAL)
             if self.nmt_state != "OPERATIONAL" and self.state in (
-                    State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE):
-                self._set_state(State.SWITCH_ON_DISABLED)  # lost the process data: disable
+                    DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
+                self._set_state(DeviceState.SWITCH_ON_DISABLED)  # lost the process data: disable
 
     # --- process data --------------------------------------------------------------------
     def _subscribe_rpdos(self) -> None:
@@ -473,10 +473,10 @@ class SimulatedDrive:
             self.cycles += 1
             self._last_cycle = time.monotonic()
             self.time_s += self.sample_time_s
-            if self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE):
+            if self.state in (DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
                 self._check_limits()
-            if self.state is State.QUICK_STOP_ACTIVE and self.simulator.stuck:
-                self._set_state(State.SWITCH_ON_DISABLED)  # quick stop option 2: stopped
+            if self.state is DeviceState.QUICK_STOP_ACTIVE and self.simulator.stuck:
+                self._set_state(DeviceState.SWITCH_ON_DISABLED)  # quick stop option 2: stopped
             self._publish()
             return self._measurement
 
@@ -492,7 +492,7 @@ class SimulatedDrive:
             timeout = limit
             try:
                 with self._lock:
-                    if self._closed or self.state is not State.OPERATION_ENABLED:
+                    if self._closed or self.state is not DeviceState.OPERATION_ENABLED:
                         continue
                     late = time.monotonic() - self._last_cycle
                     if late <= limit:
@@ -537,7 +537,7 @@ class SimulatedDrive:
             self._values[(0x603F, 0)] = emcy_code
             self._values[(0x1001, 0)] = ERROR_REGISTER_GENERIC
             # transitions 13 and 14 at once: the reaction (zero torque) takes no time here
-            self._set_state(State.FAULT)
+            self._set_state(DeviceState.FAULT)
             logger.info("drive %d fault 0x%04X", self.node_id, emcy_code)
             self.node.emcy.send(emcy_code, ERROR_REGISTER_GENERIC, bytes([trip, 0, 0, 0, 0]))
 
@@ -547,11 +547,11 @@ class SimulatedDrive:
         new = next_state(self.state, command)
         if new is self.state:
             return
-        if self.state is State.FAULT:  # transition 15: fault reset
+        if self.state is DeviceState.FAULT:  # transition 15: fault reset
             self._values[(0x603F, 0)] = 0
             self._values[(0x1001, 0)] = 0
             self.node.emcy.reset()
-        if new is State.OPERATION_ENABLED:
+        if new is DeviceState.OPERATION_ENABLED:
             self.loop.reset()
         self._set_state(new)
 
@@ -561,8 +561,8 @@ class SimulatedDrive:
             self.loop.reset()
         self._values[(0x6061, 0)] = mode
 
-    def _set_state(self, state: State) -> None:
-        if state is State.OPERATION_ENABLED and self.state is not State.OPERATION_ENABLED:
+    def _set_state(self, state: DeviceState) -> None:
+        if state is DeviceState.OPERATION_ENABLED and self.state is not DeviceState.OPERATION_ENABLED:
             self._last_cycle = time.monotonic()  # the watchdog counts from entering it
         self.state = state
         self._values[(0x6041, 0)] = statusword(state, internal_limit=self._clipped)

@@ -28,7 +28,7 @@ def biquad_is_stable(a1: float, a2: float) -> bool:
 
 
 @dataclass
-class Biquad:
+class BiquadFilter:
     """One discrete biquad ``(b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)``, DF-II transposed."""
 
     b0: float = 1.0
@@ -65,18 +65,18 @@ class VelocityLoop:
         Integral time Ti, s; 0 disables the integral action (0x2100:2).
     sample_time_s : float
         Cycle time Ts, s (0x1006).
-    biquads : list of Biquad
+    biquads : list of BiquadFilter
         Filters 0x2101..0x2104, applied in that order on the PI output.
-    setpoint_biquads : list of Biquad
+    setpoint_biquads : list of BiquadFilter
         The speed set-point filter 0x2105, 0x2106, applied in that order on the set-point.
     """
 
     kp: float = 0.0
     ti: float = 0.0
     sample_time_s: float = 1e-3
-    biquads: list[Biquad] = field(default_factory=lambda: [Biquad() for _ in range(4)])
+    biquads: list[BiquadFilter] = field(default_factory=lambda: [BiquadFilter() for _ in range(4)])
     integral_nm: float = 0.0
-    setpoint_biquads: list[Biquad] = field(default_factory=lambda: [Biquad() for _ in range(2)])
+    setpoint_biquads: list[BiquadFilter] = field(default_factory=lambda: [BiquadFilter() for _ in range(2)])
 
     def reset(self) -> None:
         """Zero the integral and the filter states (on enabling, on a mode change)."""

@@ -82,8 +82,8 @@ def test_the_masters_table_is_canopens():
 
 
 # --- the master's table against the device's (sim/cia402.py), every state pair -----------
-def _device_state(state: State) -> sim_cia402.State:
-    return sim_cia402.State[state.name]
+def _device_state(state: State) -> sim_cia402.DeviceState:
+    return sim_cia402.DeviceState[state.name]
 
 
 def _device_step(state: State, command: Command, previous_cw: int) -> State:

@@ -14,7 +14,7 @@ from scipy import signal
 
 from commissioning.method import resonance, response
 from sim import load_plant
-from sim.loop import Biquad, VelocityLoop, simulate_loop
+from sim.loop import BiquadFilter, VelocityLoop, simulate_loop
 from sim.plant import frf, frf_extrema, linear_model
 
 TS = 1e-3
@@ -38,7 +38,7 @@ def _four_biquads():
 
 
 def _drive_loop(quads) -> VelocityLoop:
-    return VelocityLoop(kp=KP, ti=TI, sample_time_s=TS, biquads=[Biquad(*q) for q in quads])
+    return VelocityLoop(kp=KP, ti=TI, sample_time_s=TS, biquads=[BiquadFilter(*q) for q in quads])
 
 
 def _plant_tf():
@@ -105,7 +105,7 @@ def test_the_prediction_with_the_set_point_filter():
     pred = response.predict_step_on_model(num, den, KP, TI, quads, TMAX, TS, step,
                                           duration_s=N * TS, setpoint_biquads=sp)
     loop = _drive_loop(quads)
-    loop.setpoint_biquads = [Biquad(*q) for q in sp]
+    loop.setpoint_biquads = [BiquadFilter(*q) for q in sp]
     tau, vel = simulate_loop(loop, np.full(N, step), response.StateSpacePlant(num, den, TS).step, TMAX)
     assert abs(vel[-1] - step) < 0.01 * step
     assert np.max(np.abs(tau - pred.torque_nm)) <= TOL

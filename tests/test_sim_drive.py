@@ -25,9 +25,9 @@ from scipy import signal
 
 from dbc import DBC_PATH
 from sim import EDS_PATH
-from sim.cia402 import State
+from sim.cia402 import DeviceState
 from sim.drive import SimulatedDrive
-from sim.loop import Biquad, VelocityLoop, simulate_loop
+from sim.loop import BiquadFilter, VelocityLoop, simulate_loop
 from sim.physics import PlantSimulator
 from sim.plant import load_plant
 
@@ -156,7 +156,7 @@ def test_boots_with_boot_up_then_heartbeat_in_pre_operational(channel):
         assert (first.arbitration_id, bytes(first.data)) == (0x701, b"\x00")
         beat = master.wait_for(0x701)
         assert bytes(beat.data) == bytes([127])
-        assert drive.state is State.SWITCH_ON_DISABLED
+        assert drive.state is DeviceState.SWITCH_ON_DISABLED
     master.bus.shutdown()
 
 
@@ -174,7 +174,7 @@ def test_no_process_data_outside_operational(channel):
         master.nmt(0x80, 1)  # back to pre-operational: the drive stops applying torque
         master.bus.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
         assert master.silent({0x181, 0x281})
-        assert drive.state is State.SWITCH_ON_DISABLED and drive.torque_demand_nm == 0.0
+        assert drive.state is DeviceState.SWITCH_ON_DISABLED and drive.torque_demand_nm == 0.0
     master.bus.shutdown()
 
 
@@ -252,12 +252,12 @@ def test_canopen_402_master_enables_the_drive(channel):
         node.rpdo[1].start(0.002)
         try:
             node.state = "OPERATION ENABLED"
-            assert node.state == "OPERATION ENABLED" and drive.state is State.OPERATION_ENABLED
+            assert node.state == "OPERATION ENABLED" and drive.state is DeviceState.OPERATION_ENABLED
             for mode, code in [("CYCLIC SYNCHRONOUS VELOCITY", 9), ("CYCLIC SYNCHRONOUS TORQUE", 10)]:
                 node.op_mode = mode  # canopen only logs a failure here: check it ourselves
                 assert node.op_mode == mode and drive.value(0x6061) == code
             node.state = "SWITCH ON DISABLED"
-            assert drive.state is State.SWITCH_ON_DISABLED
+            assert drive.state is DeviceState.SWITCH_ON_DISABLED
         finally:
             node.rpdo[1].stop()
             network.sync.stop()
@@ -335,7 +335,7 @@ def test_velocity_mode_runs_the_documented_loop(rig, sdo_node):
     # the cycles at zero torque so far; the loop's first input is their last measurement
     last = [ref_plant.step(0.0) for _ in range(drive.cycles)][-1]
     w_ref = np.full(300, 10.0)
-    loop = VelocityLoop(kp, ti, 1e-3, [Biquad(), Biquad(*b, *a[1:]), Biquad(), Biquad()])
+    loop = VelocityLoop(kp, ti, 1e-3, [BiquadFilter(), BiquadFilter(*b, *a[1:]), BiquadFilter(), BiquadFilter()])
     got = np.array([master.cycle(0x0F, 9, target_velocity=w)[1]["VelocityActual"] for w in w_ref])
     _, want = simulate_loop(loop, w_ref, lambda tau: ref_plant.step(tau).velocity_rad_s, 10.0,
                             w_meas0_rad_s=last.velocity_rad_s)
@@ -398,13 +398,13 @@ def test_sync_watchdog_faults_an_enabled_drive_but_not_a_disabled_one(channel, s
         master.nmt(0x01)
         master.sync()  # SWITCH ON DISABLED, then silence: the watchdog does not count there
         time.sleep(3 * watchdog_s)
-        assert drive.state is State.SWITCH_ON_DISABLED and sdo_node.sdo[0x603F].raw == 0
+        assert drive.state is DeviceState.SWITCH_ON_DISABLED and sdo_node.sdo[0x603F].raw == 0
         assert all(m.arbitration_id != 0x81 for m in master.other)
         master.enable()
         emcy = master.wait_for(0x81)  # the master is gone quiet: no SYNC from here on
         assert (_emcy(emcy)["ErrorCode"], _emcy(emcy)["ErrorRegister"], _emcy(emcy)["LimitTrip"]) \
             == (0x8130, 0x01, 3)
-        assert drive.state is State.FAULT and drive.torque_demand_nm == 0.0
+        assert drive.state is DeviceState.FAULT and drive.torque_demand_nm == 0.0
         assert sdo_node.sdo[0x603F].raw == 0x8130 and sdo_node.sdo[0x1001].raw == 0x01
         status, _ = master.sync()
         assert is_state(status["Statusword"], SW_FAULT)

@@ -19,7 +19,7 @@ from canopen.sdo import SdoAbortedError
 from commissioning.method.resonance import pole_replacement_biquad
 from commissioning.profiles import load_profile, resolve_units, tuning_writes
 from sim import SimulatedDrive, load_plant
-from sim.loop import Biquad, VelocityLoop
+from sim.loop import BiquadFilter, VelocityLoop
 from sim.physics import PlantSimulator
 
 EDS_DIR = Path(__file__).parent / "data" / "eds"
@@ -246,9 +246,9 @@ def test_written_tuning_objects_read_back_in_drive_units_and_run_the_designed_lo
         assert [pl.filter for pl in plan.placement.placed] == placed
         assert len(plan.placement.not_placed) == 2 - len(placed)  # and says why
         designed = VelocityLoop(kp=kp, ti=ti, sample_time_s=TS,
-                                biquads=[Biquad(b.b0, b.b1, b.b2, b.a1, b.a2) for b in placed])
+                                biquads=[BiquadFilter(b.b0, b.b1, b.b2, b.a1, b.a2) for b in placed])
         ran = VelocityLoop(kp=drive.loop.kp, ti=drive.loop.ti, sample_time_s=TS,
-                           biquads=[Biquad(*bq.coefficients) for bq in drive.loop.biquads])
+                           biquads=[BiquadFilter(*bq.coefficients) for bq in drive.loop.biquads])
         assert len(ran.biquads) == len(designed.biquads)
         a, b = _step(designed, plant), _step(ran, plant)
         assert np.max(np.abs(a - b)) <= 0.02 * 10.0  # within 2 % of the step, all along

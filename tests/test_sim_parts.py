@@ -14,8 +14,8 @@ from scipy import signal
 
 from dbc import DBC_PATH, DuplicateFrameIdError, load_database
 from sim import EDS_PATH
-from sim.cia402 import State, decode_command, next_state, statusword
-from sim.loop import Biquad, VelocityLoop, biquad_is_stable
+from sim.cia402 import DeviceState, decode_command, next_state, statusword
+from sim.loop import BiquadFilter, VelocityLoop, biquad_is_stable
 from sim.objects import PDO_SIGNALS, build_object_dictionary
 
 SIGNED = {odm.INTEGER8, odm.INTEGER16, odm.INTEGER32}
@@ -104,7 +104,7 @@ def test_dbc_scales_to_si_units():
 
 # --- CiA 402 -----------------------------------------------------------------------------
 
-S = State
+S = DeviceState
 # Controlword -> state after it, for every state (CiA 402 "device control commands").
 # Absent: the state stays. Every word is given after a 0 word, so bit 7 set is a rising
 # edge: fault reset, which takes precedence over the other bits (and is a no-op but in FAULT).
@@ -123,7 +123,7 @@ EXPECTED = {
 }
 
 
-@pytest.mark.parametrize("state", list(State))
+@pytest.mark.parametrize("state", list(DeviceState))
 @pytest.mark.parametrize("word", [0x00, 0x02, 0x06, 0x07, 0x0F, 0x80, 0x86, 0x8F])
 def test_every_state_and_command(state, word):
     expected = EXPECTED[state].get(word, state)
@@ -137,7 +137,7 @@ def test_fault_reset_needs_a_rising_edge():
 
 def test_canopen_master_table_drives_our_state_machine():
     """Every commanded transition of canopen's BaseNode402 lands where its table says."""
-    names = {s.name.replace("_", " "): s for s in State}
+    names = {s.name.replace("_", " "): s for s in DeviceState}
     for (src, dst), word in State402.TRANSITIONTABLE.items():
         if src not in names or word == 0x00 and dst == "SWITCH ON DISABLED" and src == "NOT READY TO SWITCH ON":
             continue  # automatic transitions, no command
@@ -147,13 +147,13 @@ def test_canopen_master_table_drives_our_state_machine():
         assert next_state(state, decode_command(word, 0x00, state)) is names[dst], (src, dst)
 
 
-@pytest.mark.parametrize("state", list(State))
+@pytest.mark.parametrize("state", list(DeviceState))
 def test_statusword_matches_canopen_masks(state):
     mask, value = State402.SW_MASK[state.name.replace("_", " ")]
     word = statusword(state, internal_limit=True)
     assert word & mask == value
     assert word & (1 << 11)
-    others = [s for s in State if s is not state]
+    others = [s for s in DeviceState if s is not state]
     assert all(word & State402.SW_MASK[s.name.replace("_", " ")][0]
                != State402.SW_MASK[s.name.replace("_", " ")][1] for s in others)
 
@@ -172,8 +172,8 @@ def test_biquad_chain_is_the_lfilter_of_the_transfer_function():
     b_notch, a_notch = signal.iirnotch(150.0 / (2 * np.pi), 2.0, fs=1 / ts)
     b_peak, a_peak = signal.iirpeak(100.0 / (2 * np.pi), 3.0, fs=1 / ts)
     loop = VelocityLoop(kp=0.05, ti=0.0175, sample_time_s=ts,
-                        biquads=[Biquad(*b_notch, *a_notch[1:]), Biquad(*b_peak, *a_peak[1:]),
-                                 Biquad(), Biquad()])
+                        biquads=[BiquadFilter(*b_notch, *a_notch[1:]), BiquadFilter(*b_peak, *a_peak[1:]),
+                                 BiquadFilter(), BiquadFilter()])
     e = np.random.default_rng(1).standard_normal(2000)
     got = np.array([loop.step(float(ek), 0.0, 1e9)[0] for ek in e])
     # PI, eq. 11 with a backward-Euler integral: Kp (1 + Ts/Ti - z^-1) / (1 - z^-1)

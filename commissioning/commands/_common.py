@@ -253,13 +253,13 @@ def show_limits(console: Console, limits: Any) -> None:
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 
-def set_sample_time(od: OpenDrive, want: float | None) -> float:
+def set_sample_time(opened: OpenDrive, want: float | None) -> float:
     """Set the drive's cycle (0x1006) to ``want`` s (None: leave it); return the cycle in use."""
-    current = float(od.info.sample_time_s)
+    current = float(opened.info.sample_time_s)
     if want is None or math.isclose(want, current, rel_tol=1e-9, abs_tol=1e-9):
         return current
     try:
-        od.drive.set_sample_time(want)
+        opened.drive.set_sample_time(want)
     except ParameterWriteError as exc:
         raise UsageError(f"the drive does not accept a sample time of {want:g} s "
                          f"({exc})") from exc
@@ -464,7 +464,7 @@ def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.
     return prediction
 
 
-def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: float,
+def write_and_verify(opened: OpenDrive, result: Any, limits: Any, sample_time_s: float,
                      console: Console, keep_on_failure: bool = False, offset_rad: float = 0.0) -> Written:
     """Write PI and biquads and read them back, run the closed-loop velocity step, and store only
     when it passes (or ``keep_on_failure``); else write the previous parameters back.
@@ -486,7 +486,7 @@ def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: flo
     from ..verification import step_onset, verify_step
 
     pred = check_verification_step(result.prediction, limits, offset_rad)
-    drive = od.drive
+    drive = opened.drive
     previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), biquads=biquad_tuples(result),
                                   setpoint_biquads=setpoint_tuples(result))
     console.say("Written and read back (not stored yet).")

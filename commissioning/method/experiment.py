@@ -21,11 +21,12 @@ from . import excitation, friction
 from .limits import Limits, TuningOptions
 from .supervisor import Supervisor
 
-Progress = Callable[[str, float], None] | None
+#: ``progress(phase, fraction)``: phase names of this module and ``"analysis"``, fraction 0..1.
+ProgressCallback = Callable[[str, float], None]
 
 
 class _Runner:
-    def __init__(self, axis: Axis, limits: Limits, options: TuningOptions, progress: Progress):
+    def __init__(self, axis: Axis, limits: Limits, options: TuningOptions, progress: ProgressCallback | None):
         self.axis = axis
         self.limits = limits
         self.options = options
@@ -142,7 +143,7 @@ class _Runner:
 
 
 def run_experiment(axis: Axis, limits: Limits, options: TuningOptions | None = None,
-                   progress: Progress = None) -> tuple[Trace, dict[str, Any]]:
+                   progress: ProgressCallback | None = None) -> tuple[Trace, dict[str, Any]]:
     """Drive ``axis`` through phases (i)-(ii); return ``(trace, experiment_info)``.
 
     Limits the experiment cannot keep are refused first (:func:`check_feasible`, UsageError),

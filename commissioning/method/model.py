@@ -84,7 +84,7 @@ def low_frequency_fit(omega_rad_s: np.ndarray, h: np.ndarray, omega_max_rad_s: f
 
 
 @dataclass(frozen=True)
-class Mode:
+class ResonanceMode:
     """One dip/peak pair as a factor of the FRF with unit static gain (rad/s, dimensionless):
 
     M(s) = (wp^2/wz^2) (s^2 + 2 zz wz s + wz^2) / (s^2 + 2 zp wp s + wp^2)
@@ -173,14 +173,14 @@ class RationalFit:
 
     @classmethod
     def from_dict(cls, d: dict) -> RationalFit:
-        return cls(d["k"], d["tp"], d["tp_pole"], d["te"], tuple(Mode(**m) for m in d["modes"]),
+        return cls(d["k"], d["tp"], d["tp_pole"], d["te"], tuple(ResonanceMode(**m) for m in d["modes"]),
                    d["rms_error"], d["band_top_rad_s"])
 
 
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
                  k0: float, tp0: float, sample_time_s: float,
                  skip: np.ndarray | None = None) -> RationalFit:
-    """Fit :class:`RationalFit` (one :class:`Mode` per dip/peak pair) to ``h`` up to 2.5 times
+    """Fit :class:`RationalFit` (one :class:`ResonanceMode` per dip/peak pair) to ``h`` up to 2.5 times
     the highest peak, by least squares on log(model/h) (magnitude and phase), each point
     weighted by its uncertainty (``sigma_db``, floored at 0.03 dB).
 
@@ -204,7 +204,7 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
 
     def unpack(x):
         e = np.exp(x)
-        modes = tuple(Mode(*e[3 + 4 * j:7 + 4 * j]) for j in range(n))
+        modes = tuple(ResonanceMode(*e[3 + 4 * j:7 + 4 * j]) for j in range(n))
         return e[0], e[1], e[2], modes
 
     def model(x, om):

@@ -28,7 +28,7 @@ from . import (
     setpoint,
     validation,
 )
-from .experiment import Progress, run_experiment
+from .experiment import ProgressCallback, run_experiment
 from .limits import Limits, TuningOptions
 from .result import Result
 from .sections import (
@@ -605,7 +605,7 @@ def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpo
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
-                  progress: Progress = None) -> Result:
+                  progress: ProgressCallback | None = None) -> Result:
     """Experiment then analysis. A fault mid-experiment propagates (after ``axis.safe_stop()``);
     ``axis.trace`` keeps the data recorded so far."""
     options = options or TuningOptions()

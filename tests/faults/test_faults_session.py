@@ -29,7 +29,7 @@ from commissioning.errors import (
     ParameterWriteError,
     UsageError,
 )
-from sim.cia402 import State
+from sim.cia402 import DeviceState
 from tests.support.canopen_faults import (
     ABORT_CANNOT_STORE,
     ABORT_HARDWARE,
@@ -215,7 +215,7 @@ def test_bus_closed_under_the_session_leaves_the_drive_safe(rig_factory):
     rig = rig_factory("rigid")
     run_expecting(rig, BusError, "CAN", master_faults=dict(close_at=Trigger(after_frames=500, frame_id=SYNC_ID)))
     deadline = time.monotonic() + 15.0
-    while rig.drive.state is not State.FAULT and time.monotonic() < deadline:
+    while rig.drive.state is not DeviceState.FAULT and time.monotonic() < deadline:
         time.sleep(0.05)
     report = rig.assert_safe()
     assert report.fault and report.error_code == 0x8130  # EMCY: life guard / heartbeat error
