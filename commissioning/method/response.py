@@ -137,12 +137,7 @@ class InverseBiquads:
         self.state = [[0.0, 0.0] for _ in self.coef]
 
     def step(self, x: float) -> float:
-        for (b0, b1, b2, a1, a2), s in zip(self.coef, self.state):
-            y = b0 * x + s[0]
-            s[0] = b1 * x - a1 * y + s[1]
-            s[1] = b2 * x - a2 * y
-            x = y
-        return x
+        return DriveLoop._cascade(self.coef, self.state, x)
 
 
 def closed_loop_step(loop: DriveLoop, plant_step: Callable[[float], float], step_rad_s: float,
