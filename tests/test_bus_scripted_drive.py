@@ -36,7 +36,7 @@ def peer(channel):
 @pytest.fixture
 def session(channel, peer):
     bus = can.Bus(interface="virtual", channel=channel)
-    s = DriveSession(bus, tpdo_timeout_s=1.0, sdo_timeout_s=1.0)
+    s = DriveSession(bus, tpdo_timeout_s=1.0, sdo_timeout_s=1.0, profile="sim")  # the contract it plays
     try:
         yield s
     finally:
@@ -56,7 +56,22 @@ def test_connect_reads_the_drive_as_it_answers(session, peer):
     assert info.limits.torque_nm == pytest.approx(10.0)  # 1000 per mille of 10000 mNm
     assert info.limits.speed_rad_s == pytest.approx(3000 * 2 * math.pi / 60)
     assert info.limits.position_min_rad is None and info.limits.position_max_rad is None
-    assert peer.sdo_writes == []  # connecting writes nothing
+    # connecting writes only the PDO set-up (CiA 301 communication and mapping objects)
+    assert peer.sdo_writes and all(0x1400 <= i <= 0x1BFF for i, _, _ in peer.sdo_writes)
+
+
+def test_the_session_maps_its_pdos_into_a_drive_shipped_otherwise(session, peer):
+    """The peer ships event-driven TPDOs with another mapping; the session maps its own, every
+    SYNC, by CiA 301's procedure (COB-ID not valid, count 0, entries, count, type, COB-ID)."""
+    session.connect()
+    entries = lambda index: [peer.value(index, sub) for sub in range(1, peer.value(index, 0, "<B") + 1)]
+    assert entries(0x1600) == [0x60400010, 0x60600008, 0x20100020]  # RPDO1: cw, mode, fine torque
+    assert entries(0x1A00) == [0x60410010, 0x60610008, 0x20110020]  # TPDO1
+    assert entries(0x1A01) == [0x606C0020, 0x60640020]  # TPDO2: velocity, position
+    assert peer.value(0x1800, 2, "<B") == peer.value(0x1801, 2, "<B") == 1  # every SYNC
+    assert not peer.value(0x1800, 1) & 0x80000000 and peer.value(0x1800, 1) & 0x7FF == 0x181
+    first = [(i, sub) for i, sub, _ in peer.sdo_writes if i in (0x1800, 0x1A00)][:3]
+    assert first == [(0x1800, 1), (0x1A00, 0), (0x1A00, 1)]  # invalid first, then emptied
 
 
 def test_position_limits_in_the_drives_units(session, peer):
@@ -140,3 +155,4 @@ def test_a_heartbeat_that_stops_mid_experiment(session, peer):
             axis.apply(0.0)
     assert "node 1" in str(info.value)
     assert peer.state == "SWITCH ON DISABLED"  # stopped by the session on the way out
+

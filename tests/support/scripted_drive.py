@@ -88,7 +88,27 @@ class ScriptedDrive(can.Listener):
             **{(0x2101 + n, s): struct.pack("<d", 1.0 if s == 1 else 0.0)
                for n in range(4) for s in range(1, 6)},
             (0x1010, 1): u32(1), (0x1011, 1): u32(1),
+            (0x6064, 0): i32(0), (0x606C, 0): i32(0), (0x6077, 0): struct.pack("<h", 0),
         }
+        # PDOs as a drive ships them (CiA 301 communication and mapping objects): a default
+        # mapping that is NOT the tool's, event-driven TPDOs (transmission type 0xFF); the
+        # session has to map its own. Mapping entries: index << 16 | sub << 8 | bits.
+        defaults = {
+            ("R", 1): (0x200, 0xFF, [(0x6040, 0, 16)]),
+            ("R", 2): (0x300, 0xFF, [(0x60FF, 0, 32)]),
+            ("T", 1): (0x180, 0xFF, [(0x6041, 0, 16)]),
+            ("T", 2): (0x280, 0xFF, [(0x6064, 0, 32)]),
+            ("T", 3): (0x380, 0xFF, [(0x606C, 0, 32)]),
+            ("T", 4): (0x480 | 0x80000000, 0xFF, []),
+        }
+        for (kind, n), (cob, ttype, entries) in defaults.items():
+            comm, mapping = (0x1400, 0x1600) if kind == "R" else (0x1800, 0x1A00)
+            self.objects[(comm + n - 1, 1)] = u32(cob + node_id if cob < 0x80000000 else cob + node_id)
+            self.objects[(comm + n - 1, 2)] = u8(ttype)
+            self.objects[(mapping + n - 1, 0)] = u8(len(entries))
+            for sub in range(1, 9):
+                e = entries[sub - 1] if sub <= len(entries) else (0, 0, 0)
+                self.objects[(mapping + n - 1, sub)] = u32(e[0] << 16 | e[1] << 8 | e[2])
         self.nmt = "pre-operational"
         self.state = "SWITCH ON DISABLED"
         self.previous_cw = 0
@@ -98,7 +118,7 @@ class ScriptedDrive(can.Listener):
         self.rpdo1: list[tuple[int, int, int]] = []  # (controlword, mode, torque µNm) latched
         self.sdo_writes: list[tuple[int, int, bytes]] = []
         self.syncs = 0
-        self._pending_rpdo1: bytes | None = None
+        self._pending_rpdo: dict[int, bytes] = {}  # RPDO number -> data, until SYNC
         self._upload: dict | None = None  # segmented upload in progress
         self._download: dict | None = None  # segmented download in progress
         self._trip_at: tuple[int, int, int] | None = None  # (sync count, EMCY code, byte 3)
@@ -158,11 +178,10 @@ class ScriptedDrive(can.Listener):
                     self._set_nmt(nxt)
             elif cob_id == 0x600 + self.node_id and len(data) == 8:
                 self._sdo(data)
-            elif cob_id == 0x200 + self.node_id and self.nmt == "operational":
-                if len(data) == 7:
-                    self._pending_rpdo1 = data
             elif cob_id == 0x080:
                 self._sync()
+            elif self.nmt == "operational" and (n := self._rpdo_of(cob_id)) is not None:
+                self._pending_rpdo[n] = data
 
     # --- CiA 402 and the cycle ---------------------------------------------------------
     def _set_power(self, state: str) -> None:
@@ -178,13 +197,16 @@ class ScriptedDrive(can.Listener):
         self.syncs += 1
         if self.nmt != "operational":
             return
-        if self._pending_rpdo1 is not None:
-            cw, mode, torque_unm = struct.unpack("<Hbi", self._pending_rpdo1)
-            self._pending_rpdo1 = None
-            self.rpdo1.append((cw, mode, torque_unm))
-            self.objects[(0x6060, 0)] = struct.pack("<b", mode)
+        pending, self._pending_rpdo = self._pending_rpdo, {}
+        cw_before = self.value(0x6040, 0, "<H")
+        for n, data in sorted(pending.items()):
+            self._apply_rpdo(n, data)
+        if 1 in pending:
+            cw = self.value(0x6040, 0, "<H")
+            mode = self.value(0x6060, 0, "<b")
             self.objects[(0x6061, 0)] = struct.pack("<b", mode)
-            self.objects[(0x2010, 0)] = struct.pack("<i", torque_unm)
+            self.rpdo1.append((cw, mode, self.value(0x2010, 0, "<i")))
+            self.previous_cw = cw_before
             self._controlword(cw)
         if self._trip_at is not None and self.syncs >= self._trip_at[0] and self.state != "FAULT":
             _, code, byte3 = self._trip_at
@@ -199,10 +221,50 @@ class ScriptedDrive(can.Listener):
         ts = self.value(0x1006) * 1e-6
         self.position_rad += self.velocity_rad_s * ts + 0.5 * self.gain * torque * ts * ts
         self.velocity_rad_s += self.gain * torque * ts
-        sw = STATUSWORD[self.state]
-        self._send(0x180 + self.node_id, struct.pack("<Hbi", sw, mode, round(torque * 1e6)))
-        self._send(0x280 + self.node_id, struct.pack("<ii", round(self.velocity_rad_s * 1e6),
-                                                     round(self.position_rad * 1e5)))
+        self.objects[(0x2011, 0)] = struct.pack("<i", round(torque * 1e6))
+        self.objects[(0x606C, 0)] = struct.pack("<i", round(self.velocity_rad_s * 1e6))
+        self.objects[(0x6064, 0)] = struct.pack("<i", round(self.position_rad * 1e5))
+        for n in range(1, 5):
+            self._send_tpdo(n)
+
+    # --- CiA 301 PDOs: by their communication and mapping objects ----------------------
+    def _mapping(self, index: int) -> list[tuple[int, int, int]]:
+        count = self.value(index, 0, "<B")
+        out = []
+        for sub in range(1, count + 1):
+            v = self.value(index, sub)
+            out.append((v >> 16, (v >> 8) & 0xFF, v & 0xFF))
+        return out
+
+    def _rpdo_of(self, cob_id: int) -> int | None:
+        for n in range(1, 5):
+            cob = self.objects.get((0x1400 + n - 1, 1))
+            if cob is not None and not struct.unpack("<I", cob)[0] & 0x80000000 \
+                    and struct.unpack("<I", cob)[0] & 0x7FF == cob_id:
+                return n
+        return None
+
+    def _apply_rpdo(self, n: int, data: bytes) -> None:
+        entries = self._mapping(0x1600 + n - 1)
+        if len(data) < sum(bits for *_, bits in entries) // 8:
+            return  # shorter than its mapping: not taken (CiA 301)
+        pos = 0
+        for index, sub, bits in entries:
+            size = bits // 8
+            if index >= 0x1000:  # below: a dummy entry (its data type's index), skipped
+                self.objects[(index, sub)] = data[pos:pos + size]
+            pos += size
+
+    def _send_tpdo(self, n: int) -> None:
+        cob = self.value(0x1800 + n - 1, 1)
+        ttype = self.value(0x1800 + n - 1, 2, "<B")
+        if cob & 0x80000000 or not 1 <= ttype <= 240:  # not valid, or not synchronous
+            return
+        if ttype > 1 and self.syncs % ttype:
+            return
+        data = b"".join(self.objects[(index, sub)][:bits // 8]
+                        for index, sub, bits in self._mapping(0x1A00 + n - 1))
+        self._send(cob & 0x7FF, data)
 
     # --- CiA 301 SDO server --------------------------------------------------------------
     def _abort(self, index: int, sub: int, code: int) -> None:
