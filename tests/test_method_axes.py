@@ -3,6 +3,7 @@
 The plants are the ones the issue reports, run on the direct-physics axis with Table 1's
 limits; each once failed (a crash, a tp 6.8 times too long, a refusal)."""
 
+import numpy as np
 import pytest
 
 from commissioning.errors import IdentificationError
@@ -97,3 +98,22 @@ def test_without_max_step_the_step_is_what_the_axis_can_do_and_verifies(params):
     assert r.prediction["step_rad_s"] == req["step_rad_s"]
     v = simulate_verification(plant, r, TS, seed=5)
     assert v.passed, v.reason
+
+
+#: A campaign plant (benchmarks/campaign.py, seed 1, #53): nearly frictionless two-mass axis
+#: (Jtot 2.3 Jm, tp 5.9 s). The paper's plan covers the whole travel on it; braked at the
+#: margin, the motor was pulled on by the load's spring at zero torque and the trace reached
+#: -500.0 rad of the 500 rad limit (LimitTripError in excitation2-)
+DRIFTING = dict(Jm=0.00024195548834707876, JL=0.01945506512284428, Kf=0.024861228894128232,
+                Bm=9.277213456116898e-05, i=8.0, te=0.00039020307472249543, K=163.11717869001694,
+                C=0.5960059437909967, noise=0.004838413345039069, tau_load=0.01143091115099262)
+
+
+def test_a_braked_axis_pulled_on_by_its_load_is_braked_again():
+    plant = PlantParameters(**DRIFTING)
+    axis = SimulatedAxis(plant, TS, seed=1053)
+    r = run_procedure(axis, Limits(10.0, 300.0, 500.0, None, plant.Jm), TuningOptions())
+    a = axis.trace.arrays()
+    assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.95 * 500.0 + 1.0
+    assert any(e["kind"] == "travel" for e in r.supervisor["events"])
+    assert r.model["kind"] == MODEL_INERTIA

@@ -350,7 +350,10 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
             _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable)
         return d
     top = min(d.pairs[0].omega_a, wp_raw) / 8.0
-    k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
+    try:
+        k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
+    except IdentificationError:  # Re(1/H) = Bm lost in the noise: a nearly frictionless axis
+        k_low, tp_low = d.k_raw, d.tp_raw  # (the analysis then tunes on the inertia)
     tp_start = tp_low if tp_low > 0 and math.isfinite(tp_low) else d.tp_raw
     try:
         fit = model.rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s,

@@ -123,6 +123,9 @@ def check_travel(request: StepRequest, travel_rad: float, window_s_: float, k: f
     if travel_rad <= position_rad:
         return
     fit = _travel_bound(tp_s, tp_s / k, torque_nm, TRAVEL_FRACTION * position_rad, speed_rad_s)
+    # the window may be longer than the estimate's (a set-point filter's lag): scale by what
+    # the prediction travelled
+    fit = min(fit, request.step_rad_s * TRAVEL_FRACTION * position_rad / travel_rad)
     raise IdentificationError(
         f"a {request.step_rad_s:.4g} rad/s step needs {travel_rad:.4g} rad of travel (held "
         f"{window_s_:.3g} s for the verification), beyond the {position_rad:g} rad travel limit; "

@@ -154,7 +154,12 @@ class Supervisor:
                             commanded_nm=-s * lim.torque_nm, predicted_rad_s=ahead)
                 return -s * lim.torque_nm
         if self.hold_zero:
-            return 0.0
+            # zero torque for the rest of the move, unless the axis heads for the travel limit
+            # again (a nearly frictionless two-mass axis: the load's spring pulls the stopped
+            # motor on; without this check it drifted to -500 rad of a 500 rad limit)
+            tau = 0.0
+            if at_rest or v * (position_rad - self.start_position_rad) <= 0.0:
+                return 0.0
         # travel: brake when the braking distance reaches the margin; at rest the direction is
         # the push's (the sign of the noise is no direction), and a push is cut, never braked
         s = math.copysign(1.0, v) if not at_rest else (math.copysign(1.0, tau) if tau else 0.0)
