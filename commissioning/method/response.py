@@ -179,6 +179,15 @@ class StepPrediction:
                     time_constant_s=self.time_constant_s, overshoot=self.overshoot,
                     peak_torque_nm=self.peak_torque_nm)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> StepPrediction:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def num(x):
+            return math.nan if x is None else float(x)
+        return cls(float(d["step_rad_s"]), np.asarray(d["time_s"], float),
+                   np.asarray(d["velocity_rad_s"], float), np.asarray(d["torque_nm"], float),
+                   num(d.get("time_constant_s")), num(d.get("overshoot")), num(d.get("peak_torque_nm")))
+
 
 #: The level that defines a step response's time constant: 1 - 1/e = 63.2 % of the step.
 RISE_FRACTION = 1.0 - math.exp(-1.0)
@@ -349,6 +358,16 @@ class DisturbancePrediction:
                     velocity_rad_s=self.velocity_rad_s.tolist(), torque_nm=self.torque_nm.tolist(),
                     offset_profile_nm=self.offset_profile_nm.tolist(),
                     peak_drop_rad_s=self.peak_drop_rad_s, recovery_s=self.recovery_s)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DisturbancePrediction:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def num(x):
+            return math.nan if x is None else float(x)
+        return cls(float(d["speed_rad_s"]), float(d["offset_nm"]), float(d["settle_s"]), float(d["after_s"]),
+                   np.asarray(d["time_s"], float), np.asarray(d["velocity_rad_s"], float),
+                   np.asarray(d["torque_nm"], float), np.asarray(d["offset_profile_nm"], float),
+                   num(d.get("peak_drop_rad_s")), num(d.get("recovery_s")))
 
 
 def predict_disturbance(plant_step: Callable[[float], float], loop: DriveLoop, speed_rad_s: float,
