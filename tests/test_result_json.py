@@ -89,7 +89,8 @@ def test_keys_this_version_does_not_know_are_kept():
 @pytest.mark.parametrize("edit,fragment", [
     (lambda d: d.update(schema=2), "unsupported schema 2"),
     (lambda d: d.pop("pi"), "missing key 'pi'"),
-    (lambda d: d.update(model=3), "model: expected an object"),
+    (lambda d: d.update(model=3), "model must be an object"),  # result_check's validator
+    (lambda d: d["limits"].update(torque_nm=-1.0), "limits.torque_nm"),
     (lambda d: d["prediction"].pop("time_s"), "does not have the layout of schema 1"),
     (lambda d: d["excitation"]["levels"][0].pop("alpha"), "does not have the layout of schema 1"),
 ])

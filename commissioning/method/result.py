@@ -149,6 +149,9 @@ class Result:
             raise UsageError(f"{where}: expected a JSON object")
         if d.get("schema") != SCHEMA:
             raise UsageError(f"{where}: unsupported schema {d.get('schema')!r} (expected {SCHEMA})")
+        from ..result_check import check_earlier_result  # not at the top: it imports the method
+
+        check_earlier_result(d, where)  # types and ranges of what every reader uses, one line
         missing = [k for k in _KEYS if k not in d]
         if missing:
             raise UsageError(f"{where}: missing key {missing[0]!r}")
