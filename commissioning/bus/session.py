@@ -222,6 +222,8 @@ class DriveSession:
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
         self.travel_cap = TravelCap(self.sdo)
+        #: Set by :meth:`close` when it could not write back the drive's own limits: what it holds.
+        self.limits_left: str | None = None
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -289,8 +291,10 @@ class DriveSession:
             if self.torque_cap.own is not None or self.travel_cap.own is not None:
                 try:
                     self.restore_limits()
-                except Exception:
+                except Exception as e:
                     logger.exception("writing back the drive's own max torque or position limits failed")
+                    self.limits_left = (f"the drive's own max torque / software position limits could not be "
+                                        f"written back ({e}): it holds the session's until they are")
             if self.pdo_setup is not None and self.pdo_setup.saved:
                 try:
                     self._finish_pdo_mapping()

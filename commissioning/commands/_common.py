@@ -171,11 +171,21 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
         elif _is_virtual(bus, interface):
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
             extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
+        opened: list[Any] = []
+        stack.callback(lambda: opened and _say_limits_left(opened[0], console))  # after the close
         drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
                                                  eds_path=c.eds, profile=c.profile, **extra))
+        opened.append(drive)
         console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _say_limits_left(drive: Any, console: Console) -> None:
+    """Say so when the session could not write back the drive's own limits on closing."""
+    left = getattr(drive, "limits_left", None)
+    if left:
+        console.note(f"warning: {left}")
 
 
 def _start_simulator(c: Connection, channel: str, stack: contextlib.ExitStack) -> tuple[float, str]:
@@ -528,7 +538,12 @@ def write_and_verify(od: OpenDrive, result: dict[str, Any], limits: Any, sample_
                  "nothing was stored")
         console.say(f"Not stored      {holds}")
         return Written(step, onset, False, holds)
-    drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
+    try:
+        drive.restore_limits()  # the drive's own 0x6072 and 0x607D back before 0x1010 stores them
+    except ParameterWriteError as exc:  # never store the session's limits: nothing new either
+        exc.record = step
+        exc.args = (f"{exc}; {_put_back(drive, previous)}",) + exc.args[1:]
+        raise
     drive.store_tuning(previous)
     if passed:
         holds = "the new parameters are stored"

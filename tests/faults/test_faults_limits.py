@@ -348,6 +348,21 @@ def test_sigint_before_the_command_runs_prints_the_documented_line():
     assert lines == ["commission: error: interrupted: no drive was enabled; nothing was recorded yet"], r.stderr
 
 
+def test_limits_that_cannot_be_written_back_are_never_stored(rig_factory):
+    """The drive refuses the write-back of its own 0x6072: nothing is stored (0x1010 would keep
+    the session's 5 Nm), the previous tuning is written back, and the operator is told."""
+    from tests.support.canopen_faults import ABORT_HARDWARE, SdoAborts
+
+    rig = rig_factory("rigid", faults=dict(hooks=[SdoAborts({(0x6072, 0): (ABORT_HARDWARE, {2, 3})})]))
+    result = rig.commission("--torque-limit", "5", "--max-step", "150", "--yes")
+    line = one_line_error(result, 10)
+    assert "0x6072" in line and "nothing was stored" in line and "written back" in line, line
+    assert "warning: the drive's own max torque" in result.stderr  # the retry on closing failed too
+    report = rig.assert_safe()
+    rig.assert_untouched(report)
+    assert report.max_torque_permille == 500  # what it holds now, as the warning says
+
+
 # --- smaller ones ----------------------------------------------------------------------------
 @pytest.mark.parametrize("args", [["--log-file", "{out}/trace.csv"], ["--log-file", "{out}/result.json"],
                                   ["--out", ""]])
