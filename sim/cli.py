@@ -50,7 +50,7 @@ EXIT_BUS = 4
               help="A vendor EDS or DCF to present (default: our drive's).")
 @click.option("--profile", "profile_name", default=None,
               help=f"Drive profile, shipped ({', '.join(shipped_profiles())}) or a TOML file "
-                   "(default: sim).")
+                   "(default: sim; with --eds, the one the file's identity 0x1018 matches, else cia402).")
 @click.option("--rated-torque", type=float, default=DEFAULT_RATED_TORQUE_NM, show_default=True,
               help="Nm, where the file's 0x6076 is 0 or absent.")
 @click.option("--increments-per-rev", type=int, default=DEFAULT_INCREMENTS_PER_REV, show_default=True,
@@ -63,7 +63,7 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         rated_torque: float, increments_per_rev: int, torque_constant: float, debug: bool) -> None:
     try:
         plant = load_plant(plant_name)
-        profile = load_profile(profile_name or "sim")
+        profile = load_profile(profile_name) if profile_name else None  # None: by the file's identity
     except (PlantError, UsageError) as exc:
         click.echo(f"sim-drive: {exc}", err=True)
         sys.exit(EXIT_USAGE)
@@ -88,7 +88,7 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         sys.exit(EXIT_BUS)
     with drive:
         click.echo(f"sim-drive: node {node_id} on {interface}:{channel}, plant {plant_name}, "
-                   f"profile {profile.name}{f', EDS {eds}' if eds else ''}; Ctrl-C stops")
+                   f"profile {drive.profile.name}{f', EDS {eds}' if eds else ''}; Ctrl-C stops")
         stop.wait()
     click.echo(f"sim-drive: stopped after {drive.cycles} cycles")
 

@@ -10,7 +10,7 @@ from typing import Any
 import canopen
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 
-from commissioning.profiles import DriveProfile, cycle_time_s, cycle_values, load_profile
+from commissioning.profiles import DriveProfile, cycle_time_s, cycle_values, find_profile, load_profile
 
 from . import EDS_PATH
 from . import objects as obj
@@ -24,8 +24,24 @@ SUPPORTED_CYCLES_US = obj.SUPPORTED_CYCLES_US
 DEFAULT_CYCLE_US = 1000
 
 
-def as_profile(profile: DriveProfile | str | Path | None) -> DriveProfile:
-    """A profile object from a profile, a shipped name or a file (None: ``sim``)."""
+def as_profile(profile: DriveProfile | str | Path | None, eds: str | Path | None = None) -> DriveProfile:
+    """A profile object from a profile, a shipped name or a file. None: without an EDS ``sim``;
+    with one, the profile the tool would choose for it: by the file's identity 0x1018
+    (``find_profile``), else ``cia402``."""
+    if profile is None and eds is not None:
+        try:
+            od = canopen.import_od(str(eds))
+        except (OSError, ValueError, KeyError, configparser.Error) as e:
+            raise ValueError(f"cannot read the EDS {eds}: {e}") from e
+        identity = {}
+        if 0x1018 in od:
+            for sub, key in ((1, "vendor_id"), (2, "product_code"), (3, "revision"), (4, "serial")):
+                if sub in od[0x1018]:
+                    var = od[0x1018][sub]
+                    value = var.value if getattr(var, "value", None) is not None else var.default
+                    if value is not None:
+                        identity[key] = value
+        return find_profile(identity) or load_profile("cia402")
     if profile is None:
         return load_profile("sim")
     if isinstance(profile, DriveProfile):

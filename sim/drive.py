@@ -115,7 +115,9 @@ class SimulatedDrive:
         (profile ``sim``) or, for another profile, a dictionary built from the profile.
     profile : DriveProfile, str, path or None
         The drive profile (a shipped name or a TOML file) that says in which objects and
-        units the drive shows its values and which tuning objects its loop runs; None: ``sim``.
+        units the drive shows its values and which tuning objects its loop runs; None: ``sim``
+        without an EDS, else the one the tool would choose: by the file's identity 0x1018,
+        else ``cia402``.
     rated_torque_nm, increments_per_rev, torque_constant_nm_per_a : float
         What the drive fills in where the file gives 0 or nothing: 0x6076 (default 10 Nm),
         0x608F (default 2^16 increments per revolution; also where the drive has no 0x608F),
@@ -159,7 +161,7 @@ class SimulatedDrive:
         self._watchdog_stop = threading.Event()
         self._watchdog: threading.Thread | None = None
 
-        self.profile = dictionary.as_profile(profile)
+        self.profile = dictionary.as_profile(profile, eds)
         self.od = dictionary.load_dictionary(eds, self.profile, self.node_id)
         self.presentation = Presentation(self.profile, float(rated_torque_nm), int(increments_per_rev),
                                          float(torque_constant_nm_per_a))
@@ -217,7 +219,7 @@ class SimulatedDrive:
         """Raise ValueError for a file, profile or default the drive cannot present, before any
         bus is opened (``sim-drive`` then exits 2, not 4)."""
         _check_positive(rated_torque_nm, increments_per_rev, torque_constant_nm_per_a)
-        p = dictionary.as_profile(profile)
+        p = dictionary.as_profile(profile, eds)
         od = dictionary.load_dictionary(eds, p, 1)
         values = dictionary.power_on_values(od)
         pres = Presentation(p, float(rated_torque_nm), int(increments_per_rev), float(torque_constant_nm_per_a))

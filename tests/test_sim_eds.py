@@ -175,6 +175,13 @@ def test_elmo_dcf_takes_its_configured_values(channel):
             m.close()
 
 
+def test_without_a_profile_the_file_s_identity_chooses_it(channel):
+    """As the tool does (find_profile on 0x1018): EPOS4 -> epos4, Elmo -> elmo, else cia402."""
+    for eds, name in ((EPOS4, "epos4"), (ELMO, "elmo")):
+        with _drive(channel, eds, None) as drive:
+            assert drive.profile.name == name
+
+
 def test_a_drive_without_target_torque_is_refused(channel):
     with pytest.raises(ValueError, match="0x6071"):
         _drive(channel, SCHUNK, "cia402")
