@@ -30,7 +30,7 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3,
     Raises
     ------
     IdentificationError
-        When the magnitude never falls 3 dB below k on the grid.
+        When the magnitude never falls 3 dB below k on the grid, or k is not positive.
     """
     w = np.asarray(omega_rad_s, float)
     a = 20.0 * np.log10(np.abs(np.asarray(h)))
@@ -39,6 +39,9 @@ def first_order_fit(omega_rad_s: np.ndarray, h: np.ndarray, n_low: int = 3,
         keep[:n_low] = True
         w, h, a = w[keep], np.asarray(h)[keep], a[keep]
     k = float(np.mean(np.abs(h[:n_low])))
+    if not (math.isfinite(k) and k > 0):  # the speed never answered the torque (a flat record)
+        raise IdentificationError(f"the measured response at the lowest frequencies is {k:g} rad/s/Nm: "
+                                  "no static gain to fit")
     level = 20.0 * math.log10(k) - HALF_POWER_DB
     below = np.flatnonzero(a[n_low:] < level)
     if below.size == 0:
@@ -81,7 +84,7 @@ def low_frequency_fit(omega_rad_s: np.ndarray, h: np.ndarray, omega_max_rad_s: f
 
 
 @dataclass(frozen=True)
-class Mode:
+class ResonanceMode:
     """One dip/peak pair as a factor of the FRF with unit static gain (rad/s, dimensionless):
 
     M(s) = (wp^2/wz^2) (s^2 + 2 zz wz s + wz^2) / (s^2 + 2 zp wp s + wp^2)
@@ -168,11 +171,16 @@ class RationalFit:
                     modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
                     band_top_rad_s=self.band_top_rad_s)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> RationalFit:
+        return cls(d["k"], d["tp"], d["tp_pole"], d["te"], tuple(ResonanceMode(**m) for m in d["modes"]),
+                   d["rms_error"], d["band_top_rad_s"])
+
 
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
                  k0: float, tp0: float, sample_time_s: float,
                  skip: np.ndarray | None = None) -> RationalFit:
-    """Fit :class:`RationalFit` (one :class:`Mode` per dip/peak pair) to ``h`` up to 2.5 times
+    """Fit :class:`RationalFit` (one :class:`ResonanceMode` per dip/peak pair) to ``h`` up to 2.5 times
     the highest peak, by least squares on log(model/h) (magnitude and phase), each point
     weighted by its uncertainty (``sigma_db``, floored at 0.03 dB).
 
@@ -196,7 +204,7 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
 
     def unpack(x):
         e = np.exp(x)
-        modes = tuple(Mode(*e[3 + 4 * j:7 + 4 * j]) for j in range(n))
+        modes = tuple(ResonanceMode(*e[3 + 4 * j:7 + 4 * j]) for j in range(n))
         return e[0], e[1], e[2], modes
 
     def model(x, om):
