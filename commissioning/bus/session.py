@@ -277,7 +277,8 @@ class DriveSession:
 
     def close(self) -> None:
         """Safe stop if we hold the drive enabled, write back the drive's own max torque (after
-        :meth:`limit_torque`), stop listening, close the log; safe twice.
+        :meth:`limit_torque`) and PDO mapping, return the node to NMT PRE-OPERATIONAL when we
+        started it, stop listening, close the log; safe twice.
 
         The bus is left open (it is the caller's).
         """
@@ -296,6 +297,10 @@ class DriveSession:
                     self._finish_pdo_mapping()
                 except Exception:
                     logger.exception("writing back the drive's own PDO mapping failed")
+            try:
+                self.watch.release()
+            except Exception:
+                logger.exception("NMT enter pre-operational of node %d failed", self.node_id)
         finally:
             self._closed = True
             if self.power is not None:

@@ -69,6 +69,8 @@ class NodeWatch:
         self.state: int | None = None
         self.last_time = 0.0
         self.armed = False  # True while we hold the drive in a cyclic mode
+        #: True once our NMT start took the node out of the state it was in (see :meth:`release`).
+        self.started = False
         self._start_time = -math.inf
         node.emcy.add_callback(self._on_emcy)
         node.nmt.add_heartbeat_callback(self._on_heartbeat)
@@ -120,8 +122,21 @@ class NodeWatch:
             self.node.nmt.send_command(NMT_COMMANDS["OPERATIONAL"])  # addressed to our node id only
         except can.CanError as e:
             raise BusError(f"CAN bus failed sending NMT start: {e}") from e
+        self.started = True
         if wait_s > 0:
             until = time.monotonic() + wait_s
             while self.state != NMT_OPERATIONAL and time.monotonic() < until:
                 self.event.wait(max(until - time.monotonic(), 0.0))
                 self.event.clear()
+
+    def release(self) -> None:
+        """Back to NMT PRE-OPERATIONAL after our start (addressed to our node only): the drive
+        then answers no SYNC with PDOs, as before the tool came; nothing if we never started it."""
+        if not self.started:
+            return
+        try:
+            self.node.nmt.send_command(NMT_COMMANDS["PRE-OPERATIONAL"])
+        except can.CanError as e:
+            raise BusError(f"CAN bus failed sending NMT enter pre-operational: {e}") from e
+        self.started = False
+        self.state = None
