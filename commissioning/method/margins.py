@@ -24,14 +24,30 @@ class Margins:
     # Ms, the peak of |1/(1 + L)| on the grid: the inverse of the shortest distance of the
     # Nyquist curve to -1 (Ms 1.6 guarantees GM >= 8.5 dB and PM >= 36 deg by itself)
     sensitivity_peak: float = math.nan
+    without_filters: Margins | None = None  # the same loop without the biquads (when there are some)
 
     def to_dict(self) -> dict:
         def num(x):
             return None if x is None or not math.isfinite(x) else float(x)
-        return dict(gain_margin_db=num(self.gain_margin_db), phase_margin_deg=num(self.phase_margin_deg),
-                    crossover_rad_s=num(self.crossover_rad_s),
-                    phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s,
-                    sensitivity_peak=num(self.sensitivity_peak))
+        d = dict(gain_margin_db=num(self.gain_margin_db), phase_margin_deg=num(self.phase_margin_deg),
+                 crossover_rad_s=num(self.crossover_rad_s),
+                 phase_crossover_rad_s=num(self.phase_crossover_rad_s), delay_s=self.delay_s)
+        if not math.isnan(self.sensitivity_peak):  # absent in results before it was computed
+            d["sensitivity_peak"] = num(self.sensitivity_peak)
+        if self.without_filters is not None:
+            d["without_filters"] = self.without_filters.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Margins:
+        """Read ``to_dict``'s layout back (null margins: infinite, as computed; no Ms: NaN)."""
+        def margin(x):
+            return math.inf if x is None else float(x)
+        bare = d.get("without_filters")
+        ms = d.get("sensitivity_peak", math.nan)
+        return cls(margin(d.get("gain_margin_db")), margin(d.get("phase_margin_deg")),
+                   d.get("crossover_rad_s"), d.get("phase_crossover_rad_s"), d.get("delay_s"),
+                   math.inf if ms is None else float(ms), cls.from_dict(bare) if isinstance(bare, dict) else None)
 
     def meets(self, targets: MarginTargets) -> bool:
         """True when every margin is at least its target (and the loop crosses over at all)."""

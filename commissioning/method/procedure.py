@@ -1,6 +1,6 @@
 """The whole procedure: the experiment (phases i-ii) and the analysis (phases i-iv).
 
-:func:`analyze` needs only the trace, its labels and the limits, so ``commission analyze``
+:func:`analyze_trace` needs only the trace, its labels and the limits, so ``commission analyze``
 re-runs it on a recorded trace.csv; :func:`run_procedure` does both on an axis.
 """
 
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,20 @@ from . import (
 from .experiment import Progress, run_experiment
 from .limits import Limits, TuningOptions
 from .result import Result
+from .sections import (
+    Excitation,
+    Filters,
+    FrfRecord,
+    Friction,
+    Model,
+    Noise,
+    Peaks,
+    PiGains,
+    Refusal,
+    Resonance,
+    StepRequestRecord,
+    SupervisorRecord,
+)
 
 
 def _blocks(phases: list[str]) -> dict[str, tuple[int, int]]:
@@ -118,7 +133,7 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
             f"{options.max_fit_deviation:.0%}: the data do not give a trustworthy model")
 
 
-#: The model kinds of ``result.model["kind"]``: eq. 10 with k and tp measured, or (default
+#: The model kinds of ``result.model.kind``: eq. 10 with k and tp measured, or (default
 #: mode) the inertia alone when the viscous friction is too small to measure.
 MODEL_FIRST_ORDER = "first-order"
 MODEL_INERTIA = "inertia"
@@ -146,58 +161,74 @@ def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> Non
             f"{options.max_fit_uncertainty:.0%}: the data do not give a trustworthy model")
 
 
-def analyze(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
-            experiment_info: dict[str, Any] | None = None) -> Result:
-    """Phases (i)-(iv) from a recorded trace and its phase labels.
+class Segments:
+    """A recorded trace cut by its phase labels: the first contiguous block of each label."""
 
-    Raises
-    ------
-    IdentificationError
-        With a one-line reason when the data do not give a trustworthy model. Its ``result``
-        attribute is the :class:`Result` as far as the analysis got (every estimate made so
-        far; ``refusal`` holds the reason), for the outputs of a refused run.
+    def __init__(self, trace: Trace):
+        self.trace = trace
+        self.columns = trace.arrays()
+        self.blocks = _blocks(list(trace.phase))
+
+    def __contains__(self, label: str) -> bool:
+        return label in self.blocks
+
+    def __getitem__(self, label: str) -> dict[str, np.ndarray]:
+        a, b = self.blocks[label]
+        return {k: v[a:b] for k, v in self.columns.items()}
+
+
+@dataclass
+class FrfMeasurement:
+    """Phase (ii)'s frequency response and what it was estimated from.
+
+    ``grid_rad_s`` the grid; ``estimate`` Hv, H1, H2, coherence (discrete); ``continuous`` Hv
+    over the zero-order hold and the cycle-mean speed; ``records`` the friction-compensated
+    ``(torque, speed, busy)`` moves; ``evaluate(omega)`` Hv at any frequency, ``evaluate_continuous``
+    the continuous one; ``sigma_db`` the magnitude's uncertainty.
     """
-    options = options or TuningOptions()
-    res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
-    try:
-        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
-    except IdentificationError as exc:
-        res.refusal = dict(reason=str(exc), exit_code=exc.exit_code)
-        exc.result = res
-        raise
+
+    grid_rad_s: np.ndarray
+    estimate: frf.FrequencyResponse
+    continuous: np.ndarray
+    records: list
+    sigma_db: np.ndarray
+    evaluate: Any
+    evaluate_continuous: Any
+
+    def record(self) -> FrfRecord:
+        est = self.estimate
+        return FrfRecord(omega_rad_s=self.grid_rad_s.tolist(), hv_re=est.hv.real.tolist(),
+                         hv_im=est.hv.imag.tolist(), h1_re=est.h1.real.tolist(), h1_im=est.h1.imag.tolist(),
+                         h2_re=est.h2.real.tolist(), h2_im=est.h2.imag.tolist(),
+                         coherence=est.coherence.tolist(), snr=[float(min(x, 1e300)) for x in est.snr],
+                         n_records=len(self.records))
 
 
-def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
-                  experiment_info: dict[str, Any] | None) -> Result:
-    """:func:`analyze`, filling ``res`` as it goes."""
-    warnings: list[str] = list((experiment_info or {}).get("warnings", []))
-    res.warnings = warnings  # the same list: a refusal keeps the warnings so far
-    cols = trace.arrays()
-    blocks = _blocks(list(trace.phase))
-
-    def seg(label: str) -> dict[str, np.ndarray]:
-        a, b = blocks[label]
-        return {k: v[a:b] for k, v in cols.items()}
-
-    # (i) noise
-    if excitation.NOISE not in blocks:
+def measure_noise(segs: Segments) -> Noise:
+    """(i) The velocity noise at standstill and the motion threshold 1.5 x its peak."""
+    if excitation.NOISE not in segs:
         raise IdentificationError("the trace has no 'noise' phase: cannot measure the velocity noise")
-    if friction.moving_at_rest(seg(excitation.NOISE)["velocity_rad_s"]):
+    v = segs[excitation.NOISE]["velocity_rad_s"]
+    if friction.moving_at_rest(v):
         raise IdentificationError(
             "the axis moves at zero torque (a load beyond the stiction?): no standstill noise")
-    peak, rms = friction.velocity_noise(seg(excitation.NOISE)["velocity_rad_s"])
-    thr = friction.motion_threshold(peak)
-    res.noise = dict(velocity_peak_rad_s=peak, velocity_rms_rad_s=rms, motion_threshold_rad_s=thr)
+    peak, rms = friction.velocity_noise(v)
+    return Noise(velocity_peak_rad_s=peak, velocity_rms_rad_s=rms,
+                 motion_threshold_rad_s=friction.motion_threshold(peak))
 
-    # (i) friction, both ways
-    if excitation.FRICTION_POS not in blocks:
+
+def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOptions,
+                     warnings: list[str]) -> Friction:
+    """(i) Static friction from the staircases, both ways, and the load torque separated."""
+    thr = noise.motion_threshold_rad_s
+    if excitation.FRICTION_POS not in segs:
         raise IdentificationError("the trace has no 'friction+' phase")
     onsets = {}
     paper = {}
     for label in (excitation.FRICTION_POS, excitation.FRICTION_NEG):
-        if label not in blocks:
+        if label not in segs:
             continue
-        s = seg(label)
+        s = segs[label]
         n = friction.staircase_end(s["torque_nm"])
         paper[label] = friction.paper_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], thr)[0]
         onsets[label] = friction.onset_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], ts, thr)
@@ -215,22 +246,28 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
         method = "onset back-extrapolated, both directions, load separated"
     if kf < 0:
         raise IdentificationError(f"negative friction estimate {kf:.4g} Nm: the breakaways are inconsistent")
-    res.friction = dict(kf=kf, kf_paper=kf_paper, kf_positive=kf_pos, kf_negative=kf_neg,
-                        load_torque_nm=load, method=method,
-                        kf_paper_negative=paper.get(excitation.FRICTION_NEG))
+    return Friction(kf=kf, kf_paper=kf_paper, kf_positive=kf_pos, kf_negative=kf_neg,
+                    load_torque_nm=load, method=method, kf_paper_negative=paper.get(excitation.FRICTION_NEG))
 
-    # (ii) plan and FRF
+
+def plan_record(segs: Segments, ts: float, limits: Limits) -> Excitation:
+    """(ii) The three-trait plan of eq. 2 for the limits, and the phases recorded."""
     levels = excitation.plan_levels(limits.torque_nm, limits.speed_rad_s, limits.position_rad,
                                     limits.motor_inertia_kg_m2)
-    res.excitation = dict(levels=[lv.to_dict() for lv in levels],
-                          duration_s=float(len(trace) * ts),
-                          phases=[p for p in excitation.EXCITATION_PHASES if p in blocks])
+    return Excitation(levels=list(levels), duration_s=float(len(segs.trace) * ts),
+                      phases=[p for p in excitation.EXCITATION_PHASES if p in segs])
+
+
+def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: TuningOptions,
+                warnings: list[str]) -> FrfMeasurement:
+    """(ii) The frequency response of the friction-compensated moves on the grid, eqs. 3-5."""
+    thr, rms = noise.motion_threshold_rad_s, noise.velocity_rms_rad_s
     records = []
     for label in excitation.EXCITATION_PHASES:
-        if label not in blocks:
+        if label not in segs:
             continue
-        s = seg(label)
-        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], kf, load, thr)
+        s = segs[label]
+        u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], fr.kf, fr.load_torque_nm, thr)
         v = s["velocity_rad_s"]
         records.append((u, v, frf.busy_segments(u, v, thr)))
         if abs(s["velocity_rad_s"][-1]) > 10 * thr:
@@ -244,38 +281,41 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     # the continuous-time FRF of the plant: the discrete one over the zero-order hold and the
     # cycle-mean speed, sinc^2(omega Ts / 2) (no phase: see frf's module docstring)
     zoh = np.sinc(w * ts / (2 * math.pi)) ** 2
-    h_cont = est.hv / zoh
 
     def evaluate(omega):
         return frf.hv(frf.spectral_sums(records, np.asarray(omega, float), ts, rms))
-
-    res.frf = dict(omega_rad_s=w.tolist(), hv_re=est.hv.real.tolist(), hv_im=est.hv.imag.tolist(),
-                   h1_re=est.h1.real.tolist(), h1_im=est.h1.imag.tolist(),
-                   h2_re=est.h2.real.tolist(), h2_im=est.h2.imag.tolist(),
-                   coherence=est.coherence.tolist(), snr=[float(min(x, 1e300)) for x in est.snr],
-                   n_records=len(records))
-
-    # (iii)-(iv) resonances, biquads, first-order model, PI
-    sigma = resonance.magnitude_uncertainty_db(est.coherence, est.snr, len(records))
 
     def evaluate_cont(omega):
         omega = np.asarray(omega, float)
         return evaluate(omega) / np.sinc(omega * ts / (2 * math.pi)) ** 2
 
+    sigma = resonance.magnitude_uncertainty_db(est.coherence, est.snr, len(records))
+    return FrfMeasurement(w, est, est.hv / zoh, records, sigma, evaluate, evaluate_cont)
+
+
+def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, noise: Noise, fr: Friction,
+                options: TuningOptions, warnings: list[str]
+                ) -> tuple[design.Design, str, frf.InertiaReference, Limits]:
+    """(iii)-(iv) Resonances, filters, the first-order model and the PI (eq. 13, or the stiff PI
+    on the measured loop) from the FRF, for the operator's step or (not given) the one the axis
+    can make; the model's kind (first-order, or the inertia alone), the inertia reference and the
+    limits with the step designed for."""
+    w, est, h_cont, sigma = m.grid_rad_s, m.estimate, m.continuous, m.sigma_db
     stiff = None
     if not options.paper_mode and options.pi_rule == "stiff":
-        stiff = design.StiffRequest(margins.ROBUSTNESS[options.robustness], rms,
+        stiff = design.StiffRequest(margins.ROBUSTNESS[options.robustness], noise.velocity_rms_rad_s,
                                     options.max_torque_ripple * limits.torque_nm)
     unreliable = frf.input_notches(est.input_power)
     reliable = (est.coherence >= options.min_coherence) & ~unreliable
-    tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in levels)
+    longest = max(lv.t_tot for lv in plan.levels)
+    tp_measurable = TP_MEASURABLE_FRACTION * longest
 
     def design_for(step_rad_s: float):
         """Phases (iii)-(iv) for a step, and which model the data give: k and tp (eq. 10), or,
         where the moves are too short for the viscous friction to show (tp beyond a fraction
         of a move), only the inertia Jtot = tp/k."""
         d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
-                                   options.paper_mode, evaluate_cont, unreliable=unreliable,
+                                   options.paper_mode, m.evaluate_continuous, unreliable=unreliable,
                                    stiff=stiff)
         inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                         _inertia_band_top(w, d, tp_measurable))
@@ -288,7 +328,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
         if not inertia.jtot > 0:
             raise IdentificationError(
                 f"the time constant ({d.tp:.3g} s) is beyond what moves of "
-                f"{max(lv.t_tot for lv in levels):.3g} s measure, and the FRF up to "
+                f"{longest:.3g} s measure, and the FRF up to "
                 f"{inertia.omega_top_rad_s:.4g} rad/s has only {inertia.n_points} reliable points "
                 "for the inertia: the data do not give a trustworthy model")
         # the viscous friction is too small to measure: the model keeps the FRF's tp (at least
@@ -304,147 +344,228 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     provisional = given_step if given_step is not None else request.SPEED_FRACTION * limits.speed_rad_s
     d, inertia, kind = design_for(provisional)
     if given_step is None:
-        step = request.resolve_step(None, d.k, d.tp, kf, load, limits.torque_nm,
+        step = request.resolve_step(None, d.k, d.tp, fr.kf, fr.load_torque_nm, limits.torque_nm,
                                     limits.speed_rad_s, limits.position_rad).step_rad_s
         if step != provisional:
             d, inertia, kind = design_for(step)
         limits = dataclasses.replace(limits, max_step_rad_s=step)
-        res.limits = limits
     if kind == MODEL_INERTIA:
         warnings.append(
-            f"the viscous friction is too small for moves of {max(lv.t_tot for lv in levels):.3g} s "
+            f"the viscous friction is too small for moves of {longest:.3g} s "
             f"to measure (tp {d.tp:.3g} s or more): tuned on the inertia Jtot "
             f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
-    pairs, biquads = d.pairs, d.biquads
-    res.resonances = [dict(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db)
-                      for p in pairs]
-    if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
-        for entry, mode in zip(res.resonances, d.fit.modes):
-            entry.update(mode.to_dict())
-    res.filters = dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode else
-                       ("default, stiff PI" if d.pi_rule == "stiff" else "default"))
     warnings.extend(d.warnings)
-    res.biquads = [bq.to_dict() for bq in biquads]
-    k, tp, wp = d.k, d.tp, d.omega_p
+    return d, kind, inertia, limits
+
+
+def resonance_records(d: design.Design) -> list[Resonance]:
+    """(iii) The dip/peak pairs found, with the fitted modes in default mode."""
+    out = [Resonance(omega_a=p.omega_a, omega_r=p.omega_r, R=p.R, F=p.F, rise_db=p.rise_db) for p in d.pairs]
+    if d.fit is not None:  # the fitted modes: damping, and the pole below the magnitude peak
+        for entry, mode in zip(out, d.fit.modes):
+            entry.omega_zero, entry.zeta_zero = mode.omega_zero, mode.zeta_zero
+            entry.omega_pole, entry.zeta_pole = mode.omega_pole, mode.zeta_pole
+    return out
+
+
+def model_estimate(m: FrfMeasurement, d: design.Design, kind: str, inertia: frf.InertiaReference,
+                   tp_measurable_s: float) -> Model:
+    """(iv) The model as the design estimated it, before it is checked (a refusal keeps it)."""
+    w, est = m.grid_rad_s, m.estimate
     band = w <= max(d.band_top_rad_s, w[min(2, w.size - 1)])
-    coh_min = float(np.min(est.coherence[band]))
-    # the estimates so far (a refusal below keeps them)
-    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=tp / k, omega_p_rad_s=wp,
-                     inertia_reference_kg_m2=inertia.jtot,
-                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot, tp_measurable_s=tp_measurable,
-                     fitted_on=d.fitted_on, k_raw=d.k_raw, tp_raw=d.tp_raw, min_coherence=coh_min,
-                     rational_fit=None if d.fit is None else d.fit.to_dict())
+    return Model(kind=kind, k=d.k, tp=d.tp, jtot_kg_m2=d.tp / d.k, omega_p_rad_s=d.omega_p,
+                 inertia_reference_kg_m2=inertia.jtot, inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
+                 tp_measurable_s=tp_measurable_s, fitted_on=d.fitted_on, k_raw=d.k_raw, tp_raw=d.tp_raw,
+                 min_coherence=float(np.min(est.coherence[band])), rational_fit=d.fit)
+
+
+def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Friction, d: design.Design,
+                           estimate: Model, inertia: frf.InertiaReference, options: TuningOptions) -> Model:
+    """(iv) The model, checked in the time domain (replay) and against the FRF's reliable points
+    (IdentificationError when the data do not support it)."""
+    w, est = m.grid_rad_s, m.estimate
+    k, tp = estimate.k, estimate.tp
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
     # The first-order model answers for the rigid-body motion only, below the first dip; where
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
     # how a friction-dominated plant's distorted FRF is caught
     replay_lowpass = None
-    if pairs and (d.fit is not None or options.paper_mode):
-        replay_lowpass = 0.5 * min(p.omega_a for p in pairs)
+    if d.pairs and (d.fit is not None or options.paper_mode):
+        replay_lowpass = 0.5 * min(p.omega_a for p in d.pairs)
     replay = validation.replay_error(
-        [(seg(label)["torque_nm"], seg(label)["velocity_rad_s"])
-         for label in excitation.EXCITATION_PHASES if label in blocks],
-        k, tp, kf, load, ts, lowpass_rad_s=replay_lowpass)
+        [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
+         for label in excitation.EXCITATION_PHASES if label in segs],
+        k, tp, fr.kf, fr.load_torque_nm, ts, lowpass_rad_s=replay_lowpass)
     if not replay <= options.max_replay_error:
         raise IdentificationError(
-            f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {kf:.4g} Nm) does not "
+            f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {fr.kf:.4g} Nm) does not "
             f"explain the recorded motion: replay error {replay:.0%} above "
             f"{options.max_replay_error:.0%}")
     # the FRF must support the model: a rigid-body reference from its reliable points (after the
     # replay, so a model the motion refutes keeps that reason)
-    if kind == MODEL_INERTIA:
+    if estimate.kind == MODEL_INERTIA:
         _check_inertia(inertia, options)
         jtot, fitted_on = inertia.jtot, (f"inertia from Im(1/H) = omega Jtot, {inertia.n_points} "
                                          f"reliable points {inertia.omega_low_rad_s:.3g}.."
                                          f"{inertia.omega_top_rad_s:.4g} rad/s")
     else:
-        _check_model(w, h_cont, est, sigma, d, options)
+        _check_model(w, m.continuous, est, m.sigma_db, d, options)
         jtot, fitted_on = tp / k, d.fitted_on
-    res.model = dict(kind=kind, k=k, tp=tp, jtot_kg_m2=jtot, omega_p_rad_s=wp,
-                     inertia_reference_kg_m2=inertia.jtot,
-                     inertia_reference_sigma_kg_m2=inertia.sigma_jtot,
-                     tp_measurable_s=tp_measurable, fitted_on=fitted_on, k_raw=d.k_raw,
-                     tp_raw=d.tp_raw, k_filtered=d.k_filtered, tp_filtered=d.tp_filtered,
-                     min_coherence=coh_min, replay_error=replay,
-                     rational_fit=None if d.fit is None else d.fit.to_dict())
+    return dataclasses.replace(estimate, jtot_kg_m2=jtot, fitted_on=fitted_on, k_filtered=d.k_filtered,
+                               tp_filtered=d.tp_filtered, replay_error=replay)
+
+
+def pi_gains(d: design.Design, ts: float, limits: Limits, noise: Noise, options: TuningOptions) -> PiGains:
+    """(iv) The PI the design chose (eqs. 11-13, or the stiff PI and what it kept) and its
+    discrete form at Ts."""
     kp, ti = d.kp, d.ti
     b, a = pi.pi_discrete(kp, ti, ts)
-    res.pi = dict(kp=kp, ti=ti, b=b.tolist(), a=a.tolist(), rule=d.pi_rule,
-                  integral_gain_nm_rad=kp / ti if ti else None)
+    gains = PiGains(kp=kp, ti=ti, b=b.tolist(), a=a.tolist(), rule=d.pi_rule,
+                    integral_gain_nm_rad=kp / ti if ti else None)
     if d.stiff is not None:
-        res.pi.update(robustness=options.robustness,
-                      targets=margins.ROBUSTNESS[options.robustness].to_dict(),
-                      torque_ripple_nm=d.stiff.torque_ripple_nm,
-                      max_torque_ripple_nm=options.max_torque_ripple * limits.torque_nm,
-                      velocity_noise_rms_rad_s=rms)
+        gains.robustness = options.robustness
+        gains.targets = margins.ROBUSTNESS[options.robustness].to_dict()
+        gains.torque_ripple_nm = d.stiff.torque_ripple_nm
+        gains.max_torque_ripple_nm = options.max_torque_ripple * limits.torque_nm
+        gains.velocity_noise_rms_rad_s = noise.velocity_rms_rad_s
+    return gains
 
-    # margins from the measured FRF, the filters, the PI and the delay of one cycle
-    # (the excitation's spectral zeros left out: there the FRF is what the friction compensation
-    # left, and a dip there made a first "crossover" at 3.7 rad/s on a heavy rigid axis)
+
+def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) -> margins.Margins:
+    """Margins from the measured FRF, the filters, the PI and the delay of one cycle (and the
+    same loop without the filters when there are some). The excitation's spectral zeros are left
+    out: there the FRF is what the friction compensation left, and a dip there made a first
+    "crossover" at 3.7 rad/s on a heavy rigid axis."""
+    w = m.grid_rad_s
     ext = margins.extension_grid(w, ts)
-    keep = ~frf.input_notches(est.input_power)
+    keep = ~frf.input_notches(m.estimate.input_power)
     wm = np.concatenate([w[keep], ext])
-    hm = np.concatenate([est.hv[keep], evaluate(ext)]) if ext.size else est.hv[keep]
-    loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts),
-                             resonance.cascade_response(biquads, wm, ts), ts)
-    res.margins = margins.margins(wm, loop, ts).to_dict()
+    hm = np.concatenate([m.estimate.hv[keep], m.evaluate(ext)]) if ext.size else m.estimate.hv[keep]
+    c = pi.pi_response(gains.kp, gains.ti, wm, ts)
+    out = margins.margins(wm, margins.loop_gain(wm, hm, c, resonance.cascade_response(biquads, wm, ts), ts), ts)
     if biquads:
-        bare = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts), np.ones(wm.size), ts)
-        res.margins["without_filters"] = margins.margins(wm, bare, ts).to_dict()
+        bare = margins.margins(wm, margins.loop_gain(wm, hm, c, np.ones(wm.size), ts), ts)
+        out = dataclasses.replace(out, without_filters=bare)
+    return out
 
-    # the set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the torque)
+
+def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
+                    limits: Limits) -> setpoint.SetpointDesign | None:
+    """The speed set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the
+    torque by itself), designed on the fitted model; None with eq. 13."""
+    if d.pi_rule != "stiff":
+        return None
+    if d.fit is not None:
+        num, den = d.fit.polynomials()
+    else:
+        num, den = [model.k], [model.tp, 1.0]
+    coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]
+    return setpoint.design_setpoint_filter(num, den, gains.kp, gains.ti, coef, limits.torque_nm, ts,
+                                           limits.max_step_rad_s, d.fit)
+
+
+def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
+                 options: TuningOptions, spd: setpoint.SetpointDesign | None = None) -> response.StepPrediction:
+    """The closed-loop step of the drive's discrete loop on the model (the rational fit with
+    its resonances and the filters when there is one), through the set-point filter if any."""
+    kp, ti = gains.kp, gains.ti
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
     # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
     # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
-    window = None if options.paper_mode else request.window_s(ti, jtot, kp)
+    window = None if options.paper_mode else request.window_s(ti, model.jtot_kg_m2, kp)
     sp_coef: list = []
-    if d.pi_rule == "stiff":
-        if d.fit is not None:
-            num, den = d.fit.polynomials()
-        else:
-            num, den = [k], [tp, 1.0]
-        spd = setpoint.design_setpoint_filter(num, den, kp, ti, coef, limits.torque_nm, ts,
-                                              limits.max_step_rad_s, d.fit)
-        res.setpoint_filter = spd.to_dict()
+    if spd is not None:
         sp_coef = setpoint.coefficients(spd.biquads)
         window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s)
-
-    # predicted step of the drive's discrete loop on the model
-    if d.fit is not None:  # the fitted model, resonances included, with the chosen filters
-        num, den = d.fit.polynomials()
-        pred = response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
+    if model.rational_fit is not None:
+        num, den = model.rational_fit.polynomials()
+        return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
                                               limits.max_step_rad_s, duration_s=window,
                                               setpoint_biquads=sp_coef)
-    else:
-        pred = response.predict_step(k, tp, kp, ti, coef, limits.torque_nm, ts,
-                                     limits.max_step_rad_s, fit_on_compensated=True,
-                                     duration_s=window, setpoint_biquads=sp_coef)
-    res.prediction = pred.to_dict()
-    if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
-        res.disturbance = _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits, ts,
-                                               float(pred.time_s[-1]))
-    # the step the axis can make (torque), and its travel: refused here, before anything is
-    # written, with the figures
-    req = request.resolve_step(given_step, k, tp, kf, load, limits.torque_nm, limits.speed_rad_s,
-                               limits.position_rad)
-    travel = float(np.sum(np.abs(pred.velocity_rad_s)) * ts)
-    res.request = dict(req.to_dict(), travel_rad=travel, window_s=float(pred.time_s[-1]))
-    request.check_travel(req, travel, float(pred.time_s[-1]), k, tp, limits.torque_nm,
-                         limits.speed_rad_s, limits.position_rad)
+    return response.predict_step(model.k, model.tp, kp, ti, coef, limits.torque_nm, ts,
+                                 limits.max_step_rad_s, fit_on_compensated=True, duration_s=window,
+                                 setpoint_biquads=sp_coef)
 
-    # supervisor and peaks
+
+def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, limits: Limits,
+                 prediction: response.StepPrediction, ts: float) -> StepRequestRecord:
+    """The step the axis can make (torque), and its travel: refused here, before anything is
+    written, with the figures (IdentificationError)."""
+    req = request.resolve_step(given_step_rad_s, model.k, model.tp, fr.kf, fr.load_torque_nm,
+                               limits.torque_nm, limits.speed_rad_s, limits.position_rad)
+    travel = float(np.sum(np.abs(prediction.velocity_rad_s)) * ts)
+    window = float(prediction.time_s[-1])
+    request.check_travel(req, travel, window, model.k, model.tp, limits.torque_nm,
+                         limits.speed_rad_s, limits.position_rad)
+    return StepRequestRecord.from_dict(dict(req.to_dict(), travel_rad=travel, window_s=window))
+
+
+def supervision(segs: Segments, ts: float, limits: Limits, options: TuningOptions,
+                experiment_info: dict[str, Any] | None) -> tuple[SupervisorRecord, Peaks]:
+    """What the supervisor did (as the experiment reported it, or inferred from where the
+    recorded torque departs from the plan) and the peaks the experiment reached."""
+    cols = segs.columns
     events = list((experiment_info or {}).get("supervisor", {}).get("events", []))
     if experiment_info is None:
-        events = _plan_deviations(cols, blocks, limits, options, ts)
-    res.supervisor = dict(acted=bool(events), events=events)
-    start = cols["position_rad"][0] if len(trace) else 0.0
-    res.peaks = dict(torque_nm=float(np.max(np.abs(cols["torque_nm"]))),
-                     speed_rad_s=float(np.max(np.abs(cols["velocity_rad_s"]))),
-                     travel_rad=float(np.max(np.abs(cols["position_rad"] - start))))
-    if res.supervisor["acted"]:
+        events = _plan_deviations(cols, segs.blocks, limits, options, ts)
+    start = cols["position_rad"][0] if len(segs.trace) else 0.0
+    peaks = Peaks(torque_nm=float(np.max(np.abs(cols["torque_nm"]))),
+                  speed_rad_s=float(np.max(np.abs(cols["velocity_rad_s"]))),
+                  travel_rad=float(np.max(np.abs(cols["position_rad"] - start))))
+    return SupervisorRecord(acted=bool(events), events=events), peaks
+
+
+def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
+                  experiment_info: dict[str, Any] | None = None) -> Result:
+    """Phases (i)-(iv) from a recorded trace and its phase labels, one function per phase.
+
+    Raises
+    ------
+    IdentificationError
+        With a one-line reason when the data do not give a trustworthy model. Its ``result``
+        attribute is the :class:`Result` as far as the analysis got (every estimate made so
+        far; ``refusal`` holds the reason), for the outputs of a refused run.
+    """
+    options = options or TuningOptions()
+    res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
+    try:
+        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
+    except IdentificationError as exc:
+        res.refusal = Refusal(reason=str(exc), exit_code=exc.exit_code)
+        exc.result = res
+        raise
+
+
+def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
+                  experiment_info: dict[str, Any] | None) -> Result:
+    """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
+    res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
+    segs = Segments(trace)
+    res.noise = noise = measure_noise(segs)
+    res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
+    res.excitation = plan = plan_record(segs, ts, limits)
+    m = measure_frf(segs, ts, noise, fr, options, warnings)
+    res.frf = m.record()
+    given_step = limits.max_step_rad_s
+    d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
+    res.limits = limits
+    res.resonances, res.biquads = resonance_records(d), list(d.biquads)
+    res.filters = Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
+                                         else ("default, stiff PI" if d.pi_rule == "stiff" else "default")))
+    tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
+    res.model = model_estimate(m, d, kind, inertia, tp_measurable)
+    res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options)
+    res.pi = gains = pi_gains(d, ts, limits, noise, options)
+    res.margins = loop_margins(m, ts, gains, d.biquads)
+    res.setpoint_filter = spd = setpoint_filter(d, model, gains, ts, limits)
+    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
+    if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
+        res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
+    res.request = step_request(given_step, model, fr, limits, prediction, ts)
+    res.supervisor, res.peaks = supervision(segs, ts, limits, options, experiment_info)
+    if res.supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
                         "the identification used the torque actually commanded")
-    res.warnings = warnings
     return res
 
 
@@ -455,19 +576,23 @@ DISTURBANCE_SHARE = 0.1
 DISTURBANCE_TORQUE_SHARE = 0.9
 
 
-def _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits: Limits, ts: float,
-                         window_s: float) -> dict[str, Any]:
+def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpoint.SetpointDesign | None,
+                        fr: Friction, limits: Limits, ts: float,
+                        window_s: float) -> response.DisturbancePrediction | None:
     """The load-torque disturbance the verification runs, predicted on the model (the fitted
     one with its resonances when there is one): at half the largest step, held one step
-    window, then a braking offset (:data:`DISTURBANCE_SHARE`) for another window. Empty when
+    window, then a braking offset (:data:`DISTURBANCE_SHARE`) for another window. None when
     holding that speed leaves no room for an offset within the torque."""
+    k, tp, kf, load = model.k, model.tp, fr.kf, fr.load_torque_nm
+    coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]
+    sp_coef = setpoint.coefficients(spd.biquads) if spd is not None else []
     speed = 0.5 * limits.max_step_rad_s
     hold = abs(speed / k) + kf + abs(load)
     room = (DISTURBANCE_TORQUE_SHARE * limits.torque_nm - hold) / 2.0
     magnitude = min(DISTURBANCE_SHARE * limits.torque_nm, room)
     if not magnitude >= 0.01 * limits.torque_nm:
-        return {}
-    loop = response.DriveLoop(kp, ti, coef, limits.torque_nm, ts, sp_coef)
+        return None
+    loop = response.DriveLoop(gains.kp, gains.ti, coef, limits.torque_nm, ts, sp_coef)
     if d.fit is not None:
         plant = response.StateSpacePlant(*d.fit.polynomials(), ts)
         plant_step = plant.step
@@ -476,8 +601,7 @@ def _predict_disturbance(d, k, tp, kp, ti, coef, sp_coef, kf, load, limits: Limi
         inverse = response.InverseBiquads(coef)
         plant_step = (lambda tau: first.step(inverse.step(tau))) if coef else first.step
     after = max(0.2, window_s)
-    pred = response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
-    return pred.to_dict()
+    return response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
@@ -488,8 +612,8 @@ def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = No
     trace, info = run_experiment(axis, limits, options, progress)
     if progress is not None:
         progress("analysis", 0.0)
-    result = analyze(trace, axis.sample_time_s, limits, options, info)
-    result.supervisor["inertia_estimate_kg_m2"] = info["supervisor"].get("inertia_estimate_kg_m2")
+    result = analyze_trace(trace, axis.sample_time_s, limits, options, info)
+    result.supervisor.inertia_estimate_kg_m2 = info["supervisor"].get("inertia_estimate_kg_m2")
     if progress is not None:
         progress("analysis", 1.0)
     return result

@@ -68,6 +68,16 @@ class SetpointDesign:
                     notch_mode=self.notch_mode, torque_share=TORQUE_SHARE,
                     max_overshoot=MAX_OVERSHOOT)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> SetpointDesign:
+        """Read ``to_dict``'s layout back (``torque_share`` and ``max_overshoot`` are this
+        module's constants)."""
+        from .resonance import Biquad
+
+        return cls([Biquad.from_dict(b) for b in d["biquads"]], d["lag_s"], d["peak_torque_nm"],
+                   d["overshoot"], d.get("ringing_load_rad_s"), d.get("ringing_load_without_notch_rad_s"),
+                   d.get("notch_mode"))
+
 
 def coefficients(biquads) -> list[tuple[float, float, float, float, float]]:
     """The discrete (b0, b1, b2, a1, a2) of biquads, as the loop and the drive take them."""
