@@ -606,10 +606,11 @@ def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpo
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
                   progress: Progress = None) -> Result:
-    """Experiment then analysis. A fault mid-experiment propagates (after ``axis.safe_stop()``);
-    ``axis.trace`` keeps the data recorded so far."""
+    """Experiment, ``axis.safe_stop()``, then analysis. A fault mid-experiment propagates (after
+    ``axis.safe_stop()``); ``axis.trace`` keeps the data recorded so far."""
     options = options or TuningOptions()
     trace, info = run_experiment(axis, limits, options, progress)
+    axis.safe_stop()  # zero torque and disabled while the analysis runs (no SYNC meanwhile)
     if progress is not None:
         progress("analysis", 0.0)
     result = analyze_trace(trace, axis.sample_time_s, limits, options, info)
