@@ -241,6 +241,8 @@ def _pi(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[
                   rule=f"0 < kp <= {kp_max:.4g}, {MAX_KP_FACTOR:g} x eq. 13's limits.torque_nm / "
                        "limits.max_step_rad_s")
     ti = f.number(sec, "ti", "pi.ti", lo=0.0, hi=MAX_TI_S)
+    for k in ("integral_gain_nm_rad", "torque_ripple_nm"):  # the report shows them (a stiff PI)
+        f.number(sec, k, f"pi.{k}", required=False)
     return kp, ti
 
 
@@ -276,7 +278,12 @@ def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
     :data:`MAX_SETPOINT_BIQUADS` slots."""
     sec = f.section(d, "setpoint_filter", "setpoint_filter", required=False)
     if sec:
-        _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
+        quads = _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
+        for k in ("lag_s", "peak_torque_nm", "overshoot"):  # the report shows them
+            f.number(sec, k, f"setpoint_filter.{k}", lo=0.0, required=bool(quads))
+        mode = f.section(sec, "notch_mode", "setpoint_filter.notch_mode", required=False)
+        if mode is not None:
+            f.number(mode, "omega_rad_s", "setpoint_filter.notch_mode.omega_rad_s", lo=0.0, lo_open=True)
 
 
 def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:

@@ -73,6 +73,8 @@ APPLY_CASES = [
     ("biquad b0 1e9", _set("biquads.0.b0", 1e9), "biquads[0].b0 = 1e+09 is out of range"),
     ("biquad a2 1.5", _set("biquads.0.a2", 1.5), "biquads[0] is unstable"),
     ("biquad b0 doubled", _scale("biquads.0.b0", 2.0), "biquads[0] has a static gain"),
+    ("set-point biquad a2 1.2", _set("setpoint_filter.biquads.0.a2", 1.2), "setpoint_filter.biquads[0] is unstable"),
+    ("set-point lag a string", _set("setpoint_filter.lag_s", "x"), "setpoint_filter.lag_s = 'x' is not a number"),
     ("seven biquads", lambda d: d.__setitem__("biquads", d["biquads"] * 7), "biquads has 7 filters; the drive has 4"),
     ("no prediction", lambda d: d.pop("prediction"), "prediction is missing"),
     ("prediction step 1e6", _set("prediction.step_rad_s", 1e6), "prediction.step_rad_s = 1e+06 is out of range"),
