@@ -3,6 +3,7 @@
 The plants are the ones the issue reports, run on the direct-physics axis with Table 1's
 limits; each once failed (a crash, a tp 6.8 times too long, a refusal)."""
 
+import numpy as np
 import pytest
 
 from commissioning.errors import IdentificationError
@@ -39,23 +40,23 @@ HEAVY_SLOW = dict(Jm=2.9e-4, JL=0.0315, i=5, Kf=0.028, Bm=0.0079, te=2.5e-4, noi
 
 def test_nearly_frictionless_axis_is_tuned_on_its_inertia():
     plant, r = tune(CRASHED, pi_rule="paper")  # eq. 13 on the inertia model
-    assert r.model["kind"] == MODEL_INERTIA
-    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
-    assert r.model["tp"] / r.model["k"] == pytest.approx(r.model["jtot_kg_m2"])
+    assert r.model.kind == MODEL_INERTIA
+    assert r.model.jtot_kg_m2 == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model.tp / r.model.k == pytest.approx(r.model.jtot_kg_m2)
     assert any("tuned on the inertia" in w for w in r.warnings)
-    assert r.pi["ti"] == r.model["tp"] and r.pi["kp"] == pytest.approx(10.0 / 200.0)
+    assert r.pi.ti == r.model.tp and r.pi.kp == pytest.approx(10.0 / 200.0)
     # the predicted step is a few closed-loop time constants Jtot / Kp, not ten Ti
-    assert r.prediction["time_s"][-1] < 10 * r.pi["ti"]
-    assert r.prediction["time_constant_s"] > 0
+    assert r.prediction.time_s[-1] < 10 * r.pi.ti
+    assert r.prediction.time_constant_s > 0
 
 
 @pytest.mark.parametrize("params", [HEAVY_RIGID, HEAVY_SLOW], ids=["jtot-7jm", "jtot-5jm-tp-0.2s"])
 def test_heavy_rigid_axes_have_k_and_tp(params):
     plant, r = tune(params)
-    assert r.model["kind"] == MODEL_FIRST_ORDER
-    assert r.model["k"] == pytest.approx(1.0 / plant.Bm, rel=0.02)
-    assert r.model["tp"] == pytest.approx(time_constant(plant), rel=0.03)
-    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model.kind == MODEL_FIRST_ORDER
+    assert r.model.k == pytest.approx(1.0 / plant.Bm, rel=0.02)
+    assert r.model.tp == pytest.approx(time_constant(plant), rel=0.03)
+    assert r.model.jtot_kg_m2 == pytest.approx(plant.total_inertia, rel=0.02)
 
 
 # --- the step the axis can make (deliverable 4) ----------------------------------------------
@@ -93,7 +94,26 @@ def test_without_max_step_the_step_is_what_the_axis_can_do_and_verifies(params):
     assert req["step_rad_s"] < 200.0  # the 2/3 of the speed limit it was before
     assert req["travel_rad"] <= 500.0
     # the stiff PI; its set-point filter keeps that step within the torque
-    assert r.pi["rule"] == "stiff" and r.prediction["peak_torque_nm"] < 10.0
-    assert r.prediction["step_rad_s"] == req["step_rad_s"]
+    assert r.pi.rule == "stiff" and r.prediction.peak_torque_nm < 10.0
+    assert r.prediction.step_rad_s == req["step_rad_s"]
     v = simulate_verification(plant, r, TS, seed=5)
     assert v.passed, v.reason
+
+
+#: A campaign plant (benchmarks/campaign.py, seed 1, #53): nearly frictionless two-mass axis
+#: (Jtot 2.3 Jm, tp 5.9 s). The paper's plan covers the whole travel on it; braked at the
+#: margin, the motor was pulled on by the load's spring at zero torque and the trace reached
+#: -500.0 rad of the 500 rad limit (LimitTripError in excitation2-)
+DRIFTING = dict(Jm=0.00024195548834707876, JL=0.01945506512284428, Kf=0.024861228894128232,
+                Bm=9.277213456116898e-05, i=8.0, te=0.00039020307472249543, K=163.11717869001694,
+                C=0.5960059437909967, noise=0.004838413345039069, tau_load=0.01143091115099262)
+
+
+def test_a_braked_axis_pulled_on_by_its_load_is_braked_again():
+    plant = PlantParameters(**DRIFTING)
+    axis = SimulatedAxis(plant, TS, seed=1053)
+    r = run_procedure(axis, Limits(10.0, 300.0, 500.0, None, plant.Jm), TuningOptions())
+    a = axis.trace.arrays()
+    assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.95 * 500.0 + 1.0
+    assert any(e["kind"] == "travel" for e in r.supervisor["events"])
+    assert r.model["kind"] == MODEL_INERTIA
