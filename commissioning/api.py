@@ -40,6 +40,7 @@ from .commands._common import (
     show_result,
     write_and_verify,
 )
+from .bus.timing import describe as describe_timing
 from .config import merge_tuning_options
 from .errors import CommissioningError, InterruptedByOperator, UsageError, VerificationFailedError
 from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
@@ -247,9 +248,11 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 done()
             drive.safe_stop()
             result.drive = drive_record(opened.info, conn.node_id)
+            result.timing = drive.timing
             got.result = result
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
                         "machine time")
+            console.say(f"Timing          {describe_timing(result.timing)}")
             show_result(console, result)
             onset, written = 0.0, None
             if not drive.profile.has_tuning_objects:

@@ -28,24 +28,39 @@ class AxisSample:
     position_rad: float
 
 
+#: The trace's ``cycle`` flag of a sample (see commissioning.bus.timing): "" a cycle as planned;
+#: CYCLE_LATE the drive applied another torque than the one commanded (the trace holds the one
+#: it reports it applied) or ticked once more unrecorded; CYCLE_LOST its measurement is a hole.
+CYCLE_OK, CYCLE_LATE, CYCLE_LOST = "", "late", "lost"
+
+
 @dataclass
 class Trace:
-    """The recorded experiment, sample by sample, with the phase each sample belongs to."""
+    """The recorded experiment, sample by sample, with the phase each sample belongs to and its
+    ``cycle`` flag (:data:`CYCLE_LATE`, :data:`CYCLE_LOST`; all "" on lockstep and simulated axes)."""
 
     time_s: list[float] = field(default_factory=list)
     torque_nm: list[float] = field(default_factory=list)
     velocity_rad_s: list[float] = field(default_factory=list)
     position_rad: list[float] = field(default_factory=list)
     phase: list[str] = field(default_factory=list)
+    cycle: list[str] = field(default_factory=list)
 
     COLUMNS = ("time_s", "torque_nm", "velocity_rad_s", "position_rad", "phase")
+    #: Written and read when present (older traces have none: every cycle as planned).
+    OPTIONAL_COLUMNS = ("cycle",)
 
-    def append(self, sample: AxisSample, phase: str) -> None:
+    def append(self, sample: AxisSample, phase: str, cycle: str = CYCLE_OK) -> None:
         self.time_s.append(sample.time_s)
         self.torque_nm.append(sample.torque_nm)
         self.velocity_rad_s.append(sample.velocity_rad_s)
         self.position_rad.append(sample.position_rad)
         self.phase.append(phase)
+        self.cycle.append(cycle)
+
+    def cycle_flags(self) -> list[str]:
+        """The ``cycle`` column, "" for every sample of a trace recorded without it."""
+        return self.cycle if len(self.cycle) == len(self.time_s) else [CYCLE_OK] * len(self.time_s)
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -81,8 +96,18 @@ class Axis(abc.ABC):
         self._cycles += 1
         sample = AxisSample(self._cycles * self.sample_time_s, float(torque_nm),
                             float(velocity), float(position))
-        self.trace.append(sample, self.phase)
+        applied, cycle = self._cycle_record(sample.torque_nm)
+        if cycle == CYCLE_OK:
+            self.trace.append(sample, self.phase)
+        else:
+            self.trace.append(AxisSample(sample.time_s, applied, sample.velocity_rad_s, sample.position_rad),
+                              self.phase, cycle)
         return sample
+
+    def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
+        """What the trace records of the last cycle: the torque applied and its ``cycle`` flag.
+        A back end on a real-time bus overrides it (the torque the drive reports it applied)."""
+        return torque_nm, CYCLE_OK
 
     @abc.abstractmethod
     def _apply(self, torque_nm: float) -> tuple[float, float]:
@@ -133,7 +158,9 @@ class ReplayAxis(Axis):
         k = self._index
         if k >= len(self._recorded):
             raise CommissioningError("the recorded trace ended before the procedure did")
-        if abs(self._recorded.torque_nm[k] - torque_nm) > self._tolerance:
+        # a late cycle recorded the torque the drive applied, not the one asked
+        late = self._recorded.cycle_flags()[k] == CYCLE_LATE
+        if not late and abs(self._recorded.torque_nm[k] - torque_nm) > self._tolerance:
             raise CommissioningError(
                 f"replay diverged at sample {k}: recorded {self._recorded.torque_nm[k]:.6g} Nm, "
                 f"asked {torque_nm:.6g} Nm")

@@ -64,18 +64,19 @@ def write_result_json(path: Path, result: Any) -> None:
 
 
 def write_trace_csv(path: Path, trace: Trace) -> None:
-    """``time_s, torque_nm, velocity_rad_s, position_rad, phase``, one sample a row.
+    """``time_s, torque_nm, velocity_rad_s, position_rad, phase, cycle``, one sample a row
+    (``cycle``: "" a cycle as planned, "late" or "lost", see :class:`~commissioning.axis.Trace`).
 
     Numbers are written in their shortest exact form (``repr``), so ``commission analyze`` on the
     file sees the very values the run analysed and reproduces its result.
     """
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(Trace.COLUMNS)
+        w.writerow(Trace.COLUMNS + Trace.OPTIONAL_COLUMNS)
         for row in zip(trace.time_s, trace.torque_nm, trace.velocity_rad_s, trace.position_rad,
-                       trace.phase):
+                       trace.phase, trace.cycle_flags()):
             w.writerow([repr(float(row[0])), repr(float(row[1])), repr(float(row[2])),
-                        repr(float(row[3])), row[4]])
+                        repr(float(row[3])), row[4], row[5]])
 
 
 def write_frf_csv(path: Path, result: Any) -> None:

@@ -1,7 +1,7 @@
 """Reading a recorded experiment for ``commission analyze``: an output folder or a trace CSV.
 
 The CSV is the one ``outputs.write_trace_csv`` writes (``time_s, torque_nm, velocity_rad_s,
-position_rad, phase``); other columns are ignored. Every defect of the file is a
+position_rad, phase`` and the optional ``cycle`` flag); other columns are ignored. Every defect of the file is a
 :class:`~commissioning.errors.UsageError` naming the file, the line and what is wrong.
 """
 
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .axis import Trace
+from .axis import CYCLE_LATE, CYCLE_LOST, CYCLE_OK, Trace
 from .errors import UsageError
 from .outputs import RESULT_JSON, TRACE_CSV
 
@@ -100,6 +100,7 @@ def _read_csv(csv_path: Path) -> Trace:
                                  f"{', '.join(missing)} (needs {', '.join(Trace.COLUMNS)})")
             idx = [header.index(c) for c in numeric]
             iphase = header.index("phase") if "phase" in header else None
+            icycle = header.index("cycle") if "cycle" in header else None
             last_line = reader.line_num
             for row in reader:
                 lineno, last_line = last_line + 1, reader.line_num
@@ -123,6 +124,11 @@ def _read_csv(csv_path: Path) -> Trace:
                 trace.velocity_rad_s.append(values[2])
                 trace.position_rad.append(values[3])
                 trace.phase.append(row[iphase].strip() if iphase is not None else "")
+                flag = row[icycle].strip() if icycle is not None else CYCLE_OK
+                if flag not in (CYCLE_OK, CYCLE_LATE, CYCLE_LOST):
+                    raise UsageError(f"{csv_path} line {lineno}: cycle is {_clip(flag)!r}, not "
+                                     f"'', {CYCLE_LATE!r} or {CYCLE_LOST!r}")
+                trace.cycle.append(flag)
     except csv.Error as exc:
         raise UsageError(f"{csv_path} line {last_line + 1}: not valid CSV ({exc}; an unclosed quote?)"
                          ) from None

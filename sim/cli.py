@@ -3,8 +3,9 @@
     sim-drive --interface socketcan --channel vcan0 --node-id 1 --plant elastic --store s.json
     sim-drive --eds tests/data/eds/maxon_EPOS4_0110h_6551h.eds --profile epos4 --node-id 2
 
-The drive is clocked by the master's SYNC (docs/drive-interface.md); by itself it only
-answers SDO and NMT and sends its heartbeat. The python-can ``virtual`` interface only reaches
+By default the drive is clocked by the master's SYNC (docs/drive-interface.md); by itself it
+only answers SDO and NMT and sends its heartbeat. ``--clock realtime`` runs it on its own timer
+every Ts instead (:mod:`sim.clock`), as a real drive. The python-can ``virtual`` interface only reaches
 buses of the same process, so across processes use SocketCAN (vcan0).
 """
 
@@ -26,6 +27,7 @@ import click
 from commissioning.errors import UsageError
 from commissioning.profiles import load_profile, shipped_profiles
 
+from .clock import CLOCKS
 from .drive import SimulatedDrive
 from .plant import PRESETS, PlantError, load_plant
 from .presentation import DEFAULT_INCREMENTS_PER_REV, DEFAULT_RATED_TORQUE_NM, DEFAULT_TORQUE_CONSTANT_NM_PER_A
@@ -57,10 +59,14 @@ EXIT_BUS = 4
               help="Encoder increments per revolution, where the file gives no 0x608F.")
 @click.option("--torque-constant", type=float, default=DEFAULT_TORQUE_CONSTANT_NM_PER_A,
               show_default=True, help="Nm/A, for gains in current units.")
+@click.option("--clock", type=click.Choice(CLOCKS), default="lockstep", show_default=True,
+              help="lockstep: one cycle per SYNC; realtime: the drive's own timer every Ts, "
+                   "locked to the SYNC (a late RPDO or SYNC holds the old torque).")
 @click.option("--debug", is_flag=True, help="Show tracebacks.")
 def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_name: str,
         seed: int | None, store: str | None, eds: str | None, profile_name: str | None,
-        rated_torque: float, increments_per_rev: int, torque_constant: float, debug: bool) -> None:
+        rated_torque: float, increments_per_rev: int, torque_constant: float, clock: str,
+        debug: bool) -> None:
     try:
         plant = load_plant(plant_name)
         profile = load_profile(profile_name) if profile_name else None  # None: by the file's identity
@@ -80,7 +86,7 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         sys.exit(EXIT_USAGE)
     try:
         drive = SimulatedDrive(plant, channel, interface=interface, node_id=node_id, seed=seed,
-                               store_path=store, **drive_kwargs, **bus_kwargs)
+                               store_path=store, clock=clock, **drive_kwargs, **bus_kwargs)
     except (can.CanError, OSError, ValueError) as exc:
         if debug:
             raise
@@ -90,7 +96,8 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         click.echo(f"sim-drive: node {node_id} on {interface}:{channel}, plant {plant_name}, "
                    f"profile {drive.profile.name}{f', EDS {eds}' if eds else ''}; Ctrl-C stops")
         stop.wait()
-    click.echo(f"sim-drive: stopped after {drive.cycles} cycles")
+    overruns = f", {drive.clock.overruns} overruns of its clock" if drive.clock is not None else ""
+    click.echo(f"sim-drive: stopped after {drive.cycles} cycles{overruns}")
 
 
 def main(argv: list[str] | None = None) -> None:

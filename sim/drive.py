@@ -37,6 +37,7 @@ from commissioning.profiles import DriveProfile
 
 from . import dictionary
 from .cia402 import DeviceState, decode_command, next_state, statusword
+from .clock import CLOCKS, DriveClock
 from .loop import BiquadFilter, VelocityLoop
 from .pdo import EVENT_TYPES, PdoEngine, PdoLengthError, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
@@ -124,6 +125,11 @@ class SimulatedDrive:
         the motor's torque constant for gains in current units (default 1 Nm/A).
     supported_modes : tuple of int or None
         Modes of operation besides 0 (9 CSV, 10 CST); None: those the file's 0x6502 names.
+    clock : {"lockstep", "realtime"}
+        ``"lockstep"``: one cycle per SYNC (the master's timing does not show). ``"realtime"``:
+        the drive's own timer runs the cycle every Ts, locked to the SYNC (:mod:`sim.clock`):
+        synchronous RPDOs latched at a SYNC take effect at the next tick, the TPDOs carry that
+        tick's measurement, and a late RPDO or SYNC holds the old command another cycle.
     **bus_kwargs
         Passed to :class:`can.Bus` (bitrate, receive_own_messages, ...).
 
@@ -142,13 +148,18 @@ class SimulatedDrive:
                  rated_torque_nm: float = DEFAULT_RATED_TORQUE_NM,
                  increments_per_rev: int = DEFAULT_INCREMENTS_PER_REV,
                  torque_constant_nm_per_a: float = DEFAULT_TORQUE_CONSTANT_NM_PER_A,
-                 supported_modes: tuple[int, ...] | None = None,
+                 supported_modes: tuple[int, ...] | None = None, clock: str = "lockstep",
                  **bus_kwargs: Any):
         if bus is None and channel is None:
             raise ValueError("give a channel (with its interface) or a bus")
         if not 1 <= int(node_id) <= 127:
             raise ValueError(f"node id must be in 1..127, got {node_id!r}")
         _check_positive(rated_torque_nm, increments_per_rev, torque_constant_nm_per_a)
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+        self.clock: DriveClock | None = None
+        self._latched: dict = {}
+        self._tpdo_due: int | None = None  # the SYNC count whose TPDOs the next tick sends
         self.plant = plant
         self.node_id = int(node_id)
         self._seed = seed
@@ -206,6 +217,9 @@ class SimulatedDrive:
         # Boot-up frame, then PRE-OPERATIONAL, which starts the heartbeat (0x1017).
         self.node.nmt.send_command(NMT_RESET_NODE)
         self.node.nmt.send_command(NMT_ENTER_PRE_OPERATIONAL)
+        if clock == "realtime":
+            self.clock = DriveClock(self._tick, lambda: self.sample_time_s,
+                                    name=f"sim-drive-{self.node_id}-clock")
         if self._sync_watchdog_s is not None:
             self._watchdog = threading.Thread(target=self._watch_sync, daemon=True,
                                               name=f"sim-drive-{self.node_id}-sync-watchdog")
@@ -236,6 +250,8 @@ class SimulatedDrive:
         self._watchdog_stop.set()
         if self._watchdog is not None and self._watchdog is not threading.current_thread():
             self._watchdog.join()
+        if self.clock is not None:
+            self.clock.stop()
         self.node.nmt.stop_heartbeat()
         self.network.disconnect()
 
@@ -433,6 +449,9 @@ class SimulatedDrive:
                 self._pending.update(values)  # synchronous: at the next SYNC
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if self.clock is not None:
+            self._latch_at_sync()
+            return
         with self._lock:
             operational = self.nmt_state == "OPERATIONAL"
             if operational:
@@ -441,6 +460,33 @@ class SimulatedDrive:
             self.cycle()
             self._syncs += 1
             frames = self.pdo.tpdo_frames(self._syncs) if operational else []
+        for cob_id, payload in frames:
+            self.network.send_message(cob_id, payload)
+
+    def _latch_at_sync(self) -> None:
+        """Own clock: latch the synchronous RPDOs for the next tick, which sends the TPDOs."""
+        now = time.perf_counter()
+        with self._lock:
+            if self.nmt_state == "OPERATIONAL":
+                self._latched.update(self._pending)
+                self._pending = {}
+                self._syncs += 1
+                self._tpdo_due = self._syncs
+            self._last_cycle = time.monotonic()  # the watchdog counts SYNCs, not ticks
+        self.clock.sync(now)
+
+    def _tick(self) -> None:
+        """Own clock: one tick: the latched RPDOs, the cycle, the TPDOs a SYNC asked for."""
+        with self._lock:
+            if self._closed:
+                return
+            operational = self.nmt_state == "OPERATIONAL"
+            if operational and self._latched:
+                latched, self._latched = self._latched, {}
+                self._apply_process_data(latched)
+            self.cycle()
+            due, self._tpdo_due = self._tpdo_due, None
+            frames = self.pdo.tpdo_frames(due) if operational and due is not None else []
         for cob_id, payload in frames:
             self.network.send_message(cob_id, payload)
 
@@ -473,7 +519,8 @@ class SimulatedDrive:
             self.torque_demand_nm = tau
             self._measurement = self.simulator.step(tau)
             self.cycles += 1
-            self._last_cycle = time.monotonic()
+            if self.clock is None:
+                self._last_cycle = time.monotonic()
             self.time_s += self.sample_time_s
             if self.state in (DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
                 self._check_limits()

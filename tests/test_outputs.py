@@ -115,7 +115,7 @@ def test_outputs_complete(tmp_path):
     # trace.csv: the columns of the issue, every sample
     with open(tmp_path / "out" / "trace.csv") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["time_s", "torque_nm", "velocity_rad_s", "position_rad", "phase"]
+    assert rows[0] == ["time_s", "torque_nm", "velocity_rad_s", "position_rad", "phase", "cycle"]
     assert len(rows) == len(trace) + 1
     # frf.csv has the grid
     with open(tmp_path / "out" / "frf.csv") as fh:

@@ -11,8 +11,12 @@ mode display is the commanded mode, the heartbeat is not overdue. A failed check
 :func:`cycle_error`.
 
 Pacing: ``"lockstep"`` sends the next SYNC as soon as the last cycle's TPDOs are in;
-``"realtime"`` sends SYNC every Ts by the clock and counts the cycles whose TPDOs came after
-the next SYNC date (:attr:`CyclicExchange.overruns`).
+``"realtime"`` sends the RPDOs in the window after the last cycle's TPDOs, then SYNC at its date
+on a grid of Ts by the clock. It records the SYNC dates and counts late SYNCs, late RPDOs (the
+RPDOs went out after the SYNC date they belonged to), lost TPDOs (not in within
+:data:`LOST_TPDO_CYCLES` cycles: the cycle goes on with the last values, flagged) and overruns
+(the grid moved) in :attr:`CyclicExchange.timing` (:mod:`.timing`). A drive that sends no TPDO
+for the cycle timeout still fails the cycle.
 """
 
 from __future__ import annotations
@@ -27,9 +31,13 @@ from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, Drive
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
 from .pdo import TPDO_ROLES, ProcessData
+from .timing import LATE_SYNC_FRACTION, CycleTiming
 from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
 
 PACINGS = ("lockstep", "realtime")
+
+#: In realtime, the TPDOs of a cycle not in this many cycles after its SYNC are lost.
+LOST_TPDO_CYCLES = 3
 
 
 class NoTpdo(Exception):
@@ -76,7 +84,11 @@ class CyclicExchange:
         #: Counters: SYNCs sent, TPDOs received (by name), TPDOs that came unasked
         #: (late/duplicate) or with a wrong length.
         self.stats = {"sync": 0, **{c.name.lower(): 0 for c in pd.tpdos}, "unexpected_tpdo": 0, "bad_tpdo": 0}
-        self.overruns = 0
+        self.timing = CycleTiming()
+        #: Whether the last realtime cycle's RPDOs went out after its SYNC date, its SYNC more
+        #: than half a cycle after it, its TPDOs were lost (see :mod:`.timing`).
+        self.rpdo_late = self.sync_late = self.lost = False
+        self._lost_since: float | None = None
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
         self.heartbeat_timeout_s = 0.0
@@ -102,7 +114,7 @@ class CyclicExchange:
         self.has_target_velocity = "target_velocity" in self._rx_role
         self.velocity_target_scale = (pd.frame_of("target_velocity").scale("target_velocity")
                                       if self.has_target_velocity else None)
-        self._torque_actual_scale = pd.frame_of("torque_actual").scale("torque_actual")
+        self.torque_actual_scale = pd.frame_of("torque_actual").scale("torque_actual")
         self._velocity_scale = pd.frame_of("velocity").scale("velocity")
         self._position_scale = pd.frame_of("position").scale("position")
 
@@ -168,7 +180,7 @@ class CyclicExchange:
 
     @property
     def torque_actual_nm(self) -> float:
-        return self._raw["torque_actual"] * self._torque_actual_scale
+        return self._raw["torque_actual"] * self.torque_actual_scale
 
     def subscribe(self, network) -> None:
         for codec, callback in zip(self.pd.tpdos, self._callbacks):
@@ -225,41 +237,83 @@ class CyclicExchange:
             self.send(msg)
         self.send(self.sync)
 
+    @property
+    def overruns(self) -> int:
+        """Realtime cycles whose SYNC date had passed by more than a cycle (the grid moved)."""
+        return self.timing.overruns
+
     def restart_clock(self) -> None:
         """Realtime pacing starts a new SYNC grid at the next cycle."""
         self._next_sync = None
 
     def exchange(self, all_rpdos: bool, timeout_s: float) -> None:
         """The RPDOs (those of every cycle, or all), SYNC, wait for every TPDO (:class:`NoTpdo` if not)."""
-        if self.pacing == "realtime":
-            self._pace()
         done = self._rx_done
+        send = self.send
+        frames = self._rx if all_rpdos else self._rx_every
+        if self.pacing == "realtime":
+            self._realtime_exchange(frames, timeout_s)
+            return
         done.acquire(False)  # re-take it if a late set of a timed-out cycle released it
         self._want = self._all
-        send = self.send
-        for msg, _, _ in (self._rx if all_rpdos else self._rx_every):
+        for msg, _, _ in frames:
             send(msg)
         send(self.sync)
         self.stats["sync"] += 1
         if not done.acquire(True, timeout_s):
             raise NoTpdo()
 
+    def _realtime_exchange(self, frames, timeout_s: float) -> None:
+        """RPDOs now (the window after the last TPDOs), SYNC at its date, the TPDOs within
+        :data:`LOST_TPDO_CYCLES` cycles (else the cycle is lost; :class:`NoTpdo` once none came
+        for ``timeout_s``)."""
+        ts = self.sample_time_s
+        timing = self.timing
+        done = self._rx_done
+        send = self.send
+        now = time.perf_counter()
+        if self._next_sync is None:
+            self._next_sync = now + ts
+        date = self._next_sync
+        for msg, _, _ in frames:
+            send(msg)
+        # we send this SYNC ourselves, after the RPDOs: the drive latches them whenever they went
+        # out, and a late SYNC is what shows (a kernel-timed SYNC would make the RPDO late instead)
+        rpdo_late = False
+        delay = date - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        done.acquire(False)
+        self._want = self._all
+        sent = time.perf_counter()
+        send(self.sync)
+        self.stats["sync"] += 1
+        timing.sync_dates_s.append(sent)
+        sync_late = sent - date > LATE_SYNC_FRACTION * ts
+        if sent - date > ts:
+            timing.overruns += 1
+            self._next_sync = sent + ts  # a new grid from here
+        else:
+            self._next_sync = date + ts
+        timing.late_rpdos += rpdo_late
+        timing.late_syncs += sync_late
+        self.rpdo_late, self.sync_late = rpdo_late, sync_late
+        if done.acquire(True, LOST_TPDO_CYCLES * ts):
+            # the cycle after a lost one is flagged too: its set may hold the late frames
+            self.lost = self._lost_since is not None
+            self._lost_since = None
+            return
+        # a hole: go on with the last values unless the drive has been silent for the timeout
+        if self._lost_since is None:
+            self._lost_since = sent
+        if time.perf_counter() - self._lost_since >= timeout_s:
+            raise NoTpdo()
+        timing.lost_tpdos += 1
+        self.lost = True
+
     def missing(self) -> list[str]:
         """The TPDOs the last cycle still waits for."""
         return [c.name for k, c in enumerate(self.pd.tpdos) if self._want & (1 << k)]
-
-    def _pace(self) -> None:
-        ts = self.sample_time_s
-        now = time.perf_counter()
-        if self._next_sync is None:
-            self._next_sync = now
-        delay = self._next_sync - now
-        if delay > 0:
-            time.sleep(delay)
-        elif delay < -ts:
-            self.overruns += 1
-            self._next_sync = now
-        self._next_sync += ts
 
     def cycle(self, mode: Mode, all_rpdos: bool, timeout_s: float) -> None:
         """One cycle and its check (the only one): :class:`CycleFailure` when it fails."""

@@ -19,9 +19,11 @@ Pacing (``pacing=``):
     as fast as the drive answers (the simulated drive; its machine time is then independent of
     the wall time).
 ``"realtime"``
-    SYNC every Ts by the clock (``time.perf_counter``, ``time.sleep``): real drives, whose
-    physics run in real time. A cycle whose TPDOs come later than the next SYNC date moves the
-    grid (counted in :attr:`DriveSession.overruns`).
+    SYNC every Ts by the clock (``time.perf_counter``, ``time.sleep``), the RPDOs in the window
+    after the last TPDOs: real drives, whose physics run in real time. The SYNC dates, late
+    SYNCs, lost TPDOs and overruns (the grid moved) are in :attr:`DriveSession.timing`
+    (:mod:`.timing`, result.json's ``timing``); the torque axis flags the late and lost cycles
+    in its trace's ``cycle`` column.
 ``None`` (default)
     ``"lockstep"`` on python-can's virtual bus, else ``"realtime"``.
 
@@ -45,7 +47,7 @@ import canopen
 import numpy as np
 from canopen.sdo.exceptions import SdoAbortedError
 
-from ..axis import Axis
+from ..axis import CYCLE_LATE, CYCLE_LOST, CYCLE_OK, Axis
 from ..profiles.model import ObjectRef
 from ..errors import (
     BusError,
@@ -118,9 +120,27 @@ class CanTorqueAxis(Axis):
     def __init__(self, session: DriveSession):
         super().__init__(session.sample_time_s)
         self._session = session
+        self._previous_nm = 0.0  # the torque the drive holds (enabled at zero torque)
 
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)
+
+    def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
+        """In realtime the cycle's flag (see :mod:`.timing`): lost when its TPDOs were; late when
+        its RPDO went out after the SYNC date (the drive held the previous torque, which the
+        trace then records) or its SYNC came late (the drive ticked once more unrecorded)."""
+        s = self._session
+        cyclic = s.cyclic
+        previous = self._previous_nm
+        self._previous_nm = torque_nm
+        if s.pacing != "realtime":
+            return torque_nm, CYCLE_OK
+        if cyclic.lost:
+            return torque_nm, CYCLE_LOST
+        if cyclic.rpdo_late:
+            self._previous_nm = previous  # still held
+            return previous, CYCLE_LATE
+        return torque_nm, CYCLE_LATE if cyclic.sync_late else CYCLE_OK
 
     def safe_stop(self) -> None:
         self._session.safe_stop()
@@ -256,8 +276,15 @@ class DriveSession:
         return self.cyclic.stats if self.cyclic is not None else {}
 
     @property
+    def timing(self) -> dict:
+        """The cycle timing so far (:meth:`.timing.CycleTiming.summary`): result.json's ``timing``."""
+        if self.cyclic is None:
+            return {}
+        return self.cyclic.timing.summary(self.pacing, self.sample_time_s)
+
+    @property
     def overruns(self) -> int:
-        """Realtime cycles whose TPDOs came after the next SYNC date."""
+        """Realtime cycles whose SYNC date had passed by more than a cycle (the grid moved)."""
         return self.cyclic.overruns if self.cyclic is not None else 0
 
     @property

@@ -181,6 +181,6 @@ def check_feasible(limits: Limits, sample_time_s: float, options: TuningOptions 
 
 def _slice(trace: Trace, start: int) -> Trace:
     out = Trace()
-    for name in Trace.COLUMNS:
+    for name in Trace.COLUMNS + Trace.OPTIONAL_COLUMNS:
         setattr(out, name, list(getattr(trace, name)[start:]))
     return out

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..axis import Axis, Trace
+from ..axis import CYCLE_LATE, CYCLE_LOST, Axis, Trace
 from ..errors import IdentificationError
 from . import (
     design,
@@ -159,6 +159,49 @@ def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> Non
             f"the inertia from the FRF up to {inertia.omega_top_rad_s:.4g} rad/s is too uncertain "
             f"(coherence, noise): Jtot {inertia.jtot:.4g} kg m^2 +-{unc:.1%} (1 sigma), above "
             f"{options.max_fit_uncertainty:.0%}: the data do not give a trustworthy model")
+
+
+#: Largest share of the cycles whose measurement was lost (a hole, filled by interpolation)
+#: the identification takes; more and it refuses.
+MAX_LOST_SHARE = 0.002
+#: Largest share of the late cycles (the drive held another torque, which the trace records,
+#: or ticked once more unrecorded) the identification takes; more and it refuses.
+MAX_LATE_SHARE = 0.01
+
+
+def flagged_cycles(trace: Trace, warnings: list[str]) -> Trace:
+    """The trace the analysis uses, its flagged cycles accounted for (``Trace.cycle``).
+
+    A late cycle holds the torque the drive reports it applied (so it is right as it stands)
+    but may hide a cycle the drive ran unrecorded; a lost cycle's velocity and position are a
+    hole, here filled linearly between its neighbours. Both are counted in ``warnings``; more
+    than :data:`MAX_LATE_SHARE` / :data:`MAX_LOST_SHARE` of the cycles and the data do not give
+    a trustworthy model (IdentificationError, naming the counts). A trace without flags is
+    returned as it is.
+    """
+    flags = trace.cycle_flags()
+    late = [k for k, f in enumerate(flags) if f == CYCLE_LATE]
+    lost = [k for k, f in enumerate(flags) if f == CYCLE_LOST]
+    if not late and not lost:
+        return trace
+    n = len(flags)
+    what = (f"{len(late)} late cycle{'s' if len(late) != 1 else ''} (the drive held another torque, "
+            f"recorded as it reported it) and {len(lost)} lost measurement{'s' if len(lost) != 1 else ''} "
+            f"in {n} cycles")
+    if len(late) > MAX_LATE_SHARE * n or len(lost) > MAX_LOST_SHARE * n:
+        raise IdentificationError(
+            f"the bus timing spoiled the record: {what} (at most {MAX_LATE_SHARE:.1%} late and "
+            f"{MAX_LOST_SHARE:.1%} lost are taken): a slower cycle or a less loaded master")
+    out = Trace(**{c: list(getattr(trace, c)) for c in Trace.COLUMNS + Trace.OPTIONAL_COLUMNS})
+    if lost:
+        good = np.array([f != CYCLE_LOST for f in flags])
+        t = np.asarray(trace.time_s, float)
+        for name in ("velocity_rad_s", "position_rad"):
+            y = np.asarray(getattr(trace, name), float)
+            y[~good] = np.interp(t[~good], t[good], y[good])
+            setattr(out, name, y.tolist())
+    warnings.append(f"{what}: the late ones used as the drive applied them, the lost ones interpolated")
+    return out
 
 
 class Segments:
@@ -540,7 +583,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
                   experiment_info: dict[str, Any] | None) -> Result:
     """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
     res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
-    segs = Segments(trace)
+    segs = Segments(flagged_cycles(trace, warnings))
     res.noise = noise = measure_noise(segs)
     res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
     res.excitation = plan = plan_record(segs, ts, limits)

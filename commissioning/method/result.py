@@ -44,7 +44,7 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance", "timing")
 # optional sections written as {} when there is none (absent only where a file read lacked them)
 _EMPTY_WHEN_NONE = ("setpoint_filter", "disturbance")
 
@@ -110,6 +110,9 @@ class Result:
     verification: Verification | None = None  # None until the parameters were written and checked
     warnings: list[str] = field(default_factory=list)
     drive: DriveRecord | None = None  # which drive the result was made on (None: offline)
+    # the experiment's cycle timing on the bus (SYNC period p50/p99/max ms, late RPDOs and SYNCs,
+    # lost TPDOs, held torques, overruns; commissioning.bus.timing); None offline
+    timing: dict[str, Any] | None = None
     trace: Trace | None = None
     extra: dict[str, Any] = field(default_factory=dict, repr=False)  # top-level keys not known here
 
@@ -136,6 +139,7 @@ class Result:
         d.update(copy.deepcopy(self.extra))
         if include_trace and self.trace is not None:
             d["trace"] = {c: list(getattr(self.trace, c)) for c in Trace.COLUMNS}
+            d["trace"]["cycle"] = list(self.trace.cycle_flags())
         return jsonable(d)
 
     def to_json(self, include_trace: bool = False, indent: int | None = 1) -> str:
@@ -188,6 +192,10 @@ class Result:
                 kw["request"] = StepRequestRecord.from_dict(d["request"], f"{where}: request")
             if d.get("drive") is not None:
                 kw["drive"] = DriveRecord.from_dict(d["drive"], f"{where}: drive")
+            if d.get("timing") is not None:
+                if not isinstance(d["timing"], dict):
+                    raise UsageError(f"{where}: timing is not an object")
+                kw["timing"] = dict(d["timing"])
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, UsageError):
                 raise
@@ -198,6 +206,7 @@ class Result:
             trace = Trace()
             for c in Trace.COLUMNS:
                 setattr(trace, c, list(d["trace"][c]))
+            trace.cycle = list(d["trace"].get("cycle") or [])
         known = set(_KEYS + _OPTIONAL_KEYS) | {"schema", "trace"}
         out = cls(trace=trace, extra={k: v for k, v in d.items() if k not in known}, **kw)
         out._absent = frozenset(k for k in _OPTIONAL_KEYS if k not in d)
