@@ -84,7 +84,8 @@ def noise_torque_rms(omega_rad_s: np.ndarray, controller_filters: np.ndarray,
 def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarray,
              sample_time_s: float, targets: margins_module.MarginTargets, kp_reference: float,
              ti_reference_s: float, noise_rms_rad_s: float = 0.0,
-             max_torque_ripple_nm: float = math.inf) -> StiffPI | None:
+             max_torque_ripple_nm: float = math.inf, n_ti: int = N_TI,
+             n_kp: int = N_KP) -> StiffPI | None:
     """The PI with the largest integral gain Kp/Ti whose loop keeps ``targets`` and whose noise
     torque (:func:`noise_torque_rms`) stays within ``max_torque_ripple_nm``.
 
@@ -93,7 +94,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     there. Brute force on a grid: for each Ti (:data:`TI_SPAN` times ``ti_reference_s``) the
     largest Kp (:data:`KP_SPAN` times ``kp_reference``) of the first feasible run upwards,
     refined by bisection; then Ti refined around the best. None when no PI of the grid keeps
-    the targets.
+    the targets. ``n_ti``, ``n_kp``: the grid's sizes.
     """
     w = np.asarray(omega_rad_s, float)
     g = np.asarray(plant_loop, complex) * np.asarray(filters, complex)
@@ -111,7 +112,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         return ok, mg, ripple
 
     def best_kp(ti):
-        kps = kp_reference * np.geomspace(*KP_SPAN, N_KP)
+        kps = kp_reference * np.geomspace(*KP_SPAN, n_kp)
         last = None
         for i, kp in enumerate(kps):
             if evaluate(kp, ti)[0]:
@@ -131,7 +132,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         return lo
 
     best = None  # (integral gain, kp, ti)
-    tis = ti_reference_s * np.geomspace(*TI_SPAN, N_TI)
+    tis = ti_reference_s * np.geomspace(*TI_SPAN, n_ti)
     for ti in tis:
         if ti < sample_time_s:
             continue
@@ -140,7 +141,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
             best = (kp / ti, kp, ti)
     if best is None:
         return None
-    step = (TI_SPAN[1] / TI_SPAN[0]) ** (1.0 / (N_TI - 1))
+    step = (TI_SPAN[1] / TI_SPAN[0]) ** (1.0 / (n_ti - 1))
     for ti in best[2] * np.geomspace(1.0 / step, step, 9):
         if ti < sample_time_s:
             continue

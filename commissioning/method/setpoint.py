@@ -11,7 +11,8 @@ direct form II transposed at Ts (0x2105, 0x2106 on the simulated drive):
   the limit and its overshoot within :data:`MAX_OVERSHOOT`;
 - for a fitted two-mass model, a notch whose zeros sit on the least damped closed-loop pole
   pair of the load's mode (the loop's own ringing mode, from the fitted model, the PI, the
-  filters and the delay), its poles at the same frequency with damping :data:`NOTCH_DAMPING`:
+  filters and the delay), its poles at :data:`NOTCH_POLE_FACTOR` times that frequency with
+  damping :data:`NOTCH_DAMPING` (a real double pole: its own transient is over within the step):
   the reference then does not excite that mode. Kept when it cuts the predicted residual
   ringing of the load (:func:`.response.residual_oscillation`) by :data:`MIN_RINGING_GAIN`.
 
@@ -36,8 +37,10 @@ from .resonance import Biquad
 TORQUE_SHARE = 0.85
 #: ... and its overshoot within this fraction of the step
 MAX_OVERSHOOT = 0.02
-#: the notch's poles: well damped, so a shifted mode leaves a smooth mismatch
-NOTCH_DAMPING = 0.7
+#: the notch's poles: well damped, so a shifted mode leaves a smooth mismatch, and faster than
+#: the mode, so their own transient is over soon
+NOTCH_DAMPING = 1.0
+NOTCH_POLE_FACTOR = 2.0
 #: closed-loop pole pairs less damped than this are candidates for the notch
 MAX_MODE_DAMPING = 0.3
 #: the notch is kept when the load's predicted ringing falls below this fraction without it
@@ -84,19 +87,27 @@ def lag_biquad(ti_s: float, lag_s: float, sample_time_s: float) -> Biquad:
                   (t1 * lag_s, t1 + lag_s, 1.0), b0, 0.0, 0.0, -(p1 + p2), p1 * p2)
 
 
-def notch_biquad(pole_z: complex, sample_time_s: float) -> Biquad:
-    """Zeros on the discrete pole pair ``pole_z`` (and its conjugate), poles at the same
-    frequency with damping :data:`NOTCH_DAMPING`, unit static gain."""
+def notch_biquad(pole_z: complex, sample_time_s: float, damping: float | None = None,
+                 factor: float | None = None) -> Biquad:
+    """Zeros on the discrete pole pair ``pole_z`` (and its conjugate), poles at ``factor``
+    (:data:`NOTCH_POLE_FACTOR`) times its frequency with ``damping`` (:data:`NOTCH_DAMPING`),
+    unit static gain."""
+    damping = NOTCH_DAMPING if damping is None else damping
+    factor = NOTCH_POLE_FACTOR if factor is None else factor
     s = np.log(pole_z) / sample_time_s
     wn = abs(s)
     zeta_z = -s.real / wn
-    r = math.exp(-NOTCH_DAMPING * wn * sample_time_s)
-    theta = wn * math.sqrt(1.0 - NOTCH_DAMPING ** 2) * sample_time_s
-    a1, a2 = -2.0 * r * math.cos(theta), r * r
+    wp = factor * wn
+    r = math.exp(-damping * wp * sample_time_s)
+    if damping < 1.0:
+        c = math.cos(wp * math.sqrt(1.0 - damping ** 2) * sample_time_s)
+    else:  # a real double pole (critically damped)
+        c = 1.0
+    a1, a2 = -2.0 * r * c, r * r
     c1, c2 = -2.0 * abs(pole_z) * math.cos(np.angle(pole_z)), abs(pole_z) ** 2
     g = (1.0 + a1 + a2) / (1.0 + c1 + c2)
     return Biquad("setpoint-notch", float(wn), (1.0, 2.0 * zeta_z * wn, wn * wn),
-                  (1.0, 2.0 * NOTCH_DAMPING * wn, wn * wn), g, g * c1, g * c2, a1, a2)
+                  (1.0, 2.0 * damping * wp, wp * wp), g, g * c1, g * c2, a1, a2)
 
 
 def closed_loop_modes(num_s, den_s, kp: float, ti_s: float, biquads: Sequence[Sequence[float]],
