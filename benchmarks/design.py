@@ -14,12 +14,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from commissioning.method.design import design_from_frf
+from commissioning.method import setpoint
+from commissioning.method.design import StiffRequest, design_from_frf
 from commissioning.method.resonance import magnitude_uncertainty_db
 
 from .common import LIMITS, BenchLimits, Tuning
 
-DESIGN_SOURCE = "`commissioning.method.design.design_from_frf` (the tool's default mode)"
+DESIGN_SOURCE = ("`commissioning.method.design.design_from_frf` in the tool's default mode (the stiff "
+                 "PI, GM 10 dB, PM 45°, Ms 1.6) and its set-point filter "
+                 "(`commissioning.method.setpoint`)")
 
 
 def sigma_db_from_coherence(coherence: np.ndarray, n_averages) -> np.ndarray:
@@ -50,14 +53,20 @@ def design(omega_rad_s: np.ndarray, frf: np.ndarray, sample_time_s: float,
         FRF at any frequencies, to refine the dip and the peak between points (the method's
         default, a linear interpolation of ``frf``, if not given).
     filters : bool
-        False: the same design (model and PI), with its biquads left out: a reference of what
-        the filters add or cost.
+        False: the same design (model, PI, set-point filter), with its biquads left out: a
+        reference of what the filters add or cost.
     """
     w = np.asarray(omega_rad_s, float)
     sig = np.zeros(w.shape) if sigma_db is None else np.asarray(sigma_db, float)
     d = design_from_frf(w, np.asarray(frf, complex), sig, sample_time_s, limits.torque_nm,
-                        limits.max_step_rad_s, evaluate=evaluate)
+                        limits.max_step_rad_s, evaluate=evaluate, stiff=StiffRequest())
     biquads = [(q.b0, q.b1, q.b2, q.a1, q.a2) for q in d.biquads] if filters else []
+    sp = []
+    if d.pi_rule == "stiff":
+        num, den = d.fit.polynomials() if d.fit is not None else ([d.k], [d.tp, 1.0])
+        spd = setpoint.design_setpoint_filter(num, den, d.kp, d.ti, biquads, limits.torque_nm,
+                                              sample_time_s, limits.max_step_rad_s, d.fit)
+        sp = setpoint.coefficients(spd.biquads)
     return Tuning(kp=d.kp, ti_s=d.ti, biquads=biquads,
                   k=d.k, tp_s=d.tp, resonances=[(p.omega_a, p.omega_r) for p in d.pairs],
-                  looked_for_pairs=filters)
+                  looked_for_pairs=filters, setpoint_biquads=sp)

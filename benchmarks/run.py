@@ -21,8 +21,8 @@ from commissioning.errors import CommissioningError
 from sim.plant import dc_gain, frf, frf_extrema, time_constant
 
 from . import design as design_module
-from .alternatives import chirp, ideal, ours, prbs_welch, relay
-from .closed_loop import StepMetrics, step_response, true_margins
+from .alternatives import chirp, ideal, optimum, ours, prbs_welch, relay
+from .closed_loop import DisturbanceMetrics, StepMetrics, disturbance_response, step_response, true_margins
 from .common import LIMITS, Outcome, method_grid
 from .plants import PLANTS, check
 
@@ -33,12 +33,14 @@ START, END = "<!-- benchmarks:start -->", "<!-- benchmarks:end -->"
 
 METHODS = {  # key: (runner, label)
     "ours": (ours.run, "this tool (default)"),
+    "ours-paper-rule": (ours.run_paper_rule, "this tool (eq. 13 PI)"),
     "ours-paper": (ours.run_paper, "this tool (paper mode)"),
     "prbs": (prbs_welch.run, "PRBS + Welch H1"),
     "chirp": (chirp.run, "chirp (swept sine)"),
     "relay": (relay.run, "relay + Ziegler-Nichols"),
     "ideal": (ideal.run, "ideal (true model)"),
     "ideal-pi": (ideal.run_without_filters, "ideal, PI only (no filters)"),
+    "optimum": (optimum.run, "optimum (true plant, brute force)"),
 }
 
 
@@ -50,6 +52,7 @@ class Row:
     errors: dict[str, float | str | None]
     record: tuple | None
     margins: object | None = None  # commissioning.method.margins.Margins on the true plant
+    disturbance: DisturbanceMetrics | None = None
 
 
 _TRUE_PAIRS: dict[str, list[tuple[float, float]]] = {}
@@ -112,13 +115,15 @@ def run_all(plants, methods, seed: int, verbose: bool = True) -> list[Row]:
                                   error=f"{type(exc).__name__}: {exc}")
                 if verbose:
                     traceback.print_exc()
-            step = record = margins = None
+            step = record = margins = dist = None
             if outcome.tuning is not None:
                 step, record = step_response(bp.plant, outcome.tuning, bp.sample_time_s,
                                              LIMITS, seed=seed + 1, record=True)
                 margins = true_margins(bp.plant, outcome.tuning, bp.sample_time_s)
+                dist = disturbance_response(bp.plant, outcome.tuning, bp.sample_time_s, LIMITS,
+                                            seed=seed + 1)
             rows.append(Row(bp.name, outcome, step, identification_errors(bp, outcome), record,
-                            margins))
+                            margins, dist))
             if verbose:
                 print(f"{bp.name:10s} {outcome.method:26s} {time.perf_counter() - t0:5.2f} s"
                       + (f"  FAILED {outcome.error}" if outcome.error else ""), file=sys.stderr)
@@ -137,8 +142,9 @@ def _pct(x, digits=1) -> str:
 
 def table(rows: list[Row]) -> str:
     head = ("| plant | method | experiment s | peak τ / v / x | k | tp | dip | peak | "
-            "GM dB / PM ° | IAE rad | overshoot | settling ms | residual mrad/s | "
-            "torque ripple mNm | analysis ms |")
+            "GM dB / PM ° / Ms | crossover rad/s | IAE rad | overshoot | settling ms | peak τ step | "
+            "residual mrad/s | load ringing mrad/s | torque ripple mNm | disturbance drop rad/s | "
+            "disturbance IAE mrad | analysis ms |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         o, s, e = r.outcome, r.step, r.errors
@@ -147,20 +153,24 @@ def table(rows: list[Row]) -> str:
         exp = "—" if o.experiment_s == 0 or math.isnan(o.experiment_s) else f"{o.experiment_s:.2f}"
         if o.error:
             lines.append(f"| {r.plant} | {o.method} | {exp} | {peaks} | no tuning: {o.error} |"
-                         + " |" * 10)
+                         + " |" * 15)
             continue
         if s.tripped:
-            cl = "over-speed trip | — | — | — | —"
+            cl = "over-speed trip | — | — | — | — | — | —"
         else:
             settle = "never" if math.isinf(s.settling_s) else f"{1e3 * s.settling_s:.0f}"
-            cl = (f"{s.iae_rad:.2f} | {100 * s.overshoot:.1f} % | {settle} | "
-                  f"{1e3 * s.residual_rad_s:.2f} | {1e3 * s.torque_ripple_nm:.2f}")
+            ring = "—" if math.isnan(s.load_ringing_rad_s) else f"{1e3 * s.load_ringing_rad_s:.1f}"
+            cl = (f"{s.iae_rad:.2f} | {100 * s.overshoot:.1f} % | {settle} | {s.peak_torque:.2f} | "
+                  f"{1e3 * s.residual_rad_s:.2f} | {ring} | {1e3 * s.torque_ripple_nm:.2f}")
         mg = r.margins
         gm = "∞" if math.isinf(mg.gain_margin_db) else f"{mg.gain_margin_db:.1f}"
         pm = "∞" if math.isinf(mg.phase_margin_deg) else f"{mg.phase_margin_deg:.0f}"
+        wc = "—" if mg.crossover_rad_s is None else f"{mg.crossover_rad_s:.0f}"
+        di = r.disturbance
+        dist = "— | —" if di is None else f"{di.peak_drop_rad_s:.2f} | {1e3 * di.iae_rad:.1f}"
         lines.append(f"| {r.plant} | {o.method} | {exp} | {peaks} | {_pct(e['k'])} | "
-                     f"{_pct(e['tp'])} | {_pct(e['dip'])} | {_pct(e['peak'])} | {gm} / {pm} | {cl} | "
-                     f"{1e3 * o.analysis_s:.1f} |")
+                     f"{_pct(e['tp'])} | {_pct(e['dip'])} | {_pct(e['peak'])} | {gm} / {pm} / "
+                     f"{mg.sensitivity_peak:.2f} | {wc} | {cl} | {dist} | {1e3 * o.analysis_s:.1f} |")
     return "\n".join(lines)
 
 
@@ -177,6 +187,8 @@ MEASURES = [  # (label, key(row) -> value, lower is better), over the non-ideal 
     ("lowest IAE", lambda r: r.step.iae_rad if r.step else math.nan),
     ("shortest settling", lambda r: r.step.settling_s if r.step else math.nan),
     ("lowest residual oscillation", lambda r: r.step.residual_rad_s if r.step else math.nan),
+    ("smallest speed drop under a load-torque step", lambda r: r.disturbance.peak_drop_rad_s
+     if r.disturbance else math.nan),
 ]
 
 
@@ -194,7 +206,7 @@ def winners(rows: list[Row]) -> list[str]:
         wins: dict[str, list[str]] = {}
         for p in plants:
             cands = [(key(r), r.outcome.method) for r in rows
-                     if r.plant == p and not r.outcome.method.startswith("ideal")
+                     if r.plant == p and not r.outcome.method.startswith(("ideal", "optimum"))
                      and r.outcome.error is None]
             cands = [c for c in cands if not math.isnan(c[0])]
             if cands:
@@ -216,15 +228,24 @@ def section(rows: list[Row], cycle_rate: str | None, runtime_s: float, seed: int
         "(0.5 ms on `stiff`). Peaks are fractions of the limits. Identification errors are "
         "relative to the truth of `sim/plant.py` (k = 1/Bm, tp = Jtot/Bm, dip/peak = extrema "
         "of the true FRF; the worst pair). Closed loop: the drive's own loop (`sim/loop.py`) on "
-        "the plant, a 0 → 200 rad/s step from rest, 0.8 s; residual and ripple are RMS over "
-        "the last 0.2 s; GM/PM are the loop's margins on the true sampled plant (the method's "
-        "margin code, one cycle of delay). The FRF-based rows (PRBS, chirp, ideal) use the same filter and PI "
-        f"design: {design_module.DESIGN_SOURCE}. \"ideal, PI only\" is the same PI rule on the "
-        "true FRF with no filters, a reference for what the filters add or cost."),
+        "the plant, a 0 → 200 rad/s step from rest, 0.8 s; peak τ step its largest torque (a "
+        "fraction of the limit: 1.00 is the clip); residual and ripple are RMS over "
+        "the last 0.2 s; load ringing the residual oscillation of the load's speed (x gear) after "
+        "the step (`residual_oscillation` from 60 ms, 0.7 x lowest dip to 1.5 x highest peak); "
+        "GM/PM/Ms and the crossover are the loop's on the true sampled plant (the method's "
+        "margin code, one cycle of delay). Disturbance: at 100 rad/s, a 1 Nm braking torque "
+        "step joins the loop's torque (as the CSV torque offset does); its largest speed drop "
+        "and the IAE over 0.5 s. The FRF-based rows (PRBS, chirp, ideal) use the same filter and PI "
+        f"design: {design_module.DESIGN_SOURCE}. \"ideal, PI only\" is the same design on the "
+        "true FRF with no filters, a reference for what the filters add or cost; \"eq. 13 PI\" "
+        "is the tool's default mode with `--pi-rule paper` (the paper's rule, no set-point "
+        "filter); \"optimum\" the best PI, filters and set-point filter under the same "
+        "constraints on the true plant, by brute force (`benchmarks/alternatives/optimum.py`)."),
         "",
         table(rows),
         "",
-        "Best per plant (the two ideals left out, ties within 5 %; computed by the run):",
+        "Best per plant (the two ideals and the optimum left out, ties within 5 %; computed by "
+        "the run):",
         "",
         *winners(rows),
         "",
