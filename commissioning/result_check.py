@@ -279,6 +279,28 @@ def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
         _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
 
 
+#: Longest phase of the load-torque step accepted, s.
+MAX_DISTURBANCE_PHASE_S = 60.0
+
+
+def _disturbance(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
+    """The load-torque step ``apply`` runs (optional): a speed within the largest step, a
+    braking offset within the torque limit, phases of sane length, the arrays of one length."""
+    sec = f.section(d, "disturbance", "disturbance", required=False)
+    if not sec:
+        return
+    f.number(sec, "speed_rad_s", "disturbance.speed_rad_s", lo=0.0, lo_open=True,
+             hi=limits["max_step_rad_s"] * (1 + 1e-9),
+             rule=f"0 < speed_rad_s <= limits.max_step_rad_s {limits['max_step_rad_s']:g}")
+    f.number(sec, "offset_nm", "disturbance.offset_nm", lo=-limits["torque_nm"], hi=0.0, lo_open=True,
+             rule=f"-limits.torque_nm {limits['torque_nm']:g} < offset_nm <= 0 (a braking torque)")
+    for key in ("settle_s", "after_s"):
+        f.number(sec, key, f"disturbance.{key}", lo=0.0, lo_open=True, hi=MAX_DISTURBANCE_PHASE_S)
+    t = f.numbers(sec, "time_s", "disturbance.time_s", min_n=2)
+    for key in ("velocity_rad_s", "torque_nm", "offset_profile_nm"):
+        f.numbers(sec, key, f"disturbance.{key}", n=t.size)
+
+
 def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
     sec = f.section(d, "prediction", "prediction")
     f.number(sec, "step_rad_s", "prediction.step_rad_s", lo=0.0, lo_open=True,
@@ -455,6 +477,7 @@ def check_result(d: Any, where: str = "result.json") -> None:
     _biquads(f, d)
     _setpoint_filter(f, d)
     _prediction(f, d, limits)
+    _disturbance(f, d, limits)
     _frf(f, d, ts)
     _model(f, d)
     _shown(f, d)

@@ -85,3 +85,29 @@ def test_the_prediction_is_the_drives_loop_on_the_model():
     assert abs(vel[-1] - step) < 0.01 * step  # and settled: a loop that works, not a divergence
     assert np.max(np.abs(tau - pred.torque_nm)) <= TOL
     assert np.max(np.abs(vel - pred.velocity_rad_s)) <= TOL
+
+
+def test_same_torque_with_the_setpoint_filter_and_a_torque_offset():
+    """The set-point filter (a lag on the PI zero and a notch, as the stiff design makes them)
+    and the CSV torque offset, open loop: both loops sample by sample."""
+    from commissioning.method import setpoint
+
+    quads = _four_biquads()
+    z = np.exp(complex(-0.07 * 110.0, 110.0 * np.sqrt(1 - 0.07 ** 2)) * TS)
+    sp_bq = [setpoint.lag_biquad(TI, 0.004, TS), setpoint.notch_biquad(z, TS)]
+    sp = setpoint.coefficients(sp_bq)
+    rng = np.random.default_rng(15)
+    w_ref = np.repeat(rng.uniform(-200.0, 200.0, N // 250), 250)
+    w_meas = w_ref + rng.normal(0.0, 20.0, N)
+    offset = np.repeat(rng.uniform(-1.5, 1.5, N // 100), 100)
+    sim_loop = VelocityLoop(kp=4 * KP, ti=TI / 4, sample_time_s=TS, biquads=[Biquad(*q) for q in quads],
+                            setpoint_biquads=[Biquad(*q) for q in sp])
+    tool_loop = response.DriveLoop(4 * KP, TI / 4, quads, TMAX, TS, sp)
+    sim_tau, tool_tau = np.empty(N), np.empty(N)
+    clipped = 0
+    for k in range(N):
+        sim_tau[k], c = sim_loop.step(float(w_ref[k]), float(w_meas[k]), TMAX, float(offset[k]))
+        tool_tau[k] = tool_loop.step(float(w_ref[k]), float(w_meas[k]), float(offset[k]))
+        clipped += c
+    assert 0.05 * N < clipped < 0.95 * N
+    assert np.max(np.abs(sim_tau - tool_tau)) <= TOL
