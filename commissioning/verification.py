@@ -2,7 +2,7 @@
 
 After the gains are written the drive runs a set-point step of ``--max-step`` in cyclic
 synchronous velocity mode; :func:`verify_step` compares what it measured with the prediction of
-``result["prediction"]`` (the designed loop on the identified model).
+``result.prediction`` (the designed loop on the identified model).
 
 Figures, each measured from the step onset (the first sample whose set-point is at least half
 the step):
@@ -32,7 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from .method.response import RISE_FRACTION, rise_time_constant_s, step_metrics
+from .method.response import (
+    RISE_FRACTION,
+    DisturbancePrediction,
+    StepPrediction,
+    rise_time_constant_s,
+    step_metrics,
+)
 
 TIME_CONSTANT_RTOL = 0.30
 TIME_CONSTANT_ATOL_SAMPLES = 3
@@ -61,13 +67,29 @@ class Verification:
     measured: StepFigures
     predicted: StepFigures
     tolerances: dict[str, float]
+    disturbance: DisturbanceVerification | None = None  # the load-torque step, when it ran
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for part in ("measured", "predicted"):
             d[part] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                        for k, v in d[part].items()}
+        if self.disturbance is None:
+            del d["disturbance"]
+        else:
+            d["disturbance"] = self.disturbance.to_dict()
         return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Verification:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def figures(x: Mapping[str, Any]) -> StepFigures:
+            return StepFigures(*(math.nan if x.get(k) is None else float(x[k])
+                                 for k in ("time_constant_s", "overshoot", "peak_torque_nm")))
+        dist = d.get("disturbance")
+        return cls(bool(d["passed"]), str(d["reason"]), float(d["step_rad_s"]), figures(d["measured"]),
+                   figures(d["predicted"]), dict(d.get("tolerances") or {}),
+                   DisturbanceVerification.from_dict(dist) if dist else None)
 
 
 def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
@@ -103,17 +125,17 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
     return StepFigures(tc, overshoot, peak)
 
 
-def predicted_figures(prediction: Mapping[str, Any]) -> StepFigures:
+def predicted_figures(prediction: StepPrediction) -> StepFigures:
     """The prediction's figures: its own ``time_constant_s``, ``overshoot``, ``peak_torque_nm``
-    when it states them, else computed from its arrays as the method does
+    when it states them (finite), else computed from its arrays as the method does
     (:func:`commissioning.method.response.step_metrics`: ``time_s`` is time from the step, the
     response at rest at 0)."""
-    step = float(prediction["step_rad_s"])
-    tc, overshoot = step_metrics(prediction["time_s"], prediction["velocity_rad_s"], step)
-    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction["torque_nm"], float)))))
+    step = float(prediction.step_rad_s)
+    tc, overshoot = step_metrics(prediction.time_s, prediction.velocity_rad_s, step)
+    computed = StepFigures(tc, overshoot, float(np.max(np.abs(np.asarray(prediction.torque_nm, float)))))
 
     def pick(key: str, fallback: float) -> float:
-        v = prediction.get(key)
+        v = getattr(prediction, key)
         return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else fallback
 
     return StepFigures(pick("time_constant_s", computed.time_constant_s), pick("overshoot", computed.overshoot),
@@ -138,7 +160,7 @@ def _step_end(time_s: np.ndarray, setpoint_rad_s: np.ndarray, step_rad_s: float,
     return int(back[0]) + 1 if back.size else time_s.size
 
 
-def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
+def verify_step(measured: Mapping[str, Sequence[float]], prediction: StepPrediction,
                 sample_time_s: float, torque_limit_nm: float | None = None) -> Verification:
     """Compare a measured velocity step with the predicted one.
 
@@ -148,16 +170,16 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: Mapping[str
         ``time_s``, ``velocity_rad_s``, ``torque_nm`` and ``setpoint_rad_s`` arrays, shape (n,),
         as returned by ``DriveSession.velocity_step``; samples after the set-point returned to
         zero are not compared.
-    prediction : mapping
-        ``result["prediction"]``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
-        (``time_s`` is time from the step onset), and optionally its own ``time_constant_s``,
-        ``overshoot`` and ``peak_torque_nm`` (used when given, see :func:`predicted_figures`).
+    prediction : commissioning.method.response.StepPrediction
+        ``result.prediction``: ``step_rad_s``, ``time_s``, ``velocity_rad_s``, ``torque_nm``
+        (``time_s`` is time from the step onset), and its own ``time_constant_s``,
+        ``overshoot`` and ``peak_torque_nm`` (used when finite, see :func:`predicted_figures`).
     sample_time_s : float
         Ts, s (the absolute tolerance on the time constant is a few samples).
     torque_limit_nm : float, optional
         The measured peak torque must not exceed it.
     """
-    step = float(prediction["step_rad_s"])
+    step = float(prediction.step_rad_s)
     t = np.asarray(measured["time_s"], float)
     sp = np.asarray(measured["setpoint_rad_s"], float)
     want = predicted_figures(prediction)
@@ -235,11 +257,20 @@ class DisturbanceVerification:
                        for k, v in d[part].items()}
         return d
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> DisturbanceVerification:
+        """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
+        def figures(x: Mapping[str, Any]) -> DisturbanceFigures:
+            return DisturbanceFigures(*(math.nan if x.get(k) is None else float(x[k])
+                                        for k in ("speed_before_rad_s", "peak_drop_rad_s", "recovery_s")))
+        return cls(bool(d["passed"]), str(d["reason"]), float(d["offset_nm"]), figures(d["measured"]),
+                   figures(d["predicted"]), dict(d.get("tolerances") or {}))
 
-def verify_disturbance(measured: Mapping[str, Sequence[float]], prediction: Mapping[str, Any],
+
+def verify_disturbance(measured: Mapping[str, Sequence[float]], prediction: DisturbancePrediction,
                        sample_time_s: float, noise_rms_rad_s: float = 0.0) -> DisturbanceVerification:
     """Compare a measured load-torque step (``DriveSession.velocity_step`` with an offset: its
-    ``time_s``, ``velocity_rad_s``, ``offset_nm``) with ``result["disturbance"]``: the speed drop
+    ``time_s``, ``velocity_rad_s``, ``offset_nm``) with ``result.disturbance``: the speed drop
     within :data:`DISTURBANCE_RTOL` (plus :data:`DISTURBANCE_NOISE_ATOL` x the noise RMS), the
     recovery within :data:`DISTURBANCE_RTOL` or :data:`TIME_CONSTANT_ATOL_SAMPLES` samples."""
     from .method.response import disturbance_figures
@@ -248,8 +279,8 @@ def verify_disturbance(measured: Mapping[str, Sequence[float]], prediction: Mapp
         _, v0, drop, rec = disturbance_figures(t, v, off)
         return DisturbanceFigures(v0, drop, rec)
 
-    want = figures(prediction["time_s"], prediction["velocity_rad_s"], prediction["offset_profile_nm"])
-    offset = float(prediction["offset_nm"])
+    want = figures(prediction.time_s, prediction.velocity_rad_s, prediction.offset_profile_nm)
+    offset = float(prediction.offset_nm)
     nan = DisturbanceFigures(math.nan, math.nan, math.nan)
     if "offset_nm" not in measured:
         return DisturbanceVerification(False, "the record has no torque offset", offset, nan, want, {})

@@ -58,7 +58,7 @@ from ..errors import (
 from . import parameters
 from .cia402 import Command, Mode, State
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
-from .limits import DriveLimits, TorqueCap, read_limits
+from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
@@ -221,6 +221,7 @@ class DriveSession:
         self.pdo_setup: PdoSetup | None = None
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
+        self.travel_cap = TravelCap(self.sdo)
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -285,11 +286,11 @@ class DriveSession:
         try:
             if self.power is not None and (self.power.mode is not None or not self.power.safe and self._connected):
                 self.safe_stop()
-            if self.torque_cap.own is not None:
+            if self.torque_cap.own is not None or self.travel_cap.own is not None:
                 try:
                     self.restore_limits()
                 except Exception:
-                    logger.exception("writing back the drive's own max torque failed")
+                    logger.exception("writing back the drive's own max torque or position limits failed")
             if self.pdo_setup is not None and self.pdo_setup.saved:
                 try:
                     self._finish_pdo_mapping()
@@ -393,6 +394,8 @@ class DriveSession:
             self.cyclic = CyclicExchange(self.bus, self.pd, self.watch, self.pacing, self._log)
             self.power = Cia402Power(self.sdo, self.cyclic, self.watch, safe_stop_objects(profile))
             self.torque_cap.configure(profile.torque.max, self.units.torque_nm_per_count)
+            self.travel_cap.configure(profile.position.limits, profile.position.actual,
+                                      self.units.position_rad_per_count)
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         state = self.read_state()
         self.limits = self.read_limits()
@@ -422,10 +425,28 @@ class DriveSession:
             raise UsageError("connect() first: the process data are known once the PDOs are mapped")
         return write_dbc(self.pd, path)
 
+    def cycle_spec(self):
+        """The profile's cycle object, as this drive's dictionary has it: a profile that names
+        0x1006 uses 0x60C2 (the interpolation period) on a drive that has only that, and the
+        profile's ``fixed_us`` on a drive with neither."""
+        from ..profiles import CycleSpec
+
+        spec = self.profile.cycle
+        if spec.kind != "fixed" and not self.sdo.has_ref(ObjectRef(spec.object.index, 0 if spec.kind == "period_us" else 1)):
+            if spec.kind == "period_us" and self.sdo.has(0x60C2, 1) and self.sdo.has(0x60C2, 2):
+                return CycleSpec(ObjectRef(0x60C2), "interpolation", spec.index_exponent, spec.fixed_us)
+            if spec.fixed_us is not None:  # the profile says the cycle of a drive without the object
+                return CycleSpec(None, "fixed", spec.index_exponent, spec.fixed_us)
+            raise UsageError(f"the drive has no cycle object ({spec.object} and 0x60C2 absent): its drive "
+                             f"profile must give the cycle (fixed_us), not {self.profile.name!r}")
+        return spec
+
     def _read_sample_time(self) -> float:
         from ..profiles import cycle_time_s
 
-        spec = self.profile.cycle
+        spec = self.cycle_spec()
+        if spec.kind == "fixed":  # no cycle object (EPOS4 0x0110): the drive follows the SYNC
+            return cycle_time_s(spec, {})
         i = spec.object.index
         subs = (0,) if spec.kind == "period_us" else (1, 2)
         values = {(i, sub): self.sdo.read_ref(ObjectRef(i, sub), required=True) for sub in subs}
@@ -461,7 +482,7 @@ class DriveSession:
         us = round(sample_time_s * 1e6)
         if us < 1 or abs(us * 1e-6 - sample_time_s) > 1e-12 + 1e-9 * sample_time_s:
             raise UsageError(f"sample time {sample_time_s!r} s is not a whole number of microseconds")
-        writes = cycle_values(self.profile.cycle, sample_time_s)
+        writes = cycle_values(self.cycle_spec(), sample_time_s)
         try:
             with self.sdo.patient(self.sample_time_sdo_timeout_s):
                 for index, sub, value in writes:
@@ -611,6 +632,9 @@ class DriveSession:
         n_step = n_hold + max(1, round(duration_s / ts))
         n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
         cyclic = self.cyclic
+        if not cyclic.has_target_velocity:
+            raise UsageError(f"the drive profile {self.profile.name!r} maps no target velocity: no "
+                             "closed-loop velocity step on this drive")
         step_raw = cyclic.velocity_counts(step_rad_s)
         n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
         if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
@@ -711,9 +735,21 @@ class DriveSession:
         self._ensure_connected()
         return self.torque_cap.lower(torque_nm)
 
+    def limit_travel(self, travel_rad: float) -> tuple[float, float] | None:
+        """Set the drive's software position limits (0x607D) to the position now +- ``travel_rad``
+        for this session (inside its own window; :meth:`.limits.TravelCap.narrow`), so the drive
+        itself trips should the travel ever pass. Returns the window in rad, or None when the
+        drive has none. Written back by :meth:`restore_limits` (and by :meth:`close`)."""
+        self._ensure_connected()
+        return self.travel_cap.narrow(travel_rad)
+
     def restore_limits(self) -> None:
-        """Write back the drive's own 0x6072 after :meth:`limit_torque`, read it back; safe twice."""
-        self.torque_cap.restore()
+        """Write back the drive's own max torque and software position limits after
+        :meth:`limit_torque` and :meth:`limit_travel`, read them back; safe twice."""
+        try:
+            self.torque_cap.restore()
+        finally:
+            self.travel_cap.restore()
 
     # ------------------------------------------------------------------ parameters / DCF
     def read_parameters(self) -> list[dict]:
