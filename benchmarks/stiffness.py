@@ -50,17 +50,17 @@ def _verification_errors(bp, result, seed: int) -> tuple[float, float]:
     figures, simulated on the plant as the tool runs them."""
     ts = bp.sample_time_s
     r = result.to_dict()
-    from sim.loop import PASS_THROUGH, Biquad, VelocityLoop, simulate_loop
+    from sim.loop import PASS_THROUGH, BiquadFilter, VelocityLoop, simulate_loop
 
-    pred = r["prediction"]
-    step = float(pred["step_rad_s"])
+    pred = result.prediction
+    step = float(pred.step_rad_s)
     quads = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in r["biquads"]]
     sp = [(b["b0"], b["b1"], b["b2"], b["a1"], b["a2"]) for b in (r.get("setpoint_filter") or {}).get("biquads", [])]
     loop = VelocityLoop(kp=r["pi"]["kp"], ti=r["pi"]["ti"], sample_time_s=ts,
-                        biquads=[Biquad(*q) for q in quads + [PASS_THROUGH] * (4 - len(quads))],
-                        setpoint_biquads=[Biquad(*q) for q in sp + [PASS_THROUGH] * (2 - len(sp))])
+                        biquads=[BiquadFilter(*q) for q in quads + [PASS_THROUGH] * (4 - len(quads))],
+                        setpoint_biquads=[BiquadFilter(*q) for q in sp + [PASS_THROUGH] * (2 - len(sp))])
     sim = PlantSimulator(bp.plant, ts, seed=seed)
-    duration = float(pred["time_s"][-1])
+    duration = float(pred.time_s[-1])
     n_hold = max(1, round(0.1 * duration / ts))
     n = n_hold + round(duration / ts)
     ref = np.where(np.arange(n) >= n_hold, step, 0.0)
@@ -70,13 +70,13 @@ def _verification_errors(bp, result, seed: int) -> tuple[float, float]:
     want = predicted_figures(pred)
     errs = [abs(got.time_constant_s / want.time_constant_s - 1), abs(got.peak_torque_nm / want.peak_torque_nm - 1),
             abs(got.overshoot - want.overshoot)]  # overshoot: a fraction of the step already
-    dist = r.get("disturbance") or {}
+    dist = result.disturbance
     derr = math.nan
-    if dist:
+    if dist is not None:
         dloop = response.DriveLoop(r["pi"]["kp"], r["pi"]["ti"], quads, LIMITS.torque_nm, ts, sp)
         dsim = PlantSimulator(bp.plant, ts, seed=seed + 100)
-        m = response.predict_disturbance(lambda tau: dsim.step(tau).velocity_rad_s, dloop, dist["speed_rad_s"],
-                                         dist["offset_nm"], dist["settle_s"], dist["after_s"])
+        m = response.predict_disturbance(lambda tau: dsim.step(tau).velocity_rad_s, dloop, dist.speed_rad_s,
+                                         dist.offset_nm, dist.settle_s, dist.after_s)
         dv = verify_disturbance(dict(time_s=m.time_s, velocity_rad_s=m.velocity_rad_s,
                                      offset_nm=m.offset_profile_nm), dist, ts)
         derr = max(abs(dv.measured.peak_drop_rad_s / dv.predicted.peak_drop_rad_s - 1),

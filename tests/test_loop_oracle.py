@@ -100,8 +100,8 @@ def test_same_torque_with_the_setpoint_filter_and_a_torque_offset():
     w_ref = np.repeat(rng.uniform(-200.0, 200.0, N // 250), 250)
     w_meas = w_ref + rng.normal(0.0, 20.0, N)
     offset = np.repeat(rng.uniform(-1.5, 1.5, N // 100), 100)
-    sim_loop = VelocityLoop(kp=4 * KP, ti=TI / 4, sample_time_s=TS, biquads=[Biquad(*q) for q in quads],
-                            setpoint_biquads=[Biquad(*q) for q in sp])
+    sim_loop = VelocityLoop(kp=4 * KP, ti=TI / 4, sample_time_s=TS, biquads=[BiquadFilter(*q) for q in quads],
+                            setpoint_biquads=[BiquadFilter(*q) for q in sp])
     tool_loop = response.DriveLoop(4 * KP, TI / 4, quads, TMAX, TS, sp)
     sim_tau, tool_tau = np.empty(N), np.empty(N)
     clipped = 0

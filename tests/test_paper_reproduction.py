@@ -20,9 +20,9 @@ SEED = 1
 
 
 @functools.cache
-def run(plant, paper_mode):
+def run(plant, paper_mode, pi_rule="stiff"):
     return run_procedure(SimulatedAxis(load_plant(plant), TS, seed=SEED), LIMITS,
-                         TuningOptions(paper_mode=paper_mode))
+                         TuningOptions(paper_mode=paper_mode, pi_rule=pi_rule))
 
 
 def rows():
@@ -79,7 +79,7 @@ def test_plan_and_gain_exactly_as_table_1():
             lv = run(plant, mode).excitation.levels
             assert [round(x.t_tot, 4) for x in lv] == [1.6835, 1.7003]
             assert [round(x.alpha, 4) for x in lv] == [0.0100, 0.0198]
-            assert round(run(plant, mode).pi.kp, 3) == 0.050
+            assert round(run(plant, mode, "paper").pi.kp, 3) == 0.050  # eq. 13
 
 
 def test_paper_mode_numbers():

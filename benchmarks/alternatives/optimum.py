@@ -20,7 +20,7 @@ import numpy as np
 from scipy import signal
 
 from commissioning.method import design, margins, pi, resonance, setpoint
-from commissioning.method.model import Mode
+from commissioning.method.model import ResonanceMode
 from sim.plant import frf_extrema, linear_model, time_constant
 
 from ..closed_loop import sampled_frf
@@ -56,7 +56,7 @@ def true_model(plant, sample_time_s: float) -> TrueModel | None:
     poles = sorted((p for p in np.linalg.eigvals(a) if p.imag > 1e-6), key=abs)
     grid = method_grid(sample_time_s)
     pairs = frf_extrema(plant, grid[0], grid[-1])
-    modes = [Mode(dip, 0.05, abs(p), -p.real / abs(p)) for (dip, _), p in zip(pairs, poles)]
+    modes = [ResonanceMode(dip, 0.05, abs(p), -p.real / abs(p)) for (dip, _), p in zip(pairs, poles)]
     load = 5 if plant.three_mass else 3
     num, den = true_transfer(plant, load, plant.i)
     return TrueModel(modes, num, den)
