@@ -14,12 +14,15 @@ times and event timers are not simulated. Only byte-aligned entries of 8, 16, 32
 
 from __future__ import annotations
 
+import logging
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from canopen.sdo import SdoAbortedError
+
+logger = logging.getLogger(__name__)
 
 ABORT_VALUE_RANGE = 0x06090030  # value range of parameter exceeded
 ABORT_DEVICE_STATE = 0x08000022  # data cannot be transferred because of the present device state
@@ -125,14 +128,24 @@ class PdoEngine:
             if cob & COB_INVALID or (comm + n) not in self.od or (mapping + n) not in self.od:
                 continue
             count = self.values.get((mapping + n, 0), 0) or 0
+            if count == 0:
+                continue  # CiA 301: no mapped object, the mapping is disabled
             entries, offset = [], 0
             for sub in range(1, count + 1):
                 raw = self.values.get((mapping + n, sub)) or 0
                 index, subindex, bits = raw >> 16, (raw >> 8) & 0xFF, raw & 0xFF
                 fmt = None if index in DUMMY_INDICES else self._struct(index, subindex)
+                if index not in DUMMY_INDICES and (fmt is None or fmt.size * 8 != bits):
+                    # a file's mapping of an object it does not have (or at another length):
+                    # the drive does not use that PDO (a master's mapping is checked on writing)
+                    logger.warning("PDO 0x%04X entry %d (0x%08X) maps nothing this drive has: "
+                                   "the PDO is not used", mapping + n, sub, raw)
+                    break
                 entries.append(Entry((index, subindex), offset, fmt))
                 offset += bits // 8
-            out.append(Pdo(n + 1, cob & COB_ID_MASK, self.values.get((comm + n, 2), 255), tuple(entries), offset))
+            else:
+                out.append(Pdo(n + 1, cob & COB_ID_MASK, self.values.get((comm + n, 2), 255),
+                               tuple(entries), offset))
         return out
 
     def _var(self, index: int, subindex: int) -> ODVariable | None:
@@ -147,8 +160,10 @@ class PdoEngine:
         except KeyError:
             return None
 
-    def _struct(self, index: int, subindex: int) -> struct.Struct:
+    def _struct(self, index: int, subindex: int) -> struct.Struct | None:
         var = self._var(index, subindex)
+        if var is None or var.data_type not in var.STRUCT_TYPES:
+            return None
         return struct.Struct("<" + var.STRUCT_TYPES[var.data_type].format.lstrip("<"))
 
     # --- reception and transmission --------------------------------------------------------

@@ -170,6 +170,7 @@ def test_elmo_dcf_takes_its_configured_values(channel):
             while (msg := bus.recv(0.5)) is not None:
                 seen.add(msg.arbitration_id)
             assert {0x183, 0x383} <= seen  # TPDO1 and TPDO3: transmission type 1 in the DCF
+            assert 0x283 not in seen  # TPDO2: no mapped object in the DCF, the mapping is disabled
         finally:
             bus.shutdown()
             m.close()
