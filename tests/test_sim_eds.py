@@ -152,6 +152,35 @@ def test_remapping_out_of_order_is_refused_per_cia_301(channel):
             m.close()
 
 
+def test_a_remapped_pdo_is_stored_by_save_and_forgotten_by_reset_communication(channel):
+    with _drive(channel, EPOS4, "epos4"):
+        m = Master(channel, EPOS4, 2)
+        try:
+            def remap(entry):
+                m.write(0x1800, 1, 0x80000182)
+                m.write(0x1A00, 0, 0)
+                m.write(0x1A00, 1, entry)
+                m.write(0x1A00, 0, 1)
+                m.write(0x1800, 1, 0x182)
+
+            def reset(command):
+                m.node.nmt.send_command(command)
+                m.node.nmt.wait_for_bootup(SDO_TIMEOUT_S)
+
+            remap(0x606C0020)
+            reset(0x82)  # reset communication: the mapping back to its power-on value
+            assert m.read(0x1A00, 1) == 0x60410010
+            remap(0x606C0020)
+            m.write(0x1010, 1, 0x65766173)  # "save"
+            reset(0x81)  # reset node: the stored mapping
+            assert m.read(0x1A00, 1) == 0x606C0020 and m.read(0x1800, 1) & 0x7FF == 0x182
+            m.write(0x1011, 1, 0x64616F6C)  # "load": the file's defaults at the next reset
+            reset(0x81)
+            assert m.read(0x1A00, 1) == 0x60410010
+        finally:
+            m.close()
+
+
 def test_elmo_dcf_takes_its_configured_values(channel):
     with _drive(channel, ELMO, "elmo", node_id=3) as drive:
         m = Master(channel, ELMO, 3)
