@@ -388,7 +388,7 @@ def recomputed_margins(d: Mapping[str, Any], where: str = "result.json"):
     Assumes the fields passed
     :func:`check_result`'s type checks. Returns :class:`commissioning.method.margins.Margins`.
     """
-    from .method import margins, pi
+    from .method import margins, pi, resonance
 
     f = _Fields(where)
     ts = float(d["sample_time_s"])
@@ -410,10 +410,7 @@ def recomputed_margins(d: Mapping[str, Any], where: str = "result.json"):
         wm, hm = np.concatenate([w, ext]), np.concatenate([h, anchor * model(ext)])
     else:
         wm, hm = w, h
-    z1 = np.exp(-1j * wm * ts)
-    filters = np.ones(wm.size, complex)
-    for b0, b1, b2, a1, a2 in quads:
-        filters *= (b0 + b1 * z1 + b2 * z1 * z1) / (1.0 + a1 * z1 + a2 * z1 * z1)
+    filters = resonance.cascade_response(quads, wm, ts)
     with np.errstate(all="ignore"):
         loop = margins.loop_gain(wm, hm, pi.pi_response(kp, ti, wm, ts), filters, ts)
         if not np.all(np.isfinite(loop)) or np.any(loop == 0):

@@ -210,11 +210,15 @@ def biquad_stable(bq: Biquad) -> bool:
 
 
 def cascade_response(biquads, omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
-    """Frequency response of the discrete biquads in series at omega (rad/s)."""
+    """Frequency response of the discrete biquads in series at omega (rad/s).
+
+    ``biquads``: :class:`Biquad` records, or ``(b0, b1, b2, a1, a2)`` tuples as the drive holds them.
+    """
     z1 = np.exp(-1j * np.asarray(omega_rad_s, float) * sample_time_s)
     out = np.ones(z1.shape, complex)
     for bq in biquads:
-        out *= (bq.b0 + bq.b1 * z1 + bq.b2 * z1 * z1) / (1.0 + bq.a1 * z1 + bq.a2 * z1 * z1)
+        b0, b1, b2, a1, a2 = (bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) if isinstance(bq, Biquad) else bq
+        out *= (b0 + b1 * z1 + b2 * z1 * z1) / (1.0 + a1 * z1 + a2 * z1 * z1)
     return out
 
 
