@@ -241,6 +241,8 @@ def _pi(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[
                   rule=f"0 < kp <= {kp_max:.4g}, {MAX_KP_FACTOR:g} x eq. 13's limits.torque_nm / "
                        "limits.max_step_rad_s")
     ti = f.number(sec, "ti", "pi.ti", lo=0.0, hi=MAX_TI_S)
+    for k in ("integral_gain_nm_rad", "torque_ripple_nm"):  # the report shows them (a stiff PI)
+        f.number(sec, k, f"pi.{k}", required=False)
     return kp, ti
 
 
@@ -276,7 +278,12 @@ def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
     :data:`MAX_SETPOINT_BIQUADS` slots."""
     sec = f.section(d, "setpoint_filter", "setpoint_filter", required=False)
     if sec:
-        _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
+        quads = _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
+        for k in ("lag_s", "peak_torque_nm", "overshoot"):  # the report shows them
+            f.number(sec, k, f"setpoint_filter.{k}", lo=0.0, required=bool(quads))
+        mode = f.section(sec, "notch_mode", "setpoint_filter.notch_mode", required=False)
+        if mode is not None:
+            f.number(mode, "omega_rad_s", "setpoint_filter.notch_mode.omega_rad_s", lo=0.0, lo_open=True)
 
 
 def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
@@ -314,7 +321,7 @@ def _frf(f: _Fields, d: Mapping[str, Any], ts: float) -> tuple[np.ndarray, np.nd
 
 def _model(f: _Fields, d: Mapping[str, Any]):
     """The model section; returns the fitted model with its resonances when there is one."""
-    from .method.model import Mode, RationalFit
+    from .method.model import ResonanceMode, RationalFit
 
     sec = f.section(d, "model", "model")
     f.number(sec, "k", "model.k", lo=0.0, lo_open=True)
@@ -328,7 +335,7 @@ def _model(f: _Fields, d: Mapping[str, Any]):
     for n, m in enumerate(f.array(fit, "modes", f"{p}.modes")):
         if not isinstance(m, dict):
             raise f.fail(f"{p}.modes[{n}]", f"must be an object, got {_show(m)}")
-        modes.append(Mode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
+        modes.append(ResonanceMode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
                              for k in ("omega_zero", "zeta_zero", "omega_pole", "zeta_pole")}))
     rms = f.number(fit, "rms_error", f"{p}.rms_error", lo=0.0, required=False)
     top = f.number(fit, "band_top_rad_s", f"{p}.band_top_rad_s", lo=0.0, lo_open=True, required=False)

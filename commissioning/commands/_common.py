@@ -172,11 +172,21 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
         elif _is_virtual(bus, interface):
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
             extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
+        opened: list[Any] = []
+        stack.callback(lambda: opened and _say_limits_left(opened[0], console))  # after the close
         drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
                                                  eds_path=c.eds, profile=c.profile, **extra))
+        opened.append(drive)
         console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
+
+
+def _say_limits_left(drive: Any, console: Console) -> None:
+    """Say so when the session could not write back the drive's own limits on closing."""
+    left = getattr(drive, "limits_left", None)
+    if left:
+        console.note(f"warning: {left}")
 
 
 def _start_simulator(c: Connection, channel: str, stack: contextlib.ExitStack) -> tuple[float, str]:
@@ -253,13 +263,13 @@ def show_limits(console: Console, limits: Any) -> None:
                 f"motor inertia {limits.motor_inertia_kg_m2:g} kg m^2")
 
 
-def set_sample_time(od: OpenDrive, want: float | None) -> float:
+def set_sample_time(opened: OpenDrive, want: float | None) -> float:
     """Set the drive's cycle (0x1006) to ``want`` s (None: leave it); return the cycle in use."""
-    current = float(od.info.sample_time_s)
+    current = float(opened.info.sample_time_s)
     if want is None or math.isclose(want, current, rel_tol=1e-9, abs_tol=1e-9):
         return current
     try:
-        od.drive.set_sample_time(want)
+        opened.drive.set_sample_time(want)
     except ParameterWriteError as exc:
         raise UsageError(f"the drive does not accept a sample time of {want:g} s "
                          f"({exc})") from exc
@@ -464,7 +474,7 @@ def check_verification_step(prediction: Any, limits: Any, offset_rad: float = 0.
     return prediction
 
 
-def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: float,
+def write_and_verify(opened: OpenDrive, result: Any, limits: Any, sample_time_s: float,
                      console: Console, keep_on_failure: bool = False, offset_rad: float = 0.0) -> Written:
     """Write PI and biquads and read them back, run the closed-loop velocity step, and store only
     when it passes (or ``keep_on_failure``); else write the previous parameters back.
@@ -486,7 +496,7 @@ def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: flo
     from ..verification import step_onset, verify_step
 
     pred = check_verification_step(result.prediction, limits, offset_rad)
-    drive = od.drive
+    drive = opened.drive
     previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), biquads=biquad_tuples(result),
                                   setpoint_biquads=setpoint_tuples(result))
     console.say("Written and read back (not stored yet).")
@@ -530,7 +540,12 @@ def write_and_verify(od: OpenDrive, result: Any, limits: Any, sample_time_s: flo
                  "nothing was stored")
         console.say(f"Not stored      {holds}")
         return Written(step, onset, False, holds)
-    drive.restore_limits()  # the drive's own 0x6072 back before 0x1010 stores it
+    try:
+        drive.restore_limits()  # the drive's own 0x6072 and 0x607D back before 0x1010 stores them
+    except ParameterWriteError as exc:  # never store the session's limits: nothing new either
+        exc.record = step
+        exc.args = (f"{exc}; {_put_back(drive, previous)}",) + exc.args[1:]
+        raise
     drive.store_tuning(previous)
     if passed:
         holds = "the new parameters are stored"
