@@ -38,7 +38,7 @@ from commissioning.profiles import DriveProfile
 from . import dictionary
 from .cia402 import DeviceState, decode_command, next_state, statusword
 from .loop import BiquadFilter, VelocityLoop
-from .pdo import EVENT_TYPES, PdoEngine, PdoLengthError, is_pdo_parameter
+from .pdo import PdoEngine, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
 from .plant import PlantParameters
 from .presentation import (
@@ -47,6 +47,7 @@ from .presentation import (
     DEFAULT_TORQUE_CONSTANT_NM_PER_A,
     Presentation,
 )
+from .process_data import ProcessDataExchange
 from .store import ParameterStore
 
 logger = logging.getLogger(__name__)
@@ -55,7 +56,6 @@ ABORT_VALUE_RANGE = 0x06090030  # value range of parameter exceeded
 ABORT_DEVICE_STATE = 0x08000022  # data cannot be transferred because of the present device state
 ABORT_CANNOT_STORE = 0x08000020  # data cannot be transferred or stored (wrong signature)
 
-EMCY_PDO_LENGTH = 0x8210
 EMCY_OVER_SPEED = 0x8400
 EMCY_POSITION_LIMIT = 0x8612
 EMCY_SYNC_WATCHDOG = 0x8130  # CiA 301: life guard error or heartbeat error
@@ -63,7 +63,6 @@ TRIP_OVER_SPEED = 1  # EMCY byte 3
 TRIP_POSITION_LIMIT = 2
 TRIP_SYNC_WATCHDOG = 3
 ERROR_REGISTER_GENERIC = 0x01
-ERROR_REGISTER_COMMUNICATION = 0x10
 
 LOAD_SIGNATURE = 0x64616F6C  # "load", CiA 301 0x1011
 MIN_INTERPOLATION_S, MAX_INTERPOLATION_S = 1e-4, 1.0  # what a 0x60C2 may say
@@ -79,7 +78,7 @@ def _check_positive(rated_torque_nm: float, increments_per_rev: float, torque_co
             raise ValueError(f"{name} must be positive, got {x!r}")
 
 
-class SimulatedDrive:
+class SimulatedDrive(ProcessDataExchange):
     """A CiA 402 drive at ``node_id`` on its own python-can bus, simulating ``plant``.
 
     Parameters
@@ -401,63 +400,6 @@ class SimulatedDrive:
             if self.nmt_state != "OPERATIONAL" and self.state in (
                     DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
                 self._set_state(DeviceState.SWITCH_ON_DISABLED)  # lost the process data: disable
-
-    # --- process data --------------------------------------------------------------------
-    def _subscribe_rpdos(self) -> None:
-        """Listen to the COB-IDs of the valid RPDOs (they change when a master remaps)."""
-        if not hasattr(self, "network"):
-            return
-        ids = set(self.pdo.rpdos())
-        for cob_id in self._rpdo_ids - ids:
-            self.network.unsubscribe(cob_id, self._on_rpdo)
-        for cob_id in ids - self._rpdo_ids:
-            self.network.subscribe(cob_id, self._on_rpdo)
-        self._rpdo_ids = ids
-
-    def _on_rpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
-        if self.nmt_state != "OPERATIONAL":
-            return
-        with self._lock:
-            try:
-                received = self.pdo.decode_rpdo(can_id, data)
-            except PdoLengthError:
-                # CiA 301: "PDO not processed due to length error", error register bit 4
-                self.node.emcy.send(EMCY_PDO_LENGTH, ERROR_REGISTER_COMMUNICATION)
-                return
-            if received is None:
-                return
-            pdo, values = received
-            if pdo.transmission_type in EVENT_TYPES:
-                self._apply_process_data(values)  # event-driven: takes effect on arrival
-            else:
-                self._pending.update(values)  # synchronous: at the next SYNC
-
-    def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
-        with self._lock:
-            operational = self.nmt_state == "OPERATIONAL"
-            if operational:
-                pending, self._pending = self._pending, {}
-                self._apply_process_data(pending)
-            self.cycle()
-            self._syncs += 1
-            frames = self.pdo.tpdo_frames(self._syncs) if operational else []
-        for cob_id, payload in frames:
-            self.network.send_message(cob_id, payload)
-
-    def _apply_process_data(self, values: dict) -> None:
-        values = dict(values)
-        controlword = values.pop((0x6040, 0), None)
-        mode = values.get((0x6060, 0))
-        if mode is not None and mode not in self._modes:
-            values.pop((0x6060, 0))  # an unsupported mode by PDO is ignored, like by SDO
-        self._values.update(values)
-        if (0x6060, 0) in values:
-            self._apply_mode()
-        if self._tuning_keys & values.keys():
-            self._sync_loop_parameters()
-        if controlword is not None:
-            self._values[(0x6040, 0)] = controlword
-            self._apply_controlword(controlword)
 
     # --- the drive's cycle -----------------------------------------------------------------
     def cycle(self) -> Measurement:
