@@ -15,6 +15,7 @@ import json
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -70,6 +71,14 @@ def test_a_vendor_dictionary_through_coarse_units_finds_the_same_axis(tmp_path, 
     assert res["position_rad"] == pytest.approx(2 * 3.141592653589793 / 2**16)
     _assert_same_axis(result, reference)
     assert (out / "process-data.dbc").is_file()
+    # the friction staircase in whole torque counts, at least one a step
+    from commissioning.trace_io import read_trace
+
+    trace, _ = read_trace(out / "trace.csv")
+    stairs = np.unique(np.abs(trace.arrays("friction+")["torque_nm"]))
+    stairs = stairs[stairs > 0]
+    assert np.allclose(stairs / TORQUE_COUNT_NM, np.round(stairs / TORQUE_COUNT_NM), atol=1e-6)
+    assert stairs.size > 1 and np.diff(stairs).min() >= TORQUE_COUNT_NM * (1 - 1e-6)
     if profile == "cia402":
         assert "has no tuning objects; nothing vendor-specific is written" in r.output
 

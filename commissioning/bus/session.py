@@ -118,6 +118,9 @@ class CanTorqueAxis(Axis):
     def __init__(self, session: DriveSession):
         super().__init__(session.sample_time_s)
         self._session = session
+        #: SI per count of the torque commanded, the velocity and the position (the method
+        #: keeps its torque steps whole counts and takes a finer velocity from the position).
+        self.resolutions = dict(session.units.resolutions()) if session.units is not None else {}
 
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)

@@ -106,11 +106,20 @@ def law_samples(level: LevelPlan, sample_time_s: float, sign: float = 1.0) -> np
     return out
 
 
-def staircase(torque_limit_nm: float, n_steps: int, hold_samples: int, sign: float = 1.0
-              ) -> np.ndarray:
+def staircase(torque_limit_nm: float, n_steps: int, hold_samples: int, sign: float = 1.0,
+              resolution_nm: float = 0.0) -> np.ndarray:
     """Eq. 1 staircase: steps of ``torque_limit_nm / n_steps`` held ``hold_samples`` cycles each,
-    from the first step up to the limit, Nm (``n_steps * hold_samples`` values)."""
-    steps = np.arange(1, n_steps + 1) * (torque_limit_nm / n_steps)
+    from the first step up to the limit, Nm (``n_steps * hold_samples`` values).
+
+    With the drive's torque ``resolution_nm`` (Nm a count, 0: continuous) every step is a whole
+    number of counts, at least one: the staircase then has fewer, larger steps where the
+    limit over ``n_steps`` is finer than the drive can command.
+    """
+    step = torque_limit_nm / n_steps
+    if resolution_nm > 0:
+        step = max(1, round(step / resolution_nm)) * resolution_nm
+        n_steps = max(1, int(torque_limit_nm // step + 1e-9))
+    steps = np.arange(1, n_steps + 1) * step
     return sign * np.repeat(steps, hold_samples)
 
 

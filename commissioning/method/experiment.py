@@ -90,7 +90,8 @@ class _Runner:
             ax.phase = phase
             self.sup.new_move(phase)
             self.report(phase, 0.0)
-            stairs = excitation.staircase(lim.torque_nm, opt.n_steps, opt.hold_samples, sign)
+            stairs = excitation.staircase(lim.torque_nm, opt.n_steps, opt.hold_samples, sign,
+                                          (getattr(ax, "resolutions", None) or {}).get("torque_nm", 0.0))
             taus, vels = [], []
             k_det = None
             for k, planned in enumerate(stairs):

@@ -604,6 +604,21 @@ def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpo
     return response.predict_disturbance(plant_step, loop, speed, -magnitude, window_s, after)
 
 
+def _with_finer_velocity(trace, sample_time_s: float, resolutions):
+    """The trace the analysis reads: its velocity from the position where that is finer than the
+    drive's velocity object (:func:`.fine_velocity.finer_velocity`); the recorded trace is kept."""
+    import dataclasses
+
+    from .fine_velocity import finer_velocity
+
+    if not resolutions or not len(trace):
+        return trace, None
+    v, note = finer_velocity(trace.velocity_rad_s, trace.position_rad, sample_time_s, resolutions)
+    if note is None:
+        return trace, None
+    return dataclasses.replace(trace, velocity_rad_s=[float(x) for x in v]), note
+
+
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
                   progress: ProgressCallback | None = None) -> Result:
     """Experiment, ``axis.safe_stop()``, then analysis. A fault mid-experiment propagates (after
@@ -613,7 +628,10 @@ def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = No
     axis.safe_stop()  # zero torque and disabled while the analysis runs (no SYNC meanwhile)
     if progress is not None:
         progress("analysis", 0.0)
+    trace, note = _with_finer_velocity(trace, axis.sample_time_s, getattr(axis, "resolutions", None))
     result = analyze_trace(trace, axis.sample_time_s, limits, options, info)
+    if note is not None:
+        result.warnings.append(f"analysis: {note}")
     result.supervisor.inertia_estimate_kg_m2 = info["supervisor"].get("inertia_estimate_kg_m2")
     if progress is not None:
         progress("analysis", 1.0)
