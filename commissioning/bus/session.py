@@ -118,6 +118,9 @@ class CanTorqueAxis(Axis):
     def __init__(self, session: DriveSession):
         super().__init__(session.sample_time_s)
         self._session = session
+        #: SI per count of the torque commanded, the velocity and the position (the method
+        #: keeps its torque steps whole counts and takes a finer velocity from the position).
+        self.resolutions = dict(session.units.resolutions()) if session.units is not None else {}
 
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)
@@ -222,6 +225,8 @@ class DriveSession:
         self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
         self.travel_cap = TravelCap(self.sdo)
+        #: Set by :meth:`close` when it could not write back the drive's own limits: what it holds.
+        self.limits_left: str | None = None
         self._closed = False
         self._connected = False
         self.sample_time_s: float | None = None
@@ -277,7 +282,8 @@ class DriveSession:
 
     def close(self) -> None:
         """Safe stop if we hold the drive enabled, write back the drive's own max torque (after
-        :meth:`limit_torque`), stop listening, close the log; safe twice.
+        :meth:`limit_torque`) and PDO mapping, return the node to NMT PRE-OPERATIONAL when we
+        started it, stop listening, close the log; safe twice.
 
         The bus is left open (it is the caller's).
         """
@@ -289,13 +295,19 @@ class DriveSession:
             if self.torque_cap.own is not None or self.travel_cap.own is not None:
                 try:
                     self.restore_limits()
-                except Exception:
+                except Exception as e:
                     logger.exception("writing back the drive's own max torque or position limits failed")
+                    self.limits_left = (f"the drive's own max torque / software position limits could not be "
+                                        f"written back ({e}): it holds the session's until they are")
             if self.pdo_setup is not None and self.pdo_setup.saved:
                 try:
                     self._finish_pdo_mapping()
                 except Exception:
                     logger.exception("writing back the drive's own PDO mapping failed")
+            try:
+                self.watch.release()
+            except Exception:
+                logger.exception("NMT enter pre-operational of node %d failed", self.node_id)
         finally:
             self._closed = True
             if self.power is not None:

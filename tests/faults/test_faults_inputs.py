@@ -78,6 +78,8 @@ APPLY_CASES = [
      "setpoint_filter.biquads[0] has a static gain"),
     ("disturbance pushing", _set("disturbance.offset_nm", 5.0), "disturbance.offset_nm = 5 is out of range"),
     ("disturbance too fast", _set("disturbance.speed_rad_s", 1e4), "disturbance.speed_rad_s = 10000 is out of range"),
+    ("set-point biquad a2 1.2", _set("setpoint_filter.biquads.0.a2", 1.2), "setpoint_filter.biquads[0] is unstable"),
+    ("set-point lag a string", _set("setpoint_filter.lag_s", "x"), "setpoint_filter.lag_s = 'x' is not a number"),
     ("seven biquads", lambda d: d.__setitem__("biquads", d["biquads"] * 7), "biquads has 7 filters; the drive has 4"),
     ("no prediction", lambda d: d.pop("prediction"), "prediction is missing"),
     ("prediction step 1e6", _set("prediction.step_rad_s", 1e6), "prediction.step_rad_s = 1e+06 is out of range"),
