@@ -117,3 +117,21 @@ def test_a_braked_axis_pulled_on_by_its_load_is_braked_again():
     assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.95 * 500.0 + 1.0
     assert any(e["kind"] == "travel" for e in r.supervisor["events"])
     assert r.model["kind"] == MODEL_INERTIA
+
+
+#: A campaign plant (seed 2026, #47): two-mass, Jtot 21 Jm, tp 1.3 s, dip 59 rad/s; the
+#: rational fit fails (RMS 0.15), the inertia model is right (Jtot -0.6 %), but its replay over
+#: the whole band, two-mass ringing included, was 73 %: refused
+HEAVY_TWO_MASS = dict(Jm=0.00019184705030680411, JL=0.38142038977271997, Kf=0.30284827996768715,
+                      Bm=0.0031120048687950166, i=10.0, te=0.000166992403266915,
+                      K=1313.8889024508526, C=7.460665849936276, noise=0.009762467026410432,
+                      tau_load=0.12284384236793605)
+
+
+def test_an_inertia_model_is_replayed_below_the_first_dip():
+    plant = PlantParameters(**HEAVY_TWO_MASS)
+    r = run_procedure(SimulatedAxis(plant, TS, seed=2026047),
+                      Limits(10.0, 300.0, 500.0, None, plant.Jm), TuningOptions())
+    assert r.model["kind"] == MODEL_INERTIA
+    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
+    assert r.model["replay_error"] <= 0.5

@@ -137,6 +137,8 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
 #: mode) the inertia alone when the viscous friction is too small to measure.
 MODEL_FIRST_ORDER = "first-order"
 MODEL_INERTIA = "inertia"
+#: The replay of an inertia model also tries this tp, s (no viscous friction to speak of)
+INERTIA_REPLAY_TP_S = 1e4
 #: tp is measured when it is at most this fraction of the longest move: a move that ends before
 #: the speed approaches its steady state shows the inertia, not the viscous friction (tp 2 s
 #: on 1.7 s moves: k and tp 15 % apart between the fit and the reliable points, Jtot 3 % off)
@@ -390,12 +392,21 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
     # how a friction-dominated plant's distorted FRF is caught
     replay_lowpass = None
-    if d.pairs and (d.fit is not None or options.paper_mode):
+    # (an inertia model speaks for the rigid-body motion alone, fit or not)
+    if d.pairs and (d.fit is not None or options.paper_mode or estimate.kind == MODEL_INERTIA):
         replay_lowpass = 0.5 * min(p.omega_a for p in d.pairs)
-    replay = validation.replay_error(
-        [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
-         for label in excitation.EXCITATION_PHASES if label in segs],
-        k, tp, fr.kf, fr.load_torque_nm, ts, lowpass_rad_s=replay_lowpass)
+    records = [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
+               for label in excitation.EXCITATION_PHASES if label in segs]
+    replay = validation.replay_error(records, k, tp, fr.kf, fr.load_torque_nm, ts,
+                                     lowpass_rad_s=replay_lowpass)
+    if estimate.kind == MODEL_INERTIA:
+        # the inertia model says only tp >= its tp: the best of that family (the same Jtot,
+        # tp four times longer, or no viscous friction at all) is what the motion must match
+        jtot = tp / k
+        for tp_long in (4.0 * tp, INERTIA_REPLAY_TP_S):
+            replay = min(replay, validation.replay_error(records, tp_long / jtot, tp_long, fr.kf,
+                                                         fr.load_torque_nm, ts,
+                                                         lowpass_rad_s=replay_lowpass))
     if not replay <= options.max_replay_error:
         raise IdentificationError(
             f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {fr.kf:.4g} Nm) does not "
