@@ -120,13 +120,10 @@ class CanTorqueAxis(Axis):
     def __init__(self, session: DriveSession):
         super().__init__(session.sample_time_s)
         self._session = session
-<<<<<<< HEAD
         self._previous_nm = 0.0  # the torque the drive holds (enabled at zero torque)
-=======
         #: SI per count of the torque commanded, the velocity and the position (the method
         #: keeps its torque steps whole counts and takes a finer velocity from the position).
         self.resolutions = dict(session.units.resolutions()) if session.units is not None else {}
->>>>>>> main
 
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)
