@@ -72,6 +72,11 @@ class Presentation:
             values[(enc.index, 1)] = self.increments_per_rev
             if (enc.index, 2) in present:
                 values[(enc.index, 2)] = 1
+            if (0x6092, 1) in present and (0x6092, 2) in present:
+                # and the feed with it, so that a position unit stays one increment
+                values[(0x6092, 1)], values[(0x6092, 2)] = self.increments_per_rev, 1
+                if (0x6091, 1) in present and (0x6091, 2) in present:
+                    values[(0x6091, 1)], values[(0x6091, 2)] = 1, 1
 
     def units(self, values: dict) -> DriveUnits:
         """The drive's units from its own object values (and the defaults above)."""

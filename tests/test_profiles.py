@@ -180,6 +180,11 @@ def test_cia402_units_from_the_drive_and_overrides():
         resolve_units(p, {**drive, (0x6076, 0): 0})
     with pytest.raises(UsageError, match="0x608F"):
         resolve_units(p, {(0x6076, 0): 2500})
+    # the factor group: with a feed constant 0x6092, a position unit is one feed unit
+    group = {**drive, (0x608F, 1): 4096, (0x6091, 1): 3, (0x6091, 2): 1, (0x6092, 1): 1000, (0x6092, 2): 1}
+    assert resolve_units(p, group).position_rad_per_count == pytest.approx(2 * math.pi * 3 / 1000)
+    assert resolve_units(p, {**group, (0x6092, 1): 4096, (0x6091, 1): 1}).position_rad_per_count == \
+        pytest.approx(2 * math.pi / 4096)  # feed = increments per revolution: increments
     u = resolve_units(p, {(0x6076, 0): 0}, rated_torque_nm=10.0, increments_per_rev=1 << 16)
     assert u.torque_nm_per_count == pytest.approx(0.01)
     assert u.position_rad_per_count == pytest.approx(2 * math.pi / 65536)

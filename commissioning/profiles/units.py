@@ -8,7 +8,9 @@ a UsageError that names the object: the tool never guesses a unit.
 
 The CiA 402 unit code 0x60A9 (velocity) is read as: bits 31-24 a signed power of ten, bits
 23-16 the numerator unit, bits 15-8 the denominator unit (0x00B44700 = rev/min = rpm,
-0xFDB44700 = 0.001 rpm, 0x00100300 = rad/s).
+0xFDB44700 = 0.001 rpm, 0x00100300 = rad/s). Position in "increments" follows the factor group:
+0x608F encoder increments per motor revolution, and where the drive gives a feed constant 0x6092,
+one position unit is one feed unit (2 pi x gear 0x6091 / feed rad of the motor).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 SI_NUMERATOR_RAD = {0xB4: 2.0 * math.pi, 0x10: 1.0}  # revolution, radian
 SI_DENOMINATOR_S = {0x03: 1.0, 0x47: 60.0}  # second, minute
 RPM_SI_UNIT = 0x00B44700
+GEAR_RATIO, FEED_CONSTANT = 0x6091, 0x6092  # the factor group besides 0x608F
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,12 @@ def cycle_values(spec: CycleSpec, sample_time_s: float) -> list[tuple[int, int, 
     return [(i, 1, value), (i, 2, spec.index_exponent)]  # INTEGER8, signed
 
 
+def _ratio(values: Mapping[tuple[int, int], int], index: int) -> float | None:
+    """sub 1 / sub 2 of a factor-group object, None where absent or 0."""
+    num, den = values.get((index, 1)), values.get((index, 2))
+    return num / den if num and den else None
+
+
 def _signed8(raw: int) -> int:
     """0x60C2:02 is INTEGER8; canopen gives it signed, a raw byte is 0..255."""
     return raw - 256 if raw >= 128 else int(raw)
@@ -175,11 +184,18 @@ def resolve_units(profile: DriveProfile, values: Mapping[tuple[int, int], int], 
             inc, revs = _value(values, x.encoder, 1), _value(values, x.encoder, 2)
             # 1 increment per revolution (the Elmo DCF's default) is a placeholder, no encoder
             per_rev = inc / (revs or 1) if inc and inc > 1 else None
+        from_drive = per_rev is not None and increments_per_rev is None
         per_rev = per_rev or x.increments_per_rev
         if not per_rev or per_rev <= 0:
             raise UsageError(f"the drive gives no encoder increments per revolution ({x.encoder}:01 "
                              "is absent or 0): give them")
         rad_per_count = 2.0 * math.pi / per_rev
+        feed = _ratio(values, FEED_CONSTANT)
+        if from_drive and feed is not None:
+            # CiA 402 factor group: a position unit is one feed unit, 2 pi gear / feed rad of the
+            # motor (gear 0x6091 motor per shaft revolutions, feed 0x6092 feed per shaft revolution);
+            # a drive whose feed is its increments per revolution counts in increments
+            rad_per_count = 2.0 * math.pi * (_ratio(values, GEAR_RATIO) or 1.0) / feed
 
     if v.unit == "scale":
         vel = v.scale_rad_s
@@ -206,6 +222,7 @@ def objects_to_read(profile: DriveProfile) -> tuple[ObjectRef, ...]:
         out.append(v.si_unit)
     if x.unit == "increments" and x.encoder is not None:
         out += [ObjectRef(x.encoder.index, 1), ObjectRef(x.encoder.index, 2)]
+        out += [ObjectRef(i, s) for i in (GEAR_RATIO, FEED_CONSTANT) for s in (1, 2)]
     c = profile.cycle.object
     if profile.cycle.kind == "period_us":
         out.append(ObjectRef(c.index, 0))
