@@ -172,11 +172,11 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
         elif _is_virtual(bus, interface):
             # an in-process drive on a virtual bus: a late TPDO means a busy CPU, not a lost drive
             extra.setdefault("tpdo_timeout_s", VIRTUAL_TPDO_TIMEOUT_S)
-        opened: list[Any] = []
-        stack.callback(lambda: opened and _say_limits_left(opened[0], console))  # after the close
+        sessions: list[Any] = []  # the session, once made (for the note after the close)
+        stack.callback(lambda: sessions and _say_limits_left(sessions[0], console))  # after the close
         drive = stack.enter_context(DriveSession(bus, node_id=c.node_id, pacing=c.pacing, log_file=log_file,
                                                  eds_path=c.eds, profile=c.profile, **extra))
-        opened.append(drive)
+        sessions.append(drive)
         console.note(f"connecting to node {c.node_id} on the {where} ({drive.pacing} pacing)")
         info = drive.connect()
         yield OpenDrive(drive, info, plant_jm, where)
