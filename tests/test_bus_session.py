@@ -217,7 +217,7 @@ def test_enable_from_fault(session, drive, sdo):
 
 
 def test_realtime_pacing_runs(bus, drive):
-    with DriveSession(bus, pacing="realtime") as s:
+    with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
         s.connect()
         axis = s.torque_axis()
         for _ in range(20):

@@ -39,7 +39,7 @@ def test_own_clock_ticks_without_sync_and_the_watchdog_counts_syncs(channel):
     with _drive(channel, sync_watchdog_s=0.3) as drive:
         bus = open_bus(interface="virtual", channel=channel)
         try:
-            with DriveSession(bus, pacing="realtime") as s:
+            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
                 s.connect()
                 axis = s.torque_axis()
                 for _ in range(20):
@@ -62,7 +62,7 @@ def test_a_late_rpdo_holds_the_old_torque_another_cycle(channel):
     with _drive(channel, sync_watchdog_s=None) as drive:
         bus = open_bus(interface="virtual", channel=channel)
         try:
-            with DriveSession(bus, pacing="realtime") as s:
+            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
                 s.connect()
                 axis = s.torque_axis()
                 for _ in range(5):
@@ -88,14 +88,15 @@ def test_a_late_rpdo_holds_the_old_torque_another_cycle(channel):
             bus.shutdown()
 
 
-def test_realtime_records_timing_and_flags_late_syncs(channel):
+@pytest.mark.parametrize("periodic_sync", [False, True])
+def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     """Against the drive on its own clock: the SYNC dates and counters are recorded; the trace
     flags as late exactly the cycles whose SYNC went out more than half a cycle after its date
     (the drive ticked once more with the old torque) and records the commands."""
     with _drive(channel, sync_watchdog_s=None):
         bus = open_bus(interface="virtual", channel=channel)
         try:
-            with DriveSession(bus, pacing="realtime") as s:
+            with DriveSession(bus, pacing="realtime", periodic_sync=periodic_sync) as s:
                 s.connect()
                 axis = s.torque_axis()
                 commands = [0.2 * (k % 7) for k in range(300)]

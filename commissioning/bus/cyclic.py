@@ -27,6 +27,8 @@ import time
 
 import can
 
+import logging
+
 from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
@@ -34,10 +36,16 @@ from .pdo import TPDO_ROLES, ProcessData
 from .timing import LATE_SYNC_FRACTION, CycleTiming
 from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
 
+logger = logging.getLogger(__name__)
+
 PACINGS = ("lockstep", "realtime")
 
 #: In realtime, the TPDOs of a cycle not in this many cycles after its SYNC are lost.
 LOST_TPDO_CYCLES = 3
+#: With a periodic SYNC: how long after its SYNC a drive's TPDO set comes at the earliest, in
+#: cycles (the grid's origin is the earliest answer less this; a set answers the last SYNC of
+#: the grid before it).
+ANSWER_DELAY_CYCLES = 0.15
 
 
 class NoTpdo(Exception):
@@ -74,8 +82,16 @@ class CyclicExchange:
         Our sent frames are logged there.
     """
 
-    def __init__(self, bus: can.BusABC, pd: ProcessData, watch: NodeWatch, pacing: str, traffic_log=None):
+    def __init__(self, bus: can.BusABC, pd: ProcessData, watch: NodeWatch, pacing: str, traffic_log=None,
+                 periodic_sync: bool = True):
         self.pd = pd
+        self._bus = bus
+        #: Realtime: SYNC by ``bus.send_periodic`` (on SocketCAN the kernel's broadcast manager,
+        #: elsewhere python-can's timer thread) when the interface has it, else by this thread.
+        self.periodic_sync = periodic_sync
+        self._sync_task = None
+        self._sync_start = 0.0
+        self._last_sync_n = -1
         self.watch = watch
         self.pacing = pacing
         self._log = traffic_log
@@ -243,8 +259,18 @@ class CyclicExchange:
         return self.timing.overruns
 
     def restart_clock(self) -> None:
-        """Realtime pacing starts a new SYNC grid at the next cycle."""
+        """Realtime pacing starts a new SYNC grid at the next cycle (a periodic SYNC stops)."""
         self._next_sync = None
+        self.stop_sync()
+
+    def stop_sync(self) -> None:
+        """Stop the periodic SYNC, if one runs."""
+        task, self._sync_task = self._sync_task, None
+        if task is not None:
+            try:
+                task.stop()
+            except can.CanError as e:
+                logger.error("stopping the periodic SYNC failed: %s", e)
 
     def exchange(self, all_rpdos: bool, timeout_s: float) -> None:
         """The RPDOs (those of every cycle, or all), SYNC, wait for every TPDO (:class:`NoTpdo` if not)."""
@@ -252,6 +278,8 @@ class CyclicExchange:
         send = self.send
         frames = self._rx if all_rpdos else self._rx_every
         if self.pacing == "realtime":
+            if self.periodic_sync and self._periodic_exchange(frames, timeout_s):
+                return
             self._realtime_exchange(frames, timeout_s)
             return
         done.acquire(False)  # re-take it if a late set of a timed-out cycle released it
@@ -262,6 +290,64 @@ class CyclicExchange:
         self.stats["sync"] += 1
         if not done.acquire(True, timeout_s):
             raise NoTpdo()
+
+    def _periodic_exchange(self, frames, timeout_s: float) -> bool:
+        """The RPDOs now, then the TPDO set of the next SYNC of the periodic task (False: the
+        interface has no periodic send; the caller times the SYNC itself).
+
+        The SYNC dates are the task's grid, ``start + n Ts``; a set is the answer to the last
+        SYNC before it came. The RPDOs belong to the first SYNC after they went out: a set that
+        answers an earlier one reports the torque held (late RPDO); a set more than one SYNC
+        after the last one means the drive ran SYNCs whose answers we did not take (late SYNC
+        for the trace: it ticked unrecorded).
+        """
+        ts = self.sample_time_s
+        timing = self.timing
+        done = self._rx_done
+        send = self.send
+        done.acquire(False)
+        self._want = self._all
+        for msg, _, _ in frames:
+            send(msg)
+        sent = time.perf_counter()
+        if self._sync_task is None:
+            try:
+                self._sync_task = self._bus.send_periodic(self.sync, ts)
+            except (NotImplementedError, can.CanError) as e:
+                logger.info("no periodic SYNC on this interface (%s): timing it here", e)
+                self.periodic_sync = False
+                return False
+            self._sync_start = None  # the grid's origin: from the first answer
+            self._last_sync_n = -1
+            belongs = 0
+        else:
+            belongs = int((sent - self._sync_start) // ts) + 1
+        if not done.acquire(True, LOST_TPDO_CYCLES * ts):
+            if self._lost_since is None:
+                self._lost_since = sent
+            if time.perf_counter() - self._lost_since >= timeout_s:
+                raise NoTpdo()
+            timing.lost_tpdos += 1
+            self.lost = True
+            self.rpdo_late = self.sync_late = False
+            return True
+        got = time.perf_counter()
+        if self._sync_start is None:
+            self._sync_start = got - ANSWER_DELAY_CYCLES * ts
+        n = max(int((got - self._sync_start) // ts), self._last_sync_n + 1)
+        # the origin follows the earliest answer seen (the first may have come late)
+        self._sync_start = min(self._sync_start, got - (n + ANSWER_DELAY_CYCLES) * ts)
+        self.stats["sync"] = n + 1
+        timing.sync_dates_s.append(got)
+        self.rpdo_late = n < belongs  # answers a SYNC before the one the RPDOs belong to
+        self.sync_late = n > self._last_sync_n + 1 and self._last_sync_n >= 0
+        timing.late_rpdos += self.rpdo_late
+        timing.late_syncs += self.sync_late
+        timing.overruns += max(0, n - self._last_sync_n - 1) if self._last_sync_n >= 0 else 0
+        self._last_sync_n = n
+        self.lost = self._lost_since is not None
+        self._lost_since = None
+        return True
 
     def _realtime_exchange(self, frames, timeout_s: float) -> None:
         """RPDOs now (the window after the last TPDOs), SYNC at its date, the TPDOs within

@@ -161,6 +161,9 @@ class DriveSession:
         CANopen node id 1..127.
     pacing : {"lockstep", "realtime"} or None
         SYNC pacing; ``None``: lockstep on the virtual bus, realtime elsewhere.
+    periodic_sync : bool
+        Realtime: SYNC by python-can's ``send_periodic`` (SocketCAN: the kernel's broadcast
+        manager, can-bcm) while the drive is cyclic; False: timed by this thread.
     log_file : path-like or None
         Write the whole bus traffic there with ``can.Logger`` (format from the suffix).
     tpdo_timeout_s : float
@@ -201,7 +204,8 @@ class DriveSession:
     def __init__(self, bus: can.BusABC, node_id: int = 1, pacing: str | None = None, log_file=None,
                  tpdo_timeout_s: float = 0.1, sdo_timeout_s: float = 0.5, eds_path=None, profile=None,
                  store_pdo_mapping: bool = False, rated_torque_nm: float | None = None,
-                 increments_per_rev: float | None = None, torque_constant_nm_per_a: float | None = None):
+                 increments_per_rev: float | None = None, torque_constant_nm_per_a: float | None = None,
+                 periodic_sync: bool = True):
         from ..profiles import DriveProfile, load_profile
 
         if not (isinstance(node_id, int) and 1 <= node_id <= 127):
@@ -216,6 +220,7 @@ class DriveSession:
         self.bus = bus
         self.node_id = node_id
         self.pacing = pacing
+        self._periodic_sync = bool(periodic_sync)
         self.tpdo_timeout_s = float(tpdo_timeout_s)
         self.sdo_timeout_s = float(sdo_timeout_s)
         self.store_pdo_mapping = bool(store_pdo_mapping)
@@ -357,6 +362,7 @@ class DriveSession:
 
     def _detach(self) -> None:
         if self.cyclic is not None:
+            self.cyclic.stop_sync()
             self.cyclic.unsubscribe(self.network)
         if self.node_id in self.network:
             del self.network[self.node_id]
@@ -430,7 +436,8 @@ class DriveSession:
         first = self.cyclic is None
         if first:
             self.pd = process_data(profile, self.node.object_dictionary, self.units, self.node_id)
-            self.cyclic = CyclicExchange(self.bus, self.pd, self.watch, self.pacing, self._log)
+            self.cyclic = CyclicExchange(self.bus, self.pd, self.watch, self.pacing, self._log,
+                                         periodic_sync=self._periodic_sync)
             self.power = Cia402Power(self.sdo, self.cyclic, self.watch, safe_stop_objects(profile))
             self.torque_cap.configure(profile.torque.max, self.units.torque_nm_per_count)
             self.travel_cap.configure(profile.position.limits, profile.position.actual,
