@@ -9,7 +9,9 @@ the step):
 
 - time constant: time until the velocity first reaches 63.2 % of the step, s;
 - overshoot: ``(max velocity - step) / step`` (0 when the response never passes the step);
-- peak torque: the largest |torque| after the onset, Nm.
+- peak torque: the largest |torque| after the onset, Nm;
+- settling: the time from the onset until the velocity stays within ``SETTLING_BAND`` (2 %) of
+  the step, s (NaN: not within the record).
 
 Tolerances (module constants, so a test or a caller can see and change them):
 
@@ -20,6 +22,8 @@ Tolerances (module constants, so a test or a caller can see and change them):
 - peak torque no more than ``PEAK_TORQUE_RTOL`` (30 %) above the prediction plus
   ``PEAK_TORQUE_ATOL_NM`` (0.1 Nm, a Coulomb friction's worth), and never above the torque
   limit when one is given;
+- settling within ``SETTLING_RTOL`` (30 %) of the prediction or ``SETTLING_ATOL_SAMPLES`` (5)
+  sample times, whichever is larger (checked when both settle within their records);
 - the response reaches 63.2 % of the step at all within the recorded window.
 """
 
@@ -45,6 +49,9 @@ TIME_CONSTANT_ATOL_SAMPLES = 3
 OVERSHOOT_ATOL = 0.10
 PEAK_TORQUE_RTOL = 0.30
 PEAK_TORQUE_ATOL_NM = 0.1
+SETTLING_BAND = 0.02
+SETTLING_RTOL = 0.30
+SETTLING_ATOL_SAMPLES = 5
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,18 @@ class StepFigures:
     time_constant_s: float
     overshoot: float
     peak_torque_nm: float
+    settling_s: float = math.nan
+
+
+def settling_time_s(time_s: np.ndarray, normalised: np.ndarray) -> float:
+    """Time (from ``time_s``'s origin) after which ``normalised`` (1.0 = the step) stays within
+    :data:`SETTLING_BAND` of 1; NaN when its last sample is still outside."""
+    outside = np.flatnonzero(np.abs(np.asarray(normalised, float) - 1.0) > SETTLING_BAND)
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] == normalised.size - 1:
+        return math.nan
+    return float(time_s[outside[-1] + 1])
 
 
 @dataclass(frozen=True)
@@ -74,6 +93,8 @@ class Verification:
         for part in ("measured", "predicted"):
             d[part] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                        for k, v in d[part].items()}
+            if d[part]["settling_s"] is None:  # not settled in the record, or an older file's
+                del d[part]["settling_s"]
         if self.disturbance is None:
             del d["disturbance"]
         else:
@@ -85,7 +106,7 @@ class Verification:
         """Read ``to_dict``'s layout back (a figure written as null: NaN)."""
         def figures(x: Mapping[str, Any]) -> StepFigures:
             return StepFigures(*(math.nan if x.get(k) is None else float(x[k])
-                                 for k in ("time_constant_s", "overshoot", "peak_torque_nm")))
+                                 for k in ("time_constant_s", "overshoot", "peak_torque_nm", "settling_s")))
         dist = d.get("disturbance")
         return cls(bool(d["passed"]), str(d["reason"]), float(d["step_rad_s"]), figures(d["measured"]),
                    figures(d["predicted"]), dict(d.get("tolerances") or {}),
@@ -95,7 +116,7 @@ class Verification:
 def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
                  torque_nm: Sequence[float], step_rad_s: float,
                  onset_s: float = 0.0) -> StepFigures:
-    """Time constant, overshoot and peak torque of a step response.
+    """Time constant, overshoot, peak torque and settling time of a step response.
 
     Parameters
     ----------
@@ -122,7 +143,7 @@ def step_figures(time_s: Sequence[float], velocity_rad_s: Sequence[float],
     tc = rise_time_constant_s(t, normalised)
     overshoot = max(0.0, float(np.max(normalised)) - 1.0)
     peak = float(np.max(np.abs(tau)))
-    return StepFigures(tc, overshoot, peak)
+    return StepFigures(tc, overshoot, peak, settling_time_s(t, normalised))
 
 
 def predicted_figures(prediction: StepPrediction) -> StepFigures:
@@ -138,8 +159,10 @@ def predicted_figures(prediction: StepPrediction) -> StepFigures:
         v = getattr(prediction, key)
         return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else fallback
 
+    t = np.asarray(prediction.time_s, float)
+    settling = settling_time_s(t, math.copysign(1.0, step) * np.asarray(prediction.velocity_rad_s, float) / abs(step))
     return StepFigures(pick("time_constant_s", computed.time_constant_s), pick("overshoot", computed.overshoot),
-                       pick("peak_torque_nm", computed.peak_torque_nm))
+                       pick("peak_torque_nm", computed.peak_torque_nm), settling)
 
 
 def step_onset(time_s, setpoint_rad_s, step_rad_s: float) -> float:
@@ -194,8 +217,11 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: StepPredict
                        np.asarray(measured["torque_nm"], float)[:end], step, onset)
     tc_tol = max(TIME_CONSTANT_RTOL * want.time_constant_s, TIME_CONSTANT_ATOL_SAMPLES * sample_time_s)
     peak_bound = want.peak_torque_nm * (1 + PEAK_TORQUE_RTOL) + PEAK_TORQUE_ATOL_NM
+    st_tol = max(SETTLING_RTOL * want.settling_s, SETTLING_ATOL_SAMPLES * sample_time_s)
     tolerances = {"time_constant_s": float(tc_tol), "overshoot": OVERSHOOT_ATOL,
                   "peak_torque_nm": float(peak_bound - want.peak_torque_nm)}
+    if math.isfinite(st_tol):
+        tolerances["settling_s"] = float(st_tol)
     reasons = []
     if not math.isfinite(got.time_constant_s):
         reasons.append(f"the velocity never reached {RISE_FRACTION:.1%} of the {step:g} rad/s step")
@@ -208,6 +234,10 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: StepPredict
     if got.peak_torque_nm > peak_bound:
         reasons.append(f"peak torque {got.peak_torque_nm:.3g} Nm, predicted "
                        f"{want.peak_torque_nm:.3g} Nm (bound {peak_bound:.3g} Nm)")
+    if (math.isfinite(want.settling_s) and math.isfinite(got.settling_s)
+            and abs(got.settling_s - want.settling_s) > st_tol):
+        reasons.append(f"settling {got.settling_s * 1e3:.1f} ms, predicted {want.settling_s * 1e3:.1f} ms "
+                       f"(tolerance {st_tol * 1e3:.1f} ms)")
     if torque_limit_nm is not None and got.peak_torque_nm > torque_limit_nm * (1 + 1e-9):
         reasons.append(f"peak torque {got.peak_torque_nm:.3g} Nm above the torque limit "
                        f"{torque_limit_nm:g} Nm")
@@ -216,7 +246,8 @@ def verify_step(measured: Mapping[str, Sequence[float]], prediction: StepPredict
     reason = (f"time constant {got.time_constant_s * 1e3:.2f} ms (predicted "
               f"{want.time_constant_s * 1e3:.2f}), overshoot {got.overshoot:.1%} (predicted "
               f"{want.overshoot:.1%}), peak torque {got.peak_torque_nm:.3g} Nm (predicted "
-              f"{want.peak_torque_nm:.3g})")
+              f"{want.peak_torque_nm:.3g}), settling {got.settling_s * 1e3:.1f} ms (predicted "
+              f"{want.settling_s * 1e3:.1f})")
     return Verification(True, reason, step, got, want, tolerances)
 
 

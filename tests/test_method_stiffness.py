@@ -92,3 +92,27 @@ def test_disturbance_check_fails_a_loop_softer_than_predicted():
     assert ok.passed, ok.reason
     soft = verify_disturbance(measure(0.5 * r.pi.kp), pred, bp.sample_time_s, r.noise.velocity_rms_rad_s)
     assert not soft.passed and "speed drop" in soft.reason
+
+
+def test_the_step_check_compares_the_settling_time():
+    """Measured exactly as predicted: passes with the settling figure; the same rise with the
+    last 3 % twenty times as far from the set-point settles later and fails on settling alone."""
+    from commissioning.verification import verify_step
+
+    r = tuned("rigid", 1)
+    pred = r.prediction
+    step = float(pred.step_rad_s)
+    ts = by_name("rigid").sample_time_s
+    v = np.asarray(pred.velocity_rad_s, float)
+
+    def measured(vel):
+        n = v.size
+        return dict(time_s=np.arange(1, n + 2) * ts, velocity_rad_s=np.concatenate([[0.0], vel]),
+                    torque_nm=np.concatenate([[0.0], pred.torque_nm]),
+                    setpoint_rad_s=np.concatenate([[0.0], np.full(n, step)]))
+
+    same = verify_step(measured(v), pred, ts, torque_limit_nm=LIMITS.torque_nm)
+    assert same.passed, same.reason
+    assert same.measured.settling_s == pytest.approx(same.predicted.settling_s, abs=ts)
+    slow = verify_step(measured(np.where(v > 0.97 * step, step - 20.0 * (step - v), v)), pred, ts)
+    assert not slow.passed and slow.reason.startswith("settling")
