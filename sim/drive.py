@@ -37,6 +37,7 @@ from commissioning.profiles import DriveProfile
 
 from . import dictionary
 from .cia402 import DeviceState, decode_command, next_state, statusword
+from .clock import CLOCKS, DriveClock
 from .loop import BiquadFilter, VelocityLoop
 from .pdo import PdoEngine, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
@@ -123,6 +124,11 @@ class SimulatedDrive(ProcessDataExchange):
         the motor's torque constant for gains in current units (default 1 Nm/A).
     supported_modes : tuple of int or None
         Modes of operation besides 0 (9 CSV, 10 CST); None: those the file's 0x6502 names.
+    clock : {"lockstep", "realtime"}
+        ``"lockstep"``: one cycle per SYNC (the master's timing does not show). ``"realtime"``:
+        the drive's own timer runs the cycle every Ts, locked to the SYNC (:mod:`sim.clock`):
+        synchronous RPDOs latched at a SYNC take effect at the next tick, the TPDOs carry that
+        tick's measurement, and a late RPDO or SYNC holds the old command another cycle.
     **bus_kwargs
         Passed to :class:`can.Bus` (bitrate, receive_own_messages, ...).
 
@@ -141,13 +147,18 @@ class SimulatedDrive(ProcessDataExchange):
                  rated_torque_nm: float = DEFAULT_RATED_TORQUE_NM,
                  increments_per_rev: int = DEFAULT_INCREMENTS_PER_REV,
                  torque_constant_nm_per_a: float = DEFAULT_TORQUE_CONSTANT_NM_PER_A,
-                 supported_modes: tuple[int, ...] | None = None,
+                 supported_modes: tuple[int, ...] | None = None, clock: str = "lockstep",
                  **bus_kwargs: Any):
         if bus is None and channel is None:
             raise ValueError("give a channel (with its interface) or a bus")
         if not 1 <= int(node_id) <= 127:
             raise ValueError(f"node id must be in 1..127, got {node_id!r}")
         _check_positive(rated_torque_nm, increments_per_rev, torque_constant_nm_per_a)
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+        self.clock: DriveClock | None = None
+        self._latched: dict = {}
+        self._tpdo_due: int | None = None  # the SYNC count whose TPDOs the next tick sends
         self.plant = plant
         self.node_id = int(node_id)
         self._seed = seed
@@ -205,6 +216,9 @@ class SimulatedDrive(ProcessDataExchange):
         # Boot-up frame, then PRE-OPERATIONAL, which starts the heartbeat (0x1017).
         self.node.nmt.send_command(NMT_RESET_NODE)
         self.node.nmt.send_command(NMT_ENTER_PRE_OPERATIONAL)
+        if clock == "realtime":
+            self.clock = DriveClock(self._tick, lambda: self.sample_time_s,
+                                    name=f"sim-drive-{self.node_id}-clock")
         if self._sync_watchdog_s is not None:
             self._watchdog = threading.Thread(target=self._watch_sync, daemon=True,
                                               name=f"sim-drive-{self.node_id}-sync-watchdog")
@@ -235,6 +249,8 @@ class SimulatedDrive(ProcessDataExchange):
         self._watchdog_stop.set()
         if self._watchdog is not None and self._watchdog is not threading.current_thread():
             self._watchdog.join()
+        if self.clock is not None:
+            self.clock.stop()
         self.node.nmt.stop_heartbeat()
         self.network.disconnect()
 
@@ -415,7 +431,8 @@ class SimulatedDrive(ProcessDataExchange):
             self.torque_demand_nm = tau
             self._measurement = self.simulator.step(tau)
             self.cycles += 1
-            self._last_cycle = time.monotonic()
+            if self.clock is None:
+                self._last_cycle = time.monotonic()
             self.time_s += self.sample_time_s
             if self.state in (DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
                 self._check_limits()

@@ -1,9 +1,13 @@
 """The drive's process data on the bus, a part of :class:`sim.drive.SimulatedDrive`: the RPDOs
 it listens to (those valid in its PDO engine now), taken at the next SYNC or, when event-driven,
 on arrival; on SYNC one cycle, then the TPDOs due (:mod:`sim.pdo`). Only in NMT OPERATIONAL.
+On its own clock (``clock="realtime"``, :mod:`sim.clock`) the SYNC only latches the RPDOs and
+asks for the TPDOs; the next tick applies them, runs the cycle and sends the TPDOs.
 """
 
 from __future__ import annotations
+
+import time
 
 from .pdo import EVENT_TYPES, PdoLengthError
 
@@ -45,6 +49,9 @@ class ProcessDataExchange:
                 self._pending.update(values)  # synchronous: at the next SYNC
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if self.clock is not None:
+            self._latch_at_sync()
+            return
         with self._lock:
             operational = self.nmt_state == "OPERATIONAL"
             if operational:
@@ -53,6 +60,33 @@ class ProcessDataExchange:
             self.cycle()
             self._syncs += 1
             frames = self.pdo.tpdo_frames(self._syncs) if operational else []
+        for cob_id, payload in frames:
+            self.network.send_message(cob_id, payload)
+
+    def _latch_at_sync(self) -> None:
+        """Own clock: latch the synchronous RPDOs for the next tick, which sends the TPDOs."""
+        now = time.perf_counter()
+        with self._lock:
+            if self.nmt_state == "OPERATIONAL":
+                self._latched.update(self._pending)
+                self._pending = {}
+                self._syncs += 1
+                self._tpdo_due = self._syncs
+            self._last_cycle = time.monotonic()  # the watchdog counts SYNCs, not ticks
+        self.clock.sync(now)
+
+    def _tick(self) -> None:
+        """Own clock: one tick: the latched RPDOs, the cycle, the TPDOs a SYNC asked for."""
+        with self._lock:
+            if self._closed:
+                return
+            operational = self.nmt_state == "OPERATIONAL"
+            if operational and self._latched:
+                latched, self._latched = self._latched, {}
+                self._apply_process_data(latched)
+            self.cycle()
+            due, self._tpdo_due = self._tpdo_due, None
+            frames = self.pdo.tpdo_frames(due) if operational and due is not None else []
         for cob_id, payload in frames:
             self.network.send_message(cob_id, payload)
 
