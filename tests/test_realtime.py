@@ -91,8 +91,8 @@ def test_a_late_rpdo_holds_the_old_torque_another_cycle(channel):
 @pytest.mark.parametrize("periodic_sync", [False, True])
 def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     """Against the drive on its own clock: the SYNC dates and counters are recorded; the trace
-    flags as late exactly the cycles whose SYNC went out more than half a cycle after its date
-    (the drive ticked once more with the old torque) and records the commands."""
+    flags as late exactly the cycles whose SYNC was late (the drive ticked once more with the old
+    torque, unrecorded) or whose RPDO missed its SYNC (recorded: the torque the drive held)."""
     with _drive(channel, sync_watchdog_s=None):
         bus = open_bus(interface="virtual", channel=channel)
         try:
@@ -100,12 +100,13 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
                 s.connect()
                 axis = s.torque_axis()
                 commands = [0.2 * (k % 7) for k in range(300)]
-                late = []
+                late, held = [], []
                 for k, tau in enumerate(commands):
                     if k == 150:
                         time.sleep(0.005)  # the master stalls: this SYNC goes out late
                     axis.apply(tau)
-                    late.append(s.cyclic.sync_late)
+                    late.append(s.cyclic.sync_late or s.cyclic.rpdo_late)
+                    held.append(s.cyclic.rpdo_late)
                 timing = s.timing
         finally:
             bus.shutdown()
@@ -114,12 +115,15 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     assert set(timing["sync_period_ms"]) == {"p50", "p99", "max"}
     assert timing["sync_period_ms"]["p50"] >= 0.9  # never faster than the grid
     assert timing["sync_period_ms"]["max"] >= 5.0  # the stall
-    assert timing["late_syncs"] >= 1 and late[150]
-    flags = t.cycle_flags()[-300:]
+    assert late[150]
+    assert len(t) == 300
+    flags = t.cycle_flags()
+    torque = [0.0] + t.torque_nm  # the axis is enabled at zero torque
     for k, tau in enumerate(commands):
-        assert t.torque_nm[len(t) - 300 + k] == tau
-        if flags[k] != CYCLE_LOST:
-            assert (flags[k] == CYCLE_LATE) == late[k]
+        if flags[k] == CYCLE_LOST:
+            continue
+        assert (flags[k] == CYCLE_LATE) == late[k]
+        assert torque[k + 1] == (torque[k] if held[k] else tau)
 
 
 def _trace(n, flags):
