@@ -64,3 +64,37 @@ def test_staircase_steps_are_whole_torque_counts():
     assert levels.max() <= 10.0 + 1e-12 and levels[0] == pytest.approx(0.01)
     # without a resolution the staircase is the paper's
     assert np.unique(excitation.staircase(10.0, 2000, 3)).size == 2000
+
+
+class _CoarseDrive:
+    """The rigid plant behind a drive's units: velocity in whole rpm, position in whole
+    increments (2^20 a revolution), torque in 10 mNm counts; ``resolutions`` as a CanTorqueAxis
+    states them."""
+
+    def __new__(cls, increments: int):
+        from commissioning.axis import SimulatedAxis
+        from sim.plant import load_plant
+
+        per = 2 * math.pi / increments
+
+        class Axis(SimulatedAxis):
+            resolutions = {"torque_nm": 0.01, "velocity_rad_s": RPM, "position_rad": per}
+
+            def _apply(self, torque_nm):
+                v, x = super()._apply(round(torque_nm / 0.01) * 0.01)
+                return round(v / RPM) * RPM, round(x / per) * per
+
+        return Axis(load_plant("rigid"), 1e-3, seed=2)
+
+
+def test_phase_one_reads_the_fine_velocity_behind_rpm_units():
+    """Behind rpm the onset of motion shows a whole rpm late; from 2^20 increments phase (i)
+    sees it earlier and Kf comes out as from fine units (fails on the rpm velocity: 0.0587)."""
+    from commissioning.method import Limits, TuningOptions
+    from commissioning.method.experiment import run_experiment
+
+    limits = Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
+                    motor_inertia_kg_m2=2.8e-4)
+    _, info = run_experiment(_CoarseDrive(2**20), limits, TuningOptions())
+    # the rigid plant's Kf = 0.05 Nm: 0.0509 from the position; 0.0587 from the rpm (0x606C)
+    assert info["kf_online_nm"] == pytest.approx(0.05, abs=0.004)

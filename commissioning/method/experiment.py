@@ -18,6 +18,7 @@ import numpy as np
 from ..axis import Axis, Trace
 from ..errors import IdentificationError
 from . import excitation, friction
+from .fine_velocity import position_velocity_resolution
 from .limits import Limits, TuningOptions
 from .supervisor import Supervisor
 
@@ -36,6 +37,12 @@ class _Runner:
         self.sup: Supervisor | None = None
         self.last = None  # last AxisSample
         self.last_torque = 0.0
+        # Phase (i) reads the velocity from the position where one position count per cycle is
+        # clearly finer than the drive's velocity object (fine_velocity.finer_velocity's rule)
+        res = getattr(axis, "resolutions", None) or {}
+        v_res, x_res = res.get("velocity_rad_s"), res.get("position_rad")
+        self.fine = bool(v_res and x_res and position_velocity_resolution(x_res, self.ts) < v_res / 2)
+        self.velocity = 0.0  # of the last cycle, as phase (i) reads it
 
     # one cycle through the supervisor
     def cycle(self, planned_nm: float):
@@ -45,6 +52,10 @@ class _Runner:
             tau = self.sup.command(planned_nm, self.last.time_s, self.last.velocity_rad_s,
                                    self.last.position_rad, self.last_torque)
         sample = self.axis.apply(tau)
+        if self.fine and self.last is not None:
+            self.velocity = (sample.position_rad - self.last.position_rad) / self.ts
+        else:
+            self.velocity = sample.velocity_rad_s
         self.last, self.last_torque = sample, tau
         if self.sup is not None:
             self.sup.check(tau, sample.velocity_rad_s, sample.position_rad)
@@ -60,8 +71,8 @@ class _Runner:
         limit = int(round(self.options.max_rest_s / self.ts))
         quiet = 0
         for _ in range(limit):
-            s = self.cycle(0.0)
-            quiet = quiet + 1 if abs(s.velocity_rad_s) <= self.threshold else 0
+            self.cycle(0.0)
+            quiet = quiet + 1 if abs(self.velocity) <= self.threshold else 0
             if quiet >= need:
                 return True
         self.warnings.append(f"{phase}: the axis did not come to rest within {self.options.max_rest_s:g} s")
@@ -75,7 +86,10 @@ class _Runner:
         ax.phase = excitation.NOISE
         self.report(ax.phase, 0.0)
         n_noise = max(10, int(round(opt.noise_window_s / self.ts)))
-        vs = [self.cycle(0.0).velocity_rad_s for _ in range(n_noise)]
+        vs = []
+        for _ in range(n_noise):
+            self.cycle(0.0)
+            vs.append(self.velocity)
         start = self.last.position_rad
         if friction.moving_at_rest(np.array(vs)):
             raise IdentificationError(
@@ -95,15 +109,16 @@ class _Runner:
             taus, vels = [], []
             k_det = None
             for k, planned in enumerate(stairs):
-                s = self.cycle(planned)
+                self.cycle(planned)
+                v = self.velocity
                 taus.append(self.last_torque)
-                vels.append(s.velocity_rad_s)
-                if (k_det is None and abs(s.velocity_rad_s) > self.threshold
+                vels.append(v)
+                if (k_det is None and abs(v) > self.threshold
                         and len(vels) > 1 and abs(vels[-2]) > self.threshold):
                     k_det = k  # two samples in a row: a single noise spike does not stop it
                 if k_det is not None:
                     # go on until the early motion is well above the threshold (onset fit)
-                    if abs(s.velocity_rad_s) > 8 * self.threshold or k - k_det >= 40:
+                    if abs(v) > 8 * self.threshold or k - k_det >= 40:
                         break
             else:
                 self.cycle(0.0)
