@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..axis import Axis, Trace
+from ..axis import CYCLE_LATE, CYCLE_LOST, Axis, Trace
 from ..errors import IdentificationError
 from . import (
     design,
@@ -137,6 +137,8 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
 #: mode) the inertia alone when the viscous friction is too small to measure.
 MODEL_FIRST_ORDER = "first-order"
 MODEL_INERTIA = "inertia"
+#: The replay of an inertia model also tries this tp, s (no viscous friction to speak of)
+INERTIA_REPLAY_TP_S = 1e4
 #: tp is measured when it is at most this fraction of the longest move: a move that ends before
 #: the speed approaches its steady state shows the inertia, not the viscous friction (tp 2 s
 #: on 1.7 s moves: k and tp 15 % apart between the fit and the reliable points, Jtot 3 % off)
@@ -159,6 +161,49 @@ def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> Non
             f"the inertia from the FRF up to {inertia.omega_top_rad_s:.4g} rad/s is too uncertain "
             f"(coherence, noise): Jtot {inertia.jtot:.4g} kg m^2 +-{unc:.1%} (1 sigma), above "
             f"{options.max_fit_uncertainty:.0%}: the data do not give a trustworthy model")
+
+
+#: Largest share of the cycles whose measurement was lost (a hole, filled by interpolation)
+#: the identification takes; more and it refuses.
+MAX_LOST_SHARE = 0.002
+#: Largest share of the late cycles (the drive held another torque, which the trace records,
+#: or ticked once more unrecorded) the identification takes; more and it refuses.
+MAX_LATE_SHARE = 0.01
+
+
+def flagged_cycles(trace: Trace, warnings: list[str]) -> Trace:
+    """The trace the analysis uses, its flagged cycles accounted for (``Trace.cycle``).
+
+    A late cycle holds the torque the drive reports it applied (so it is right as it stands)
+    but may hide a cycle the drive ran unrecorded; a lost cycle's velocity and position are a
+    hole, here filled linearly between its neighbours. Both are counted in ``warnings``; more
+    than :data:`MAX_LATE_SHARE` / :data:`MAX_LOST_SHARE` of the cycles and the data do not give
+    a trustworthy model (IdentificationError, naming the counts). A trace without flags is
+    returned as it is.
+    """
+    flags = trace.cycle_flags()
+    late = [k for k, f in enumerate(flags) if f == CYCLE_LATE]
+    lost = [k for k, f in enumerate(flags) if f == CYCLE_LOST]
+    if not late and not lost:
+        return trace
+    n = len(flags)
+    what = (f"{len(late)} late cycle{'s' if len(late) != 1 else ''} (the drive held another torque, "
+            f"recorded as it reported it) and {len(lost)} lost measurement{'s' if len(lost) != 1 else ''} "
+            f"in {n} cycles")
+    if len(late) > MAX_LATE_SHARE * n or len(lost) > MAX_LOST_SHARE * n:
+        raise IdentificationError(
+            f"the bus timing spoiled the record: {what} (at most {MAX_LATE_SHARE:.1%} late and "
+            f"{MAX_LOST_SHARE:.1%} lost are taken): a slower cycle or a less loaded master")
+    out = Trace(**{c: list(getattr(trace, c)) for c in Trace.COLUMNS + Trace.OPTIONAL_COLUMNS})
+    if lost:
+        good = np.array([f != CYCLE_LOST for f in flags])
+        t = np.asarray(trace.time_s, float)
+        for name in ("velocity_rad_s", "position_rad"):
+            y = np.asarray(getattr(trace, name), float)
+            y[~good] = np.interp(t[~good], t[good], y[good])
+            setattr(out, name, y.tolist())
+    warnings.append(f"{what}: the late ones used as the drive applied them, the lost ones interpolated")
+    return out
 
 
 class Segments:
@@ -390,12 +435,21 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
     # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
     # how a friction-dominated plant's distorted FRF is caught
     replay_lowpass = None
-    if d.pairs and (d.fit is not None or options.paper_mode):
+    # (an inertia model speaks for the rigid-body motion alone, fit or not)
+    if d.pairs and (d.fit is not None or options.paper_mode or estimate.kind == MODEL_INERTIA):
         replay_lowpass = 0.5 * min(p.omega_a for p in d.pairs)
-    replay = validation.replay_error(
-        [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
-         for label in excitation.EXCITATION_PHASES if label in segs],
-        k, tp, fr.kf, fr.load_torque_nm, ts, lowpass_rad_s=replay_lowpass)
+    records = [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
+               for label in excitation.EXCITATION_PHASES if label in segs]
+    replay = validation.replay_error(records, k, tp, fr.kf, fr.load_torque_nm, ts,
+                                     lowpass_rad_s=replay_lowpass)
+    if estimate.kind == MODEL_INERTIA:
+        # the inertia model says only tp >= its tp: the best of that family (the same Jtot,
+        # tp four times longer, or no viscous friction at all) is what the motion must match
+        jtot = tp / k
+        for tp_long in (4.0 * tp, INERTIA_REPLAY_TP_S):
+            replay = min(replay, validation.replay_error(records, tp_long / jtot, tp_long, fr.kf,
+                                                         fr.load_torque_nm, ts,
+                                                         lowpass_rad_s=replay_lowpass))
     if not replay <= options.max_replay_error:
         raise IdentificationError(
             f"the identified model (k {k:.4g} rad/s/Nm, tp {tp:.4g} s, Kf {fr.kf:.4g} Nm) does not "
@@ -540,7 +594,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
                   experiment_info: dict[str, Any] | None) -> Result:
     """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
     res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
-    segs = Segments(trace)
+    segs = Segments(flagged_cycles(trace, warnings))
     res.noise = noise = measure_noise(segs)
     res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
     res.excitation = plan = plan_record(segs, ts, limits)
