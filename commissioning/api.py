@@ -242,7 +242,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                         "  the drive has no max torque object: its own loop is not capped")
             _limit_travel(drive, limits, console)
             got.axis = axis = drive.torque_axis()
-            result = run_procedure(axis, limits, options, progress=progress)
+            result = run_procedure(axis, limits, options, progress=progress,
+                                   filter_slots=_filter_slots(drive.profile))
             done = getattr(progress, "done", None)
             if done is not None:
                 done()
@@ -288,6 +289,14 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
         raise
     _check_verification(result, written, out_dir)
     return result
+
+
+def _filter_slots(profile: Any):
+    """The profile's filter slots for the design; None (as designed, for the operator to set)
+    for a profile without tuning objects."""
+    from .profiles import ProfileSlots
+
+    return ProfileSlots(profile) if profile.has_tuning_objects else None
 
 
 def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: Any) -> bool:

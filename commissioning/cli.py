@@ -175,6 +175,9 @@ def _bus_options(f: Callable) -> Callable:
                      help="The motor's rated torque, Nm, where the drive gives none (0x6076 = 0)."),
         click.option("--increments-per-rev", type=float, default=None, metavar="N",
                      help="Encoder increments per motor revolution, where the drive gives none (0x608F)."),
+        click.option("--torque-constant", type=float, default=None, metavar="NM_PER_A",
+                     help="The motor's torque constant, Nm/A, for a profile whose gains are in current "
+                          "(akd, copley)."),
     ]):
         f = opt(f)
     return f

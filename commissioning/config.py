@@ -74,6 +74,7 @@ class Settings:
     store_pdo_mapping: bool = False
     rated_torque: float | None = None
     increments_per_rev: float | None = None
+    torque_constant: float | None = None
     paper_mode: bool = False
     pi_rule: str | None = None  # TuningOptions.pi_rule ("stiff" | "paper")
     robustness: str | None = None  # TuningOptions.robustness ("low" | "normal" | "high")
@@ -94,7 +95,8 @@ class Settings:
 
 
 _FLOAT_KEYS = ("torque_limit", "speed_limit", "position_limit", "motor_inertia", "sample_time",
-               "max_step", "tpdo_timeout", "rated_torque", "increments_per_rev")
+               "max_step", "tpdo_timeout", "rated_torque", "increments_per_rev",
+               "torque_constant")
 _INT_KEYS = ("bitrate", "node_id")
 _BOOL_KEYS = ("simulate", "yes", "dry_run", "keep_on_failure", "paper_mode", "debug", "store_pdo_mapping")
 _STR_KEYS = ("plant", "interface", "channel", "pacing", "pi_rule", "robustness", "profile")
@@ -207,6 +209,7 @@ def check_settings(s: Settings) -> None:
     check_positive("--tpdo-timeout", s.tpdo_timeout, "seconds")
     check_positive("--rated-torque", s.rated_torque, "Nm")
     check_positive("--increments-per-rev", s.increments_per_rev, "increments")
+    check_positive("--torque-constant", s.torque_constant, "Nm/A")
     _at_most("--motor-inertia", s.motor_inertia, MAX_MOTOR_INERTIA_KG_M2, "kg m^2")
     _at_most("--sample-time", s.sample_time, MAX_SAMPLE_TIME_S, "s")
     _at_most("--tpdo-timeout", s.tpdo_timeout, MAX_TPDO_TIMEOUT_S, "s")

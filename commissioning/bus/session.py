@@ -66,7 +66,7 @@ from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
 from .power import Cia402Power, safe_stop_objects
 from .sdo import SdoAccess, abort_text, od_name
-from .tuning import TUNING_OBJECTS, TuningWriter
+from .tuning import TUNING_OBJECTS, ProfileTuningWriter, TuningWriter
 from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
@@ -730,44 +730,71 @@ class DriveSession:
         self._ensure_connected()
         return self.tuning.read()
 
-    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> dict:
-        """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
+    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None, *, filters=None,
+                     setpoint_filters=None) -> dict:
+        """Write PI and biquads by SDO and read each back; nothing is stored.
 
-        See :meth:`.tuning.TuningWriter.write`; refused (UsageError) while the drive is enabled.
-        Store with :meth:`store_tuning` once the new loop is checked, or put the previous
-        parameters back with :meth:`restore_tuning`.
+        The ``sim`` profile's objects (0x2100..0x2106) take ``biquads``/``setpoint_biquads``
+        (b0, b1, b2, a1, a2) and compare bit for bit (:meth:`.tuning.TuningWriter.write`); a
+        vendor profile's tuning map takes the designed ``filters``/``setpoint_filters``
+        (:class:`~commissioning.method.resonance.Biquad`, placed into its slots) in the drive's
+        own units (:meth:`.tuning.ProfileTuningWriter.write`). Refused (UsageError) while the
+        drive is enabled. Store with :meth:`store_tuning` once the new loop is checked, or put
+        the previous parameters back with :meth:`restore_tuning`.
 
         Returns
         -------
         dict
-            The parameters the drive held before (as :meth:`read_tuning`).
+            The parameters the drive held before.
         """
         self._check_open()
         self._ensure_connected()
-        self._check_tuning_objects()
+        writer = self._tuning_writer()
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        return self.tuning.write(kp, ti, biquads, setpoint_biquads)
+        if isinstance(writer, ProfileTuningWriter):
+            if filters is None:
+                raise UsageError(f"the drive profile {self.profile.name!r} needs the designed filters "
+                                 "(filters=, setpoint_filters=), not coefficients")
+            return writer.write(kp, ti, filters, setpoint_filters or ())
+        return writer.write(kp, ti, biquads, setpoint_biquads)
 
-    def _check_tuning_objects(self) -> None:
+    @property
+    def csv_takes_torque_offset(self) -> bool:
+        """Whether the torque the RPDOs carry is added to the loop's output in cyclic synchronous
+        velocity: the profile's fine torque (the sim profile's 0x2010) is; the target torque
+        0x6071 is not (CiA 402), so a load-torque step cannot be sent with it."""
+        t = self.profile.torque
+        return t.fine_target is not None
+
+    def _tuning_writer(self):
         profile = self.profile
         if not profile.has_tuning_objects:
             raise UsageError(f"the drive profile {profile.name!r} has no tuning objects: nothing "
                              "vendor-specific is written")
-        if profile.tuning_objects() != TUNING_OBJECTS:
-            raise UsageError(f"the drive profile {profile.name!r}: this version writes only the tuning "
-                             "objects of the sim profile (PI 0x2100, biquads 0x2101..0x2106)")
+        if profile.tuning_objects() == TUNING_OBJECTS:
+            return self.tuning
+        return ProfileTuningWriter(self.sdo, profile, self.units, self.sample_time_s)
 
     def restore_tuning(self, previous: dict) -> None:
-        """Write back what :meth:`write_tuning` returned (:meth:`.tuning.TuningWriter.restore`)."""
+        """Write back what :meth:`write_tuning` returned, read back; nothing is stored."""
         self._check_open()
-        self.tuning.restore(previous)
+        self._writer_of(previous).restore(previous)
 
     def store_tuning(self, previous: dict | None = None) -> None:
-        """Store the parameters the drive holds (0x1010:1 'save'; :meth:`.tuning.TuningWriter.store`)."""
+        """Store the parameters the drive holds (the profile's store, 0x1010:1 'save'); on failure
+        ``previous`` is written back."""
         self._check_open()
-        self.tuning.store(previous)
+        if previous is None:
+            self._tuning_writer().store(None)
+        else:
+            self._writer_of(previous).store(previous)
+
+    def _writer_of(self, previous: dict):
+        if "profile_values" in previous:
+            return ProfileTuningWriter(self.sdo, self.profile, self.units, self.sample_time_s)
+        return self.tuning
 
     # ------------------------------------------------------------------ session torque limit
     def limit_torque(self, torque_nm: float) -> float:

@@ -216,3 +216,117 @@ def write_sequence(values: dict):
         for sub, which in _BIQUAD_WRITE_ORDER:
             seq.append((index, sub, 0.0 if which == "zero" else values[(index, sub)]))
     return seq
+
+
+class ProfileTuningWriter:
+    """Reads and writes a vendor profile's tuning objects (its velocity loop and filter slots,
+    :func:`commissioning.profiles.tuning_writes`) in the drive's own units and data types.
+
+    Each value is written through the object dictionary (REAL32, integers as the EDS says) and
+    read back; the read-back must equal the written value as the data type holds it. The order
+    and the restore-on-failure are those of :class:`TuningWriter`; the store is the profile's."""
+
+    def __init__(self, sdo: SdoAccess, profile, units, sample_time_s: float):
+        self.sdo, self.profile, self.units, self.sample_time_s = sdo, profile, units, sample_time_s
+
+    def read(self) -> dict:
+        """``{"profile_values": {(index, sub): value}}`` of every tuning object of the profile."""
+        return {"profile_values": {ref.key: self.sdo.read_ref(ref, required=True)
+                                   for ref in self.profile.tuning_objects()}}
+
+    def plan(self, kp: float, ti: float, filters, setpoint_filters=()):
+        """The profile's writes for the designed loop (:func:`commissioning.profiles.tuning_writes`)."""
+        from ..profiles import tuning_writes
+
+        return tuning_writes(self.profile, float(kp), float(ti), list(filters or []), self.units,
+                             self.sample_time_s, list(setpoint_filters or []))
+
+    def write(self, kp: float, ti: float, filters, setpoint_filters=()) -> dict:
+        """Write the gains and filters (designed :class:`~commissioning.method.resonance.Biquad`)
+        in the drive's units and read each back; nothing is stored. Returns what the drive held
+        before (for :meth:`restore` and :meth:`store`). Raises as :meth:`TuningWriter.write`."""
+        plan = self.plan(kp, ti, filters, setpoint_filters)
+        if not plan.placement.complete:  # the design placed them already: a mismatch is a bug
+            raise UsageError("the drive's filter slots cannot take the result's filters: "
+                             + "; ".join(n.reason for n in plan.placement.not_placed))
+        old = self.read()
+        try:
+            self._write_verify(list(plan.writes))
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"{e}; {self._roll_back(old)}",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+        except KeyboardInterrupt as e:
+            e.add_note(f"interrupted while writing the parameters; {self._roll_back(old)}")
+            raise
+        return old
+
+    def restore(self, previous: dict) -> None:
+        try:
+            self._write_previous(previous)
+        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
+            raise ParameterWriteError(f"writing back the previous parameters failed ({e}): the drive may "
+                                      f"hold a PARTIAL set; write the parameters again before running it",
+                                      abort_code=getattr(e, "abort_code", None)) from e
+
+    def store(self, previous: dict | None = None) -> None:
+        """The profile's store command (e.g. 0x1010:01 'save'); on failure ``previous`` is written back."""
+        store = self.profile.store
+        if store is None:
+            return
+        what = f"storing the parameters ({store.object} '{store.signature}')"
+        try:
+            try:
+                self.sdo.download(store.object.index, store.object.subindex, store.signature.encode("ascii"))
+            except SdoAbortedError as e:
+                raise ParameterWriteError(f"{what} refused: SDO abort 0x{e.code:08X} ({abort_text(e)})",
+                                          abort_code=e.code) from e
+            except CommissioningError as e:
+                raise ParameterWriteError(f"{what} failed: {e}") from e
+        except ParameterWriteError as e:
+            if previous is None:
+                raise
+            raise ParameterWriteError(f"{e}; {self._roll_back(previous)}", abort_code=e.abort_code) from e
+
+    def _write_previous(self, previous: dict) -> None:
+        values = previous["profile_values"]
+        # the slots' type selectors and coefficients in the profile's safe order, then the gains
+        from ..profiles.tuning import _slot_writes
+
+        writes = []
+        loop = self.profile.velocity_loop
+        for g in (loop.kp, loop.ti, loop.ki):
+            if g is not None:
+                writes.append((g.object, values[g.object.key]))
+        for slot in self.profile.filters:
+            writes += _slot_writes(slot, {k: values[r.key] for k, r in slot.objects.items()})
+            if slot.type is not None:  # its own on/off state last
+                writes.append((slot.type, values[slot.type.key]))
+        self._write_verify(writes)
+
+    def _write_verify(self, writes) -> None:
+        last: dict = {}
+        for ref, value in writes:
+            try:
+                self.sdo.write_ref(ref, value)
+            except SdoAbortedError as e:
+                raise ParameterWriteError(f"the drive refused {ref} = {value!r}: SDO abort "
+                                          f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
+            last[ref.key] = (ref, value)
+        for ref, value in last.values():
+            got = self.sdo.read_ref(ref, required=True)
+            if got != _as_held(self.sdo, ref, value):
+                raise ParameterWriteError(f"read-back of {ref} gives {got!r}, written {value!r}")
+
+    def _roll_back(self, old: dict) -> str:
+        try:
+            self._write_previous(old)
+        except Exception as e:  # report, do not hide the first error
+            return (f"writing back the previous parameters failed too ({e}): the drive may hold a "
+                    f"PARTIAL set; write the parameters again before running it")
+        return "the previous parameters were written back, nothing was stored"
+
+
+def _as_held(sdo: SdoAccess, ref, value):
+    """``value`` as the object's data type holds it (REAL32 rounds, integers are exact)."""
+    var = sdo._var(*sdo._address(ref)).od
+    return var.decode_raw(var.encode_raw(value))

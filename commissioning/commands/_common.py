@@ -111,7 +111,8 @@ class Connection:
         """The connection ``commission`` options describe (``--simulate`` serves ``--plant``)."""
         session = {k: v for k, v in (("store_pdo_mapping", s.store_pdo_mapping or None),
                                      ("rated_torque_nm", s.rated_torque),
-                                     ("increments_per_rev", s.increments_per_rev)) if v is not None}
+                                     ("increments_per_rev", s.increments_per_rev),
+                                     ("torque_constant_nm_per_a", s.torque_constant)) if v is not None}
         return cls(interface=s.interface, channel=s.channel, bitrate=s.bitrate, node_id=s.node_id,
                    plant=s.plant if s.simulated else None, pacing=s.pacing,
                    tpdo_timeout_s=s.tpdo_timeout, log_file=s.log_file, plant_option="--plant",
@@ -339,6 +340,13 @@ def show_result(console: Console, r: Any) -> None:
                     f"{sp.overshoot:.1%}")
         for b in sp.biquads:
             console.say(f"  {b.kind:<14} b {b.b0:.6g} {b.b1:.6g} {b.b2:.6g}, a 1 {b.a1:.6g} {b.a2:.6g}")
+    placement = (getattr(r, "extra", None) or {}).get("filter_placement") or {}
+    for where, rec in placement.items():
+        for p in rec.get("placed", []):
+            console.say(f"  placed        {p['kind']} into the drive's {where} slot {p['slot']!r} ({p['form']})")
+        for miss in rec.get("not_placed", []):
+            console.say(f"  NOT placed    ({where}) {miss['reason']}: left out of the drive's parameters, "
+                        "the margins and the prediction")
     mg = r.margins
     if mg is not None:
         console.say("Margins         " + _margins_line(mg))
@@ -497,8 +505,10 @@ def write_and_verify(opened: OpenDrive, result: Any, limits: Any, sample_time_s:
 
     pred = check_verification_step(result.prediction, limits, offset_rad)
     drive = opened.drive
+    sp = result.setpoint_filter
     previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), biquads=biquad_tuples(result),
-                                  setpoint_biquads=setpoint_tuples(result))
+                                  setpoint_biquads=setpoint_tuples(result), filters=list(result.biquads),
+                                  setpoint_filters=list(sp.biquads) if sp is not None else [])
     console.say("Written and read back (not stored yet).")
     duration = float(pred.time_s[-1]) - float(pred.time_s[0])
     try:
@@ -565,6 +575,11 @@ def _verify_disturbance(drive: Any, result: Any, limits: Any, sample_time_s: flo
     from ..verification import verify_disturbance
 
     dist = result.disturbance
+    if not getattr(drive, "csv_takes_torque_offset", True):
+        console.say("Load-torque step not run: the drive's PDOs carry no torque that cyclic synchronous "
+                    f"velocity adds to its loop (profile {drive.profile.name!r} maps its target torque, "
+                    "which CSV ignores)")
+        return None
     speed, settle, after = float(dist.speed_rad_s), float(dist.settle_s), float(dist.after_s)
     duration = settle + after
     hold = 0.1 * duration

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -504,10 +504,11 @@ def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) ->
 
 
 def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
-                    limits: Limits) -> setpoint.SetpointDesign | None:
+                    limits: Limits, max_biquads: int = 2) -> setpoint.SetpointDesign | None:
     """The speed set-point filter (stiff PI only: eq. 13's Kp keeps the largest step within the
-    torque by itself), designed on the fitted model; None with eq. 13."""
-    if d.pi_rule != "stiff":
+    torque by itself), designed on the fitted model within ``max_biquads`` biquads (the drive's
+    command slots); None with eq. 13 or when the drive has no command slot."""
+    if d.pi_rule != "stiff" or max_biquads <= 0:
         return None
     if d.fit is not None:
         num, den = d.fit.polynomials()
@@ -515,7 +516,7 @@ def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
         num, den = [model.k], [model.tp, 1.0]
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]
     return setpoint.design_setpoint_filter(num, den, gains.kp, gains.ti, coef, limits.torque_nm, ts,
-                                           limits.max_step_rad_s, d.fit)
+                                           limits.max_step_rad_s, d.fit, max_biquads=max_biquads)
 
 
 def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
@@ -569,9 +570,27 @@ def supervision(segs: Segments, ts: float, limits: Limits, options: TuningOption
     return SupervisorRecord(acted=bool(events), events=events), peaks
 
 
+class FilterSlots(Protocol):
+    """The filter slots a drive offers (its profile's), as the design sees them: how many at a
+    place (``"forward"``, ``"command"``), and the designed filters as the drive would run them."""
+
+    def count(self, where: str) -> int:
+        ...
+
+    def place(self, where: str, biquads: list, sample_time_s: float) -> tuple[list, dict]:
+        """(the filters placed, as the drive runs them, in series order; a record of what went
+        where and what could not be placed, and why: ``placed``, ``not_placed``, ``empty_slots``)."""
+        ...
+
+
 def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
-                  experiment_info: dict[str, Any] | None = None) -> Result:
+                  experiment_info: dict[str, Any] | None = None, filter_slots: FilterSlots | None = None
+                  ) -> Result:
     """Phases (i)-(iv) from a recorded trace and its phase labels, one function per phase.
+
+    ``filter_slots``: the drive's filter slots; the filters are then placed into them (what no
+    slot takes is left out, named in ``result.extra["filter_placement"]`` and the warnings) and
+    the margins and the prediction are those of the placed filters. None: as designed.
 
     Raises
     ------
@@ -583,7 +602,8 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
     options = options or TuningOptions()
     res = Result(sample_time_s=float(sample_time_s), limits=limits, options=options, trace=trace)
     try:
-        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info)
+        return _analyze_into(res, trace, float(sample_time_s), limits, options, experiment_info,
+                             filter_slots)
     except IdentificationError as exc:
         res.refusal = Refusal(reason=str(exc), exit_code=exc.exit_code)
         exc.result = res
@@ -591,7 +611,7 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
 
 
 def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
-                  experiment_info: dict[str, Any] | None) -> Result:
+                  experiment_info: dict[str, Any] | None, filter_slots: FilterSlots | None = None) -> Result:
     """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
     res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
     segs = Segments(flagged_cycles(trace, warnings))
@@ -603,6 +623,9 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     given_step = limits.max_step_rad_s
     d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
     res.limits = limits
+    placement: dict[str, Any] = {}
+    if filter_slots is not None:  # the loop the drive will run: its slots' filters only
+        d.biquads, placement["forward"] = filter_slots.place("forward", list(d.biquads), ts)
     res.resonances, res.biquads = resonance_records(d), list(d.biquads)
     res.filters = Filters.from_dict(dict(d.filter_choice, mode="paper: eqs. 6-9" if options.paper_mode
                                          else ("default, stiff PI" if d.pi_rule == "stiff" else "default")))
@@ -611,7 +634,21 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options)
     res.pi = gains = pi_gains(d, ts, limits, noise, options)
     res.margins = loop_margins(m, ts, gains, d.biquads)
-    res.setpoint_filter = spd = setpoint_filter(d, model, gains, ts, limits)
+    n_command = 2 if filter_slots is None else filter_slots.count("command")
+    res.setpoint_filter = spd = setpoint_filter(d, model, gains, ts, limits, n_command)
+    if filter_slots is not None:
+        if spd is not None:
+            placed, placement["command"] = filter_slots.place("command", list(spd.biquads), ts)
+            res.setpoint_filter = spd = dataclasses.replace(spd, biquads=placed)
+        elif d.pi_rule == "stiff" and n_command == 0:
+            placement["command"] = {"placed": [], "empty_slots": [], "not_placed": [
+                {"kind": "set-point filter", "reason": "the drive has no command (set-point) filter "
+                 "slot: the largest step is predicted without one"}]}
+        res.extra["filter_placement"] = placement
+        for where, rec in placement.items():
+            for miss in rec.get("not_placed", []):
+                warnings.append(f"filter not placed ({where}): {miss['reason']}; left out of the "
+                                "drive's parameters and of the prediction")
     res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
     if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
         res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
@@ -674,7 +711,8 @@ def _with_finer_velocity(trace, sample_time_s: float, resolutions):
 
 
 def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = None,
-                  progress: ProgressCallback | None = None) -> Result:
+                  progress: ProgressCallback | None = None, filter_slots: FilterSlots | None = None
+                  ) -> Result:
     """Experiment, ``axis.safe_stop()``, then analysis. A fault mid-experiment propagates (after
     ``axis.safe_stop()``); ``axis.trace`` keeps the data recorded so far."""
     options = options or TuningOptions()
@@ -683,7 +721,7 @@ def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = No
     if progress is not None:
         progress("analysis", 0.0)
     trace, note = _with_finer_velocity(trace, axis.sample_time_s, getattr(axis, "resolutions", None))
-    result = analyze_trace(trace, axis.sample_time_s, limits, options, info)
+    result = analyze_trace(trace, axis.sample_time_s, limits, options, info, filter_slots)
     if note is not None:
         result.warnings.append(f"analysis: {note}")
     result.supervisor.inertia_estimate_kg_m2 = info["supervisor"].get("inertia_estimate_kg_m2")

@@ -196,19 +196,21 @@ def _shortest_lag(num_s, den_s, kp, ti_s, biquads, extra, torque_limit_nm, sampl
 
 
 def design_setpoint_filter(num_s, den_s, kp: float, ti_s: float, biquads, torque_limit_nm: float,
-                           sample_time_s: float, step_rad_s: float, fit=None) -> SetpointDesign:
+                           sample_time_s: float, step_rad_s: float, fit=None,
+                           max_biquads: int = 2) -> SetpointDesign:
     """The set-point filter for the loop (see the module docstring).
 
     ``num_s``/``den_s`` the plant model torque -> motor speed (the fitted model with its
     resonances, or k/(tp s + 1)); ``biquads`` the loop's filters (b0, b1, b2, a1, a2); ``fit``
     the :class:`.model.RationalFit` (its modes and the load's response), None for a rigid model.
+    ``max_biquads``: the drive's set-point slots; with one, the lag alone (no mode notch).
     """
     coef = [tuple(map(float, b)) for b in biquads]
     tf, chosen = _shortest_lag(num_s, den_s, kp, ti_s, coef, [], torque_limit_nm, sample_time_s,
                                step_rad_s)
     ring_without = ring_with = None
     mode_info = None
-    if fit is not None and fit.modes:
+    if fit is not None and fit.modes and max_biquads >= 2:
         # the ringing band as the feedback filters' choice measures it; the modes a bit wider
         ring_lo = 0.7 * min(m.omega_zero for m in fit.modes)
         ring_hi = min(1.5 * max(m.omega_pole for m in fit.modes), 0.9 * math.pi / sample_time_s)

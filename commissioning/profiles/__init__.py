@@ -34,6 +34,7 @@ from .tuning import (
     slot_filter,
     slot_values,
     tuning_writes,
+    ProfileSlots,
 )
 from .units import DriveUnits, cycle_time_s, cycle_values, objects_to_read, resolve_units, velocity_si_unit_rad_s
 
@@ -71,5 +72,6 @@ __all__ = [
     "slot_filter",
     "slot_values",
     "tuning_writes",
+    "ProfileSlots",
     "velocity_si_unit_rad_s",
 ]

@@ -18,6 +18,7 @@ turns values read back into the loop the drive runs.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -278,6 +279,24 @@ def place_filters(slots: Sequence[FilterSlot], filters: Sequence[Biquad], sample
     return Placement(tuple(p for _, p in placed), tuple(missed), tuple(free))
 
 
+@dataclass(frozen=True)
+class ProfileSlots:
+    """One profile's filter slots for the design (:class:`commissioning.method.procedure.FilterSlots`):
+    the designed filters placed into them, returned as the drive runs them (the discrete
+    coefficients of :func:`realise`; the s-domain description kept)."""
+
+    profile: DriveProfile
+
+    def count(self, where: str) -> int:
+        return len(self.profile.slots(where))
+
+    def place(self, where: str, biquads: Sequence[Biquad], sample_time_s: float) -> tuple[list[Biquad], dict]:
+        p = place_filters(self.profile.slots(where), list(biquads), sample_time_s)
+        run = [dataclasses.replace(x.filter, **dict(zip(("b0", "b1", "b2", "a1", "a2"), x.realised)))
+               for x in p.placed]
+        return run, p.to_dict()
+
+
 # --- writes and read-back ------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -314,9 +333,12 @@ def _slot_writes(slot: FilterSlot, values: Mapping[str, float] | None):
 
 
 def tuning_writes(profile: DriveProfile, kp_nm_s_rad: float, ti_s: float, filters: Sequence[Biquad],
-                  units: DriveUnits, sample_time_s: float) -> TuningPlan:
+                  units: DriveUnits, sample_time_s: float,
+                  setpoint_filters: Sequence[Biquad] = ()) -> TuningPlan:
     """The writes that give the drive the designed loop: gains, then every forward slot in
-    series order (placed filters, the others emptied).
+    series order (placed filters, the others emptied), then every command slot likewise with
+    ``setpoint_filters``; the plan's placement is the forward one's, plus the command one's
+    ``not_placed``.
 
     Raises
     ------
@@ -336,9 +358,12 @@ def tuning_writes(profile: DriveProfile, kp_nm_s_rad: float, ti_s: float, filter
     gain = loop.ti or loop.ki
     writes.append((gain.object, integral_to_drive(gain, kp_nm_s_rad, ti_s, kt, loop.ki is not None)))
     placement = place_filters(profile.slots("forward"), filters, sample_time_s)
-    by_slot = {p.slot.name: p.values for p in placement.placed}
-    for slot in profile.slots("forward"):
+    command = place_filters(profile.slots("command"), setpoint_filters, sample_time_s)
+    by_slot = {p.slot.name: p.values for p in placement.placed + command.placed}
+    for slot in profile.slots("forward") + profile.slots("command"):
         writes += _slot_writes(slot, by_slot.get(slot.name))
+    placement = Placement(placement.placed + command.placed, placement.not_placed + command.not_placed,
+                          placement.empty + command.empty)
     return TuningPlan(tuple(writes), placement)
 
 

@@ -1,0 +1,133 @@
+"""END-TO-END over a virtual bus: commissioning a vendor-modelled profile (akd: frequency/Q
+anti-resonance filters, Kp in A/(rad/s), Ki in Hz, no command filter slot; copley: coefficient
+biquads, integer Vp/Vi, one output and one command slot) writes the tuning through the profile's
+tuning map in the drive's own units.
+
+The drive is the simulator presenting the profile's dictionary (exported to an EDS for the tool
+and for a separate canopen master), on the paper's elastic plant; it runs the loop its tuning
+objects say. Checked: the run exits normally (stored); a separate RemoteNode reads the gains and
+filters back in the drive's units and they convert back to the designed values; the filters the
+profile has no slot for are named in result.json and left out of the prediction; and the
+verification step as measured matches the prediction within 2 % of the step (the issue's
+target), all along the step.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import uuid
+
+import can
+import canopen
+import numpy as np
+import pytest
+from canopen.objectdictionary import ODVariable, export_od
+
+from commissioning import commission
+from commissioning.bus import open_bus
+from commissioning.profiles import load_profile
+from commissioning.profiles.tuning import integral_from_drive, kp_from_drive, slot_filter
+from sim.drive import SimulatedDrive
+from sim.plant import load_plant
+
+NODE_ID = 2
+TS = 1e-3
+KT_NM_PER_A = 1.0  # the simulated drive's default torque constant
+LIMITS = {"torque_nm": 10.0, "speed_rad_s": 300.0, "position_rad": 500.0, "motor_inertia_kg_m2": 2.8e-4}
+
+
+def _read(node, ref):
+    if isinstance(node.object_dictionary[ref.index], ODVariable):
+        return node.sdo[ref.index].raw
+    return node.sdo[ref.index][ref.subindex].raw
+
+
+@pytest.fixture(scope="module", params=["akd", "copley"])
+def commissioned(request, tmp_path_factory):
+    """(profile, result, out dir, {object key: value} read back by a separate master)."""
+    name = request.param
+    tmp_path = tmp_path_factory.mktemp(name)
+    channel = f"vendor-tuning-{uuid.uuid4().hex[:8]}"
+    drive = SimulatedDrive(load_plant("elastic"), channel, interface="virtual", node_id=NODE_ID, seed=7,
+                           profile=name)
+    eds = tmp_path / f"{name}.eds"
+    export_od(drive.od, str(eds))  # the dictionary the drive presents (the profile ships none)
+    bus = open_bus(interface="virtual", channel=channel)
+    try:
+        result = commission(bus=bus, node_id=NODE_ID, eds=eds, profile=name, limits=LIMITS, write=True,
+                            sample_time_s=TS, out=tmp_path / "out", tpdo_timeout_s=1.0,
+                            torque_constant_nm_per_a=KT_NM_PER_A)
+    finally:
+        bus.shutdown()
+    master = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    master.NOTIFIER_CYCLE = 0.05
+    master.connect()
+    try:
+        node = master.add_node(NODE_ID, str(eds))
+        node.sdo.RESPONSE_TIMEOUT = 2.0
+        profile = load_profile(name)
+        values = {ref.key: _read(node, ref) for ref in profile.tuning_objects()}
+    finally:
+        master.disconnect()
+        drive.close()
+    return profile, result, tmp_path / "out", values
+
+
+def test_written_gains_and_filters_read_back_in_drive_units_give_the_designed_loop(commissioned):
+    profile, result, _, values = commissioned
+    loop = profile.velocity_loop
+    assert result.verification.passed
+    # the gains, in the drive's own units, convert back to the designed Kp and Ti
+    kp_raw = values[loop.kp.object.key]
+    kp = kp_from_drive(loop.kp, kp_raw, KT_NM_PER_A)
+    quantum = loop.kp.scale / KT_NM_PER_A if loop.kp.integer else 0.0  # Copley's Vp is an integer
+    assert abs(kp - result.pi.kp) <= max(2e-7 * result.pi.kp, quantum / 2 * 1.0001), (kp_raw, kp, result.pi.kp)
+    ki = loop.ki
+    ti = integral_from_drive(ki, values[ki.object.key], kp, KT_NM_PER_A, True)
+    assert ti == pytest.approx(result.pi.ti, rel=2e-3)  # Vi integer steps of 0.01 A/rad
+    if profile.name == "akd":  # VL.KP in A/(rad/s) through Kt, VL.KI the PI's corner in Hz
+        assert kp_raw == pytest.approx(result.pi.kp / KT_NM_PER_A, rel=1e-6)
+        assert values[ki.object.key] == pytest.approx(1 / (2 * math.pi * result.pi.ti), rel=1e-6)
+    # the filters each slot now runs are the result's (placed) filters
+    placement = result.extra["filter_placement"]
+    forward = [slot_filter(s, values, TS) for s in profile.slots("forward")]
+    placed = {p["slot"]: p for p in placement["forward"]["placed"]}
+    assert len(placed) == len(result.biquads) >= 1
+    for slot, run in zip(profile.slots("forward"), forward):
+        if slot.name in placed:
+            for field, v in placed[slot.name]["values"].items():  # Fz Qz Fp Qp, or b0..a2
+                assert values[slot.objects[field].key] == pytest.approx(v, rel=1e-6, abs=1e-7)
+            assert run == pytest.approx(tuple(placed[slot.name]["realised"]), rel=1e-5, abs=1e-6)
+        else:
+            assert run == pytest.approx((1.0, 0.0, 0.0, 0.0, 0.0), abs=1e-6)  # an empty slot
+    designed = [p for p in placed.values() if p["form"] == "frequency_q"]
+    for p, bq in zip(designed, result.biquads):  # AKD: the designed notch's frequency, in Hz
+        assert p["values"]["fp"] == pytest.approx(bq.omega_rad_s / (2 * math.pi), rel=1e-9)
+    # the set-point filter: into the command slot where there is one, else named as not placed
+    command = placement.get("command", {"placed": [], "not_placed": []})
+    sp = result.setpoint_filter
+    if not profile.slots("command"):
+        assert sp is None
+        if result.pi.rule == "stiff":
+            assert "no command" in command["not_placed"][0]["reason"]
+            assert any("not placed (command)" in w for w in result.warnings)
+    else:
+        assert sp is not None and len(sp.biquads) == len(command["placed"]) <= len(profile.slots("command"))
+        for slot, bq in zip(profile.slots("command"), sp.biquads):
+            assert slot_filter(slot, values, TS) == pytest.approx((bq.b0, bq.b1, bq.b2, bq.a1, bq.a2), rel=1e-6)
+
+
+def test_the_measured_step_matches_the_prediction_within_two_percent(commissioned):
+    _, result, out, _ = commissioned
+    with open(out / "verification.csv") as f:
+        rows = list(csv.DictReader(f))
+    sp = np.array([float(r["setpoint_rad_s"]) for r in rows])
+    v = np.array([float(r["velocity_rad_s"]) for r in rows])
+    pred = result.prediction
+    step = float(pred.step_rad_s)
+    onset = int(np.flatnonzero(np.sign(step) * sp >= abs(step) / 2)[0])
+    predicted = np.asarray(pred.velocity_rad_s, float)[:-2]  # the set-point drops at the end
+    measured = v[onset:onset + predicted.size]
+    assert measured.size == predicted.size
+    assert np.max(np.abs(measured - predicted)) <= 0.02 * abs(step)
