@@ -77,7 +77,7 @@ def true_margins(plant: PlantParameters, tuning: Tuning, sample_time_s: float) -
     instead of a measured FRF, from 0.1 rad/s to 0.98 of the Nyquist frequency.
     """
     w = np.geomspace(0.1, 0.98 * math.pi / sample_time_s, 2000)
-    quads = [BiquadFilter(*q) for q in tuning.biquads]
+    quads = [tuple(map(float, q)) for q in tuning.biquads]  # (b0, b1, b2, a1, a2)
     loop = loop_gain(w, sampled_frf(plant, w, sample_time_s),
                      pi_response(tuning.kp, tuning.ti_s, w, sample_time_s),
                      cascade_response(quads, w, sample_time_s), sample_time_s)

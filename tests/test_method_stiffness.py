@@ -116,3 +116,18 @@ def test_the_step_check_compares_the_settling_time():
     assert same.measured.settling_s == pytest.approx(same.predicted.settling_s, abs=ts)
     slow = verify_step(measured(np.where(v > 0.97 * step, step - 20.0 * (step - v), v)), pred, ts)
     assert not slow.passed and slow.reason.startswith("settling")
+
+
+def test_the_benchmarks_true_margins_take_the_filters():
+    """benchmarks.closed_loop.true_margins (the benchmark's figures) on a tuning with a biquad:
+    the same margins as this file's own computation (it once raised on the biquads)."""
+    from benchmarks.alternatives.ours import _tuning
+    from benchmarks.closed_loop import true_margins as bench_margins
+
+    r = tuned("elastic", 1)
+    assert r.biquads
+    bp = by_name("elastic")
+    got = bench_margins(bp.plant, _tuning(r.to_dict()), bp.sample_time_s)
+    want = true_margins("elastic", r)
+    assert got.gain_margin_db == pytest.approx(want.gain_margin_db, abs=0.1)
+    assert got.sensitivity_peak == pytest.approx(want.sensitivity_peak, abs=0.01)
