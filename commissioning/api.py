@@ -42,7 +42,13 @@ from .commands._common import (
 )
 from .bus.timing import describe as describe_timing
 from .config import merge_tuning_options
-from .errors import CommissioningError, InterruptedByOperator, UsageError, VerificationFailedError
+from .errors import (
+    CommissioningError,
+    IdentificationError,
+    InterruptedByOperator,
+    UsageError,
+    VerificationFailedError,
+)
 from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
 from .method import Limits, Result, TuningOptions
 from .method.experiment import ProgressCallback
@@ -242,7 +248,12 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                         "  the drive has no max torque object: its own loop is not capped")
             _limit_travel(drive, limits, console)
             got.axis = axis = drive.torque_axis()
-            result = run_procedure(axis, limits, options, progress=progress)
+            try:
+                result = run_procedure(axis, limits, options, progress=progress)
+            except IdentificationError as exc:  # a refusal keeps the timing too (it may be why)
+                if getattr(exc, "result", None) is not None:
+                    exc.result.timing = drive.timing
+                raise
             done = getattr(progress, "done", None)
             if done is not None:
                 done()
