@@ -152,7 +152,7 @@ class TorqueCap:
                              f"(0.1 % of the rated torque {per_count * 1e3:g} Nm)")
         if self.own is None:
             self.own = own
-        self._write_checked(self.ref, permille)
+        write_checked(self.sdo, self.ref, permille)
         return permille * per_count
 
     def restore(self) -> None:
@@ -166,20 +166,30 @@ class TorqueCap:
         own = self.own
         if own is None:
             return
-        self._write_checked(self.ref, own)
+        write_checked(self.sdo, self.ref, own)
         self.own = None
 
-    def _write_checked(self, ref: ObjectRef, value: int) -> None:
-        try:
-            self.sdo.write_ref(ref, value)
-            got = self.sdo.read_ref(ref, required=True)
-        except SdoAbortedError as e:
-            raise ParameterWriteError(f"the drive refused {ref} = {value}: SDO abort "
-                                      f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
-        except CommissioningError as e:
-            raise ParameterWriteError(f"writing {ref} = {value} failed: {e}") from e
-        if got != value:
-            raise ParameterWriteError(f"read-back of {ref} gives {got}, written {value}")
+
+
+def write_checked(sdo: SdoAccess, ref: ObjectRef, value: int) -> None:
+    """Write an integer object by SDO and read it back.
+
+    Raises
+    ------
+    ParameterWriteError
+        The drive refused the write (``abort_code`` set), the transfer failed, or the value
+        does not read back.
+    """
+    try:
+        sdo.write_ref(ref, value)
+        got = sdo.read_ref(ref, required=True)
+    except SdoAbortedError as e:
+        raise ParameterWriteError(f"the drive refused {ref} = {value}: SDO abort "
+                                  f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
+    except CommissioningError as e:
+        raise ParameterWriteError(f"writing {ref} = {value} failed: {e}") from e
+    if got != value:
+        raise ParameterWriteError(f"read-back of {ref} gives {got}, written {value}")
 
 
 class TravelCap:
@@ -251,14 +261,4 @@ class TravelCap:
 
     def _write_window(self, low: int, high: int) -> None:
         for sub, value in ((1, low), (2, high)):
-            ref = self._sub(sub)
-            try:
-                self.sdo.write_ref(ref, value)
-                got = self.sdo.read_ref(ref, required=True)
-            except SdoAbortedError as e:
-                raise ParameterWriteError(f"the drive refused {ref} = {value}: SDO abort "
-                                          f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
-            except CommissioningError as e:
-                raise ParameterWriteError(f"writing {ref} = {value} failed: {e}") from e
-            if got != value:
-                raise ParameterWriteError(f"read-back of {ref} gives {got}, written {value}")
+            write_checked(self.sdo, self._sub(sub), value)
