@@ -51,35 +51,59 @@ def _keep(path: Path) -> None:
             shutil.copy(path, dest)
 
 
-@pytest.mark.parametrize("plant,pacing,sample_time_s", [
-    ("elastic", "lockstep", 1e-3),
-    ("rigid", "realtime", 4e-3),  # emulation holds about 600 cycles/s: 4 ms leaves room
+#: Realtime: the cycles tried, finest first, against the drive on its own clock; the test
+#: takes the first that holds (the tool refuses, exit 8, when the bus timing spoils the record,
+#: or times out, exit 5) and says which in realtime-cycle.txt.
+REALTIME_LADDER_S = (1e-3, 2e-3, 4e-3)
+EXIT_REFUSED, EXIT_TIMEOUT = 8, 5
+
+
+@pytest.mark.parametrize("plant,pacing,cycles_s", [
+    ("elastic", "lockstep", (1e-3,)),
+    ("rigid", "realtime", REALTIME_LADDER_S),
 ])
-def test_commission_over_vcan0(tmp_path, plant, pacing, sample_time_s):
+def test_commission_over_vcan0(tmp_path, plant, pacing, cycles_s):
     if shutil.which("candump") is None:
         pytest.skip("candump (can-utils) is not installed")
     run_dir = tmp_path / f"{plant}-{pacing}"
     run_dir.mkdir()
+    # realtime: the drive on its own clock (its timer every Ts, locked to the SYNC), as a real one
     drive = _start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL,
-                    "--node-id", "1", "--plant", plant, "--store", str(run_dir / "store.json")],
+                    "--node-id", "1", "--plant", plant, "--store", str(run_dir / "store.json")]
+                   + (["--clock", "realtime"] if pacing == "realtime" else []),
                    run_dir / "sim-drive.txt")
     dump = _start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
     try:
         time.sleep(3.0)  # python starts slowly under emulation; commission also waits for the heartbeat
         assert drive.poll() is None, (run_dir / "sim-drive.txt").read_text()
-        out = run_dir / "out"
-        done = subprocess.run(
-            ["commission", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
-             "--pacing", pacing, "--sample-time", str(sample_time_s), "--motor-inertia", "2.8e-4", "--position-limit", "500",
-             "--yes", "--out", str(out)]
-            # realtime under emulation: the guest stalls now and then for tens of ms
-            + (["--tpdo-timeout", "0.5"] if pacing == "realtime" else [])
-            # the default leaves this plant without filters: eqs. 6-9 put real ones on the bus
-            + (["--paper-mode"] if plant == "elastic" else []),
-            capture_output=True, text=True, timeout=600, check=False)
-        (run_dir / "commission.txt").write_text(done.stdout + done.stderr)
+        tried = []
+        for sample_time_s in cycles_s:
+            out = run_dir / f"out-{sample_time_s * 1e3:g}ms"
+            done = subprocess.run(
+                ["commission", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
+                 "--pacing", pacing, "--sample-time", str(sample_time_s), "--motor-inertia", "2.8e-4",
+                 "--position-limit", "500", "--yes", "--out", str(out)]
+                # realtime under emulation: the guest stalls now and then for tens of ms
+                + (["--tpdo-timeout", "0.5"] if pacing == "realtime" else [])
+                # the default leaves this plant without filters: eqs. 6-9 put real ones on the bus
+                + (["--paper-mode"] if plant == "elastic" else []),
+                capture_output=True, text=True, timeout=600, check=False)
+            (run_dir / "commission.txt").write_text(done.stdout + done.stderr)
+            last = (done.stderr.strip() or done.stdout.strip()).splitlines()[-1:] or [""]
+            tried.append(f"{sample_time_s * 1e3:g} ms: exit {done.returncode} {last[0][:200]}")
+            if done.returncode not in (EXIT_REFUSED, EXIT_TIMEOUT) or sample_time_s == cycles_s[-1]:
+                break
+        if pacing == "realtime":
+            (run_dir / "realtime-cycle.txt").write_text("\n".join(tried) + "\n")
+            _keep(run_dir / "realtime-cycle.txt")
+            print("realtime cycles tried:", *tried, sep="\n  ")
         assert done.returncode == 0, done.stdout + done.stderr
         result = json.loads((out / "result.json").read_text())
+        if pacing == "realtime":
+            t = result["timing"]
+            assert t["pacing"] == "realtime" and t["sample_time_ms"] == pytest.approx(sample_time_s * 1e3)
+            print(f"realtime held at {sample_time_s * 1e3:g} ms: {json.dumps(t)}")
+            _keep(out / "result.json")
 
         read = subprocess.run([sys.executable, str(HERE / "read_tuning.py"), "--channel", VCAN_CHANNEL],
                               capture_output=True, text=True, timeout=120, check=False)
