@@ -242,6 +242,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             show_limits(console, limits)
             console.say(f"  sample time {ts * 1e3:g} ms")
             check_feasible(limits, ts, options)  # before the axis is enabled
+            if write is not False and drive.profile.has_tuning_objects:
+                _check_tuning_map(drive, ts)
             clip_nm = drive.limit_torque(limits.torque_nm)
             console.say(f"  drive's max torque {drive.torque_cap.ref} lowered to {clip_nm:g} Nm for the session"
                         if drive.torque_cap.ref is not None else
@@ -250,7 +252,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             got.axis = axis = drive.torque_axis()
             try:
                 result = run_procedure(axis, limits, options, progress=progress,
-                                       filter_slots=_filter_slots(drive.profile))
+                                       filter_slots=_filter_slots(drive.profile, drive.units))
             except IdentificationError as exc:  # a refusal keeps the timing too (it may be why)
                 if getattr(exc, "result", None) is not None:
                     exc.result.timing = drive.timing
@@ -302,12 +304,24 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     return result
 
 
-def _filter_slots(profile: Any):
-    """The profile's filter slots for the design; None (as designed, for the operator to set)
-    for a profile without tuning objects."""
+def _check_tuning_map(drive: Any, sample_time_s: float) -> None:
+    """Refuse before the axis moves what the tuning writer would refuse after the experiment:
+    a gain in current without the motor's torque constant (UsageError, exit 2)."""
+    from .profiles import tuning_writes
+
+    try:
+        tuning_writes(drive.profile, 1.0, 1.0, [], drive.units, sample_time_s)
+    except UsageError as e:
+        raise UsageError(f"{e}: give --torque-constant (torque_constant_nm_per_a=)") from e
+
+
+def _filter_slots(profile: Any, units: Any = None):
+    """The profile's filter slots (and gain steps) for the design; None (as designed, for the
+    operator to set) for a profile without tuning objects."""
     from .profiles import ProfileSlots
 
-    return ProfileSlots(profile) if profile.has_tuning_objects else None
+    kt = getattr(units, "torque_constant_nm_per_a", None)
+    return ProfileSlots(profile, kt) if profile.has_tuning_objects else None
 
 
 def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: Any) -> bool:

@@ -131,3 +131,34 @@ def test_the_measured_step_matches_the_prediction_within_two_percent(commissione
     measured = v[onset:onset + predicted.size]
     assert measured.size == predicted.size
     assert np.max(np.abs(measured - predicted)) <= 0.02 * abs(step)
+
+
+def test_a_gain_in_current_without_the_torque_constant_is_refused_before_the_axis_moves(tmp_path):
+    from click.testing import CliRunner
+
+    from commissioning.cli import main
+
+    channel = f"vendor-tuning-{uuid.uuid4().hex[:8]}"
+    drive = SimulatedDrive(load_plant("rigid"), channel, interface="virtual", node_id=1, seed=1, profile="akd")
+    eds = tmp_path / "akd.eds"
+    export_od(drive.od, str(eds))
+    drive.close()
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["run", "--simulate", "--plant", "rigid", "--channel", channel, "--profile", "akd",
+                                  "--eds", str(eds), "--sample-time", "0.001", "--torque-limit", "10",
+                                  "--speed-limit", "300", "--position-limit", "500", "--yes", "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "torque constant" in r.output and "--torque-constant" in r.output
+    assert not (out / "trace.csv").exists()  # nothing was run
+
+
+@pytest.mark.parametrize("commissioned", ["copley"], indirect=True)
+def test_copley_s_integer_gains_are_what_the_design_predicts_with(commissioned):
+    profile, result, _, values = commissioned
+    assert profile.velocity_loop.kp.integer
+    assert any("the drive holds Kp" in w for w in result.warnings)
+    loop = profile.velocity_loop
+    # the result's Kp and Kp/Ti are whole steps of Vp and Vi: the prediction's loop is the drive's
+    assert result.pi.kp == pytest.approx(values[loop.kp.object.key] * loop.kp.scale * KT_NM_PER_A, rel=1e-12)
+    assert result.pi.kp / result.pi.ti == pytest.approx(values[loop.ki.object.key] * loop.ki.scale * KT_NM_PER_A,
+                                                        rel=1e-12)

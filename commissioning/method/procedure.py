@@ -582,6 +582,10 @@ class FilterSlots(Protocol):
         where and what could not be placed, and why: ``placed``, ``not_placed``, ``empty_slots``)."""
         ...
 
+    def held_gains(self, kp: float, ti_s: float) -> tuple[float, float]:
+        """(Kp Nm/(rad/s), Ti s) as the drive holds them once written (its integer steps)."""
+        ...
+
 
 def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: TuningOptions | None = None,
                   experiment_info: dict[str, Any] | None = None, filter_slots: FilterSlots | None = None
@@ -632,6 +636,13 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
     res.model = model_estimate(m, d, kind, inertia, tp_measurable)
     res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options)
+    if filter_slots is not None:  # the gains as the drive holds them (an integer Vp, say)
+        kp_held, ti_held = filter_slots.held_gains(d.kp, d.ti)
+        if abs(kp_held - d.kp) > 1e-9 * abs(d.kp) or abs(ti_held - d.ti) > 1e-9 * abs(d.ti):
+            warnings.append(f"the drive holds Kp {kp_held:.6g} Nm/(rad/s), Ti {ti_held:.6g} s in its "
+                            f"units (designed {d.kp:.6g}, {d.ti:.6g}): the margins and the prediction "
+                            "are those of the gains it holds")
+        d.kp, d.ti = kp_held, ti_held
     res.pi = gains = pi_gains(d, ts, limits, noise, options)
     res.margins = loop_margins(m, ts, gains, d.biquads)
     n_command = 2 if filter_slots is None else filter_slots.count("command")

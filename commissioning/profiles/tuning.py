@@ -286,6 +286,7 @@ class ProfileSlots:
     coefficients of :func:`realise`; the s-domain description kept)."""
 
     profile: DriveProfile
+    torque_constant_nm_per_a: float | None = None
 
     def count(self, where: str) -> int:
         return len(self.profile.slots(where))
@@ -295,6 +296,20 @@ class ProfileSlots:
         run = [dataclasses.replace(x.filter, **dict(zip(("b0", "b1", "b2", "a1", "a2"), x.realised)))
                for x in p.placed]
         return run, p.to_dict()
+
+    def held_gains(self, kp_nm_s_rad: float, ti_s: float) -> tuple[float, float]:
+        """(Kp, Ti) after the drive's units and integer steps (:func:`kp_to_drive` and back)."""
+        loop = self.profile.velocity_loop
+        if loop is None:
+            return kp_nm_s_rad, ti_s
+        kt = self.torque_constant_nm_per_a
+        try:
+            kp = kp_from_drive(loop.kp, kp_to_drive(loop.kp, kp_nm_s_rad, kt), kt)
+            gain, is_ki = loop.ti or loop.ki, loop.ki is not None
+            ti = integral_from_drive(gain, integral_to_drive(gain, kp, ti_s, kt, is_ki), kp, kt, is_ki)
+        except UsageError:  # no torque constant yet: the writer says so, with the fix
+            return kp_nm_s_rad, ti_s
+        return kp, ti
 
 
 # --- writes and read-back ------------------------------------------------------------------
