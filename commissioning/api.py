@@ -262,6 +262,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 done()
             drive.safe_stop()
             result.drive = drive_record(opened.info, conn.node_id)
+            _record_drive_parameters(drive, result, ts)
             result.timing = drive.timing
             got.result = result
             console.say(f"Experiment      {len(axis.trace)} cycles, {len(axis.trace) * ts:.2f} s of "
@@ -302,6 +303,27 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
         raise
     _check_verification(result, written, out_dir)
     return result
+
+
+def _record_drive_parameters(drive: Any, result: Result, sample_time_s: float) -> None:
+    """A vendor profile's tuning objects as the writer would write them, in the drive's units,
+    into ``result.extra["drive_parameters"]`` (parameters.txt lists them); nothing for the sim
+    profile (its objects are the SI values) or a profile without tuning objects."""
+    from .bus.tuning import TUNING_OBJECTS
+    from .profiles import tuning_writes
+
+    profile = drive.profile
+    if (not profile.has_tuning_objects or profile.tuning_objects() == TUNING_OBJECTS
+            or result.pi.kp is None):
+        return
+    sp = result.setpoint_filter
+    try:
+        plan = tuning_writes(profile, float(result.pi.kp), float(result.pi.ti), list(result.biquads),
+                             drive.units, sample_time_s, list(sp.biquads) if sp is not None else [])
+    except UsageError as e:  # a dry run without the torque constant: say why there is no list
+        result.warnings.append(f"the drive's tuning objects are not listed: {e}")
+        return
+    result.extra["drive_parameters"] = plan.listing(profile)
 
 
 def _check_tuning_map(drive: Any, sample_time_s: float) -> None:

@@ -57,10 +57,17 @@ def tuned_parameters(result: Any) -> list[tuple[int, int, str, float, str]]:
 def write_parameter_list(path: Path, result: Any) -> None:
     """``index:sub name value unit``, one parameter a line, plus the cycle time 0x1006."""
     lines = ["# tuned velocity loop; index:sub name value unit"]
-    for index, sub, name, value, unit in tuned_parameters(result):
+    listed = (getattr(result, "extra", None) or {}).get("drive_parameters")
+    if listed:  # a vendor profile's objects, in the drive's own units
+        lines[0] += f" (drive profile {_profile_name(result)!r}, the drive's own units)"
+        for p in listed:
+            v = p["value"]
+            lines.append(f"{p['object']} {p['name'].replace(' ', '_')} "
+                         f"{v if isinstance(v, int) else format(float(v), '.17g')} {p['unit']}")
+    for index, sub, name, value, unit in ([] if listed else tuned_parameters(result)):
         lines.append(f"0x{index:04X}:{sub:02d} {name.replace(' ', '_')} {value:.17g} {unit}")
     ts_us = round(float(result.sample_time_s) * 1e6)
-    lines.append(f"0x1006:00 communication_cycle_period {ts_us} us")
+    lines.append(f"# the cycle: {ts_us} us" if listed else f"0x1006:00 communication_cycle_period {ts_us} us")
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -162,3 +162,16 @@ def test_copley_s_integer_gains_are_what_the_design_predicts_with(commissioned):
     assert result.pi.kp == pytest.approx(values[loop.kp.object.key] * loop.kp.scale * KT_NM_PER_A, rel=1e-12)
     assert result.pi.kp / result.pi.ti == pytest.approx(values[loop.ki.object.key] * loop.ki.scale * KT_NM_PER_A,
                                                         rel=1e-12)
+
+
+def test_parameters_txt_lists_the_profile_s_objects_as_the_drive_holds_them(commissioned):
+    profile, _, out, values = commissioned
+    lines = [ln.split() for ln in (out / "parameters.txt").read_text().splitlines() if not ln.startswith("#")]
+    listed = {ln[0]: float(ln[2]) for ln in lines}
+    by_name = {str(ref): ref.key for ref in profile.tuning_objects()}
+    loop = profile.velocity_loop
+    written = {str(g.object) for g in (loop.kp, loop.ti, loop.ki) if g is not None} | {
+        str(ref) for slot in profile.slots("forward") + profile.slots("command") for ref in slot.objects.values()}
+    assert set(listed) == written  # the profile's tuning objects it writes, not the simulator's 0x2100..
+    for name, value in listed.items():
+        assert value == pytest.approx(values[by_name[name]], rel=1e-6, abs=1e-9)

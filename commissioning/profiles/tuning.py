@@ -325,6 +325,24 @@ class TuningPlan:
         """The final value of every object written."""
         return {ref.key: v for ref, v in self.writes}
 
+    def listing(self, profile: DriveProfile) -> list[dict]:
+        """Every object written, once, with its final value, name and unit (for parameters.txt):
+        ``[{"object": "0x3548:00", "name": ..., "value": ..., "unit": ...}]``."""
+        names: dict[tuple[int, int], tuple[str, str]] = {}
+        loop = profile.velocity_loop
+        for what, g in (("velocity loop Kp", loop.kp), ("velocity loop Ti", loop.ti),
+                        ("velocity loop Ki", loop.ki)):
+            if g is not None:
+                names[g.object.key] = (what, g.unit if g.scale == 1 else f"x{g.scale:g}_{g.unit}")
+        for slot in profile.filters:
+            for field, ref in slot.objects.items():
+                names[ref.key] = (f"{slot.name} {field}", "Hz" if field.startswith("f") else "-")
+            if slot.type is not None:
+                names[slot.type.key] = (f"{slot.name} type", "-")
+        final = {ref.key: (ref, v) for ref, v in self.writes}
+        return [{"object": str(ref), "name": names.get(key, ("", ""))[0], "value": v,
+                 "unit": names.get(key, ("", ""))[1]} for key, (ref, v) in final.items()]
+
 
 def _slot_writes(slot: FilterSlot, values: Mapping[str, float] | None):
     """(object, value) for one slot; ``values`` None = empty. Coefficient slots are written
