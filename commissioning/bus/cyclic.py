@@ -288,6 +288,7 @@ class CyclicExchange:
             send(msg)
         send(self.sync)
         self.stats["sync"] += 1
+        self.timing.sync_dates_s.append(time.perf_counter())
         if not done.acquire(True, timeout_s):
             raise NoTpdo()
 
