@@ -175,3 +175,41 @@ def test_parameters_txt_lists_the_profile_s_objects_as_the_drive_holds_them(comm
     assert set(listed) == written  # the profile's tuning objects it writes, not the simulator's 0x2100..
     for name, value in listed.items():
         assert value == pytest.approx(values[by_name[name]], rel=1e-6, abs=1e-9)
+
+
+def test_a_refused_vendor_write_puts_the_previous_values_back(tmp_path):
+    """The simulated Copley-like drive refuses an unstable biquad (SDO abort 0x06090030): the
+    writer writes the drive's previous values back and reads them back, nothing is stored."""
+    from commissioning.bus.sdo import SdoAccess
+    from commissioning.bus.tuning import ProfileTuningWriter
+    from commissioning.errors import ParameterWriteError
+    from commissioning.method.resonance import Biquad
+    from commissioning.profiles import resolve_units
+
+    channel = f"vendor-tuning-{uuid.uuid4().hex[:8]}"
+    drive = SimulatedDrive(load_plant("rigid"), channel, interface="virtual", node_id=NODE_ID, seed=1,
+                           profile="copley")
+    eds = tmp_path / "copley.eds"
+    export_od(drive.od, str(eds))
+    network = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    network.NOTIFIER_CYCLE = 0.05
+    network.connect()
+    try:
+        node = network.add_node(NODE_ID, str(eds))
+        profile = load_profile("copley")
+        units = resolve_units(profile, {(0x6076, 0): 10_000}, increments_per_rev=1 << 16,
+                              torque_constant_nm_per_a=KT_NM_PER_A)
+        writer = ProfileTuningWriter(SdoAccess(node, 2.0, str(eds)), profile, units, TS)
+        stable = Biquad("notch", 700.0, (1 / 700.0**2, 0.1 / 700.0, 1.0), (1 / 700.0**2, 1.0 / 700.0, 1.0),
+                        0.9, -1.7, 0.85, -1.7, 0.75)
+        writer.write(0.05, 0.004, [stable])
+        before = writer.read()["profile_values"]
+        unstable = Biquad("notch", 700.0, stable.num_s, stable.den_s, 1.0, 0.0, 0.0, -2.5, 1.2)
+        with pytest.raises(ParameterWriteError, match="written back") as e:
+            writer.write(0.08, 0.002, [unstable])
+        assert e.value.abort_code == 0x06090030
+        assert writer.read()["profile_values"] == before  # gains and filters as they were
+        assert before[(0x2106, 2)] == pytest.approx(0.75, rel=1e-6)
+    finally:
+        network.disconnect()
+        drive.close()
