@@ -166,16 +166,16 @@ def _check_inertia(inertia: frf.InertiaReference, options: TuningOptions) -> Non
 #: Largest share of the cycles whose measurement was lost (a hole, filled by interpolation)
 #: the identification takes; more and it refuses.
 MAX_LOST_SHARE = 0.002
-#: Largest share of the late cycles (the drive held another torque, which the trace records,
-#: or ticked once more unrecorded) the identification takes; more and it refuses.
+#: Largest share of the late cycles (the drive held the previous torque, which the trace
+#: records, or ticked once more unrecorded) the identification takes; more and it refuses.
 MAX_LATE_SHARE = 0.01
 
 
 def flagged_cycles(trace: Trace, warnings: list[str]) -> Trace:
     """The trace the analysis uses, its flagged cycles accounted for (``Trace.cycle``).
 
-    A late cycle holds the torque the drive reports it applied (so it is right as it stands)
-    but may hide a cycle the drive ran unrecorded; a lost cycle's velocity and position are a
+    A late cycle holds the torque the drive applied (the previous one after a late RPDO) but may
+    hide a cycle the drive ran unrecorded (a late SYNC); a lost cycle's velocity and position are a
     hole, here filled linearly between its neighbours. Both are counted in ``warnings``; more
     than :data:`MAX_LATE_SHARE` / :data:`MAX_LOST_SHARE` of the cycles and the data do not give
     a trustworthy model (IdentificationError, naming the counts). A trace without flags is
@@ -187,8 +187,8 @@ def flagged_cycles(trace: Trace, warnings: list[str]) -> Trace:
     if not late and not lost:
         return trace
     n = len(flags)
-    what = (f"{len(late)} late cycle{'s' if len(late) != 1 else ''} (the drive held another torque, "
-            f"recorded as it reported it) and {len(lost)} lost measurement{'s' if len(lost) != 1 else ''} "
+    what = (f"{len(late)} late cycle{'s' if len(late) != 1 else ''} (a SYNC late or answered unseen, "
+            f"or an RPDO after its SYNC) and {len(lost)} lost measurement{'s' if len(lost) != 1 else ''} "
             f"in {n} cycles")
     if len(late) > MAX_LATE_SHARE * n or len(lost) > MAX_LOST_SHARE * n:
         raise IdentificationError(
