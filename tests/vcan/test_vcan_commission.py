@@ -52,10 +52,11 @@ def _keep(path: Path) -> None:
 
 
 #: Realtime: the cycles tried, finest first, against the drive on its own clock; the test
-#: takes the first that holds (the tool refuses, exit 8, when the bus timing spoils the record,
-#: or times out, exit 5) and says which in realtime-cycle.txt.
+#: takes the first that holds and says which in realtime-cycle.txt. A cycle does not hold when
+#: the tool refuses (exit 8: the bus timing spoiled the record), times out (5) or the step
+#: response misses its prediction (9: the old tuning is written back).
 REALTIME_LADDER_S = (1e-3, 2e-3, 4e-3)
-EXIT_REFUSED, EXIT_TIMEOUT = 8, 5
+NOT_HOLDING = (5, 8, 9)
 
 
 @pytest.mark.parametrize("plant,pacing,cycles_s", [
@@ -91,7 +92,7 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, cycles_s):
             (run_dir / "commission.txt").write_text(done.stdout + done.stderr)
             last = (done.stderr.strip() or done.stdout.strip()).splitlines()[-1:] or [""]
             tried.append(f"{sample_time_s * 1e3:g} ms: exit {done.returncode} {last[0][:200]}")
-            if done.returncode not in (EXIT_REFUSED, EXIT_TIMEOUT) or sample_time_s == cycles_s[-1]:
+            if done.returncode not in NOT_HOLDING or sample_time_s == cycles_s[-1]:
                 break
         if pacing == "realtime":
             (run_dir / "realtime-cycle.txt").write_text("\n".join(tried) + "\n")
