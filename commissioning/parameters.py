@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import CommissioningError
+from .method.resonance import PASS_THROUGH
 
 #: Tuning objects of the drive (docs/drive-interface.md): (index, sub, name, unit).
 TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
@@ -19,7 +20,6 @@ TUNING_OBJECTS: tuple[tuple[int, int, str, str], ...] = (
     (0x2105 + n, sub + 1, f"set-point biquad {n + 1} {coef}", "-")
     for n in range(2) for sub, coef in enumerate(("b0", "b1", "b2", "a1", "a2"))
 )
-PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 MAX_BIQUADS = 4
 MAX_SETPOINT_BIQUADS = 2
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
+from commissioning.method.resonance import PASS_THROUGH
 
 
 def biquad_is_stable(a1: float, a2: float) -> bool:

@@ -13,7 +13,14 @@ import struct
 
 from canopen.sdo.exceptions import SdoAbortedError
 
-from ..errors import BusError, CommissioningError, CommunicationTimeoutError, ParameterWriteError, UsageError
+from ..errors import (
+    BusError,
+    CommissioningError,
+    CommunicationTimeoutError,
+    ParameterWriteError,
+    UsageError,
+)
+from ..method.resonance import PASS_THROUGH
 from ..profiles.model import ObjectRef
 from .sdo import SdoAccess, abort_text, od_name
 
@@ -22,7 +29,6 @@ BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_FIELDS = ("b0", "b1", "b2", "a1", "a2")
 #: The speed set-point filter (velocity command filter): two biquads on the CSV target velocity.
 SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
-PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 #: Order in which a biquad's sub-indices are written: a1 to 0 first, then a2, a1, the b's.
 #: Every intermediate denominator z^2 + a1 z + a2 is then stable when the old and the new one
 #: are ((0, a2_old) and (0, a2_new) lie inside the stability triangle), so a drive that checks

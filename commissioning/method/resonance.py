@@ -140,6 +140,11 @@ def refine_extremum(evaluate: Callable[[np.ndarray], np.ndarray], omega_lo: floa
 
 # --- biquads -----------------------------------------------------------------------------
 
+
+#: The biquad that passes its input through: (b0, b1, b2, a1, a2) = (1, 0, 0, 0, 0), a0 = 1; what
+#: an unused filter slot of the drive holds.
+PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
+
 @dataclass(frozen=True)
 class Biquad:
     """A continuous biquad num_s/den_s (descending powers of s) and its discrete form at Ts.

@@ -26,11 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UsageError
-from ..method.resonance import Biquad, bilinear_prewarped
+from ..method.resonance import PASS_THROUGH, Biquad, bilinear_prewarped
 from .model import DriveProfile, FilterSlot, Gain, ObjectRef
 from .units import DriveUnits
 
-PASS_THROUGH = (1.0, 0.0, 0.0, 0.0, 0.0)
 #: A filter whose static gain differs from 1 by more than this cannot go into an s-domain slot
 #: (their forms have unit static gain).
 DC_GAIN_TOLERANCE = 1e-9
