@@ -103,11 +103,11 @@ def _prepare_out(out: str | Path | None, console: Any, log_file: str | Path | No
     return out_dir
 
 
-def _decide(write: WriteDecision, result: Result, console: Any) -> bool:
+def _decide(write: WriteDecision, result: Result, console: Any, names: Mapping[str, str] = API_NAMES) -> bool:
     if callable(write):
         return bool(write(result))
     if not write:
-        console.say("Not written: write=False.")
+        console.say(f"Not written: {names.get('write', 'write=False')}.")
     return bool(write)
 
 
@@ -273,7 +273,7 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             if not drive.profile.has_tuning_objects:
                 console.say(f"Not written: the drive profile {drive.profile.name!r} has no tuning objects; "
                             "nothing vendor-specific is written (the parameters are in the outputs).")
-            elif _decide(write, result, console):
+            elif _decide(write, result, console, names):
                 offset = _offset_from_start(axis.trace)
                 written = write_and_verify(opened, result, limits, ts, console, keep_on_failure, offset)
                 got.step, onset = written.step, written.onset_s

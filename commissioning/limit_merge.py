@@ -25,7 +25,7 @@ LIMIT_FIELDS = ("torque_nm", "speed_rad_s", "position_rad", "max_step_rad_s", "m
 CLI_NAMES = {"torque_nm": "--torque-limit", "speed_rad_s": "--speed-limit",
                    "position_rad": "--position-limit", "max_step_rad_s": "--max-step",
                    "motor_inertia_kg_m2": "--motor-inertia", "sample_time_s": "--sample-time",
-                   "plant": "--plant", "log_file": "--log-file"}
+                   "plant": "--plant", "log_file": "--log-file", "write": "--dry-run, nothing written to the drive"}
 
 #: How the library (``commissioning.commission(limits=...)``) spells them.
 API_NAMES = {**{f: f"limits.{f}" for f in LIMIT_FIELDS}, "sample_time_s": "sample_time_s", "plant": "plant",

@@ -275,7 +275,7 @@ def test_dry_run_and_no_terminal_write_nothing(tmp_path):
         ask = _commission(_bus_args(channel) + ["--out", tmp_path / "ask"])  # no TTY, no --yes
         after = _read_drive(channel)
     assert dry.exit_code == 0, dry.output
-    assert "Dry run: nothing written" in dry.stdout
+    assert "Not written: --dry-run, nothing written to the drive." in dry.stdout
     assert ask.exit_code == 0, ask.output
     assert "Not written: no terminal to ask on and no --yes" in ask.stdout
     assert after["kp"] == before["kp"] and after["biquads"] == before["biquads"]

@@ -20,7 +20,10 @@ def run(s: Settings, console: Console | None = None) -> Result:
     console = console or Console()
     out_dir = Path(s.out) if s.out is not None else default_out_dir("run")
     return run_commissioning(Connection.from_settings(s), settings_limits(s), tuning_options(s),
-                             write=lambda result: may_write(s, console), out=out_dir,
+                             # --dry-run is known before the experiment: nothing the writer alone
+                             # needs (a torque constant) is asked for then
+                             write=False if s.dry_run else (lambda result: may_write(s, console)),
+                             out=out_dir,
                              progress=Progress(console.err), sample_time_s=s.sample_time,
                              keep_on_failure=s.keep_on_failure,
                              console=console, names=CLI_NAMES)
