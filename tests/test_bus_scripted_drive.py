@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 import uuid
 
 import can
@@ -151,7 +152,10 @@ def test_a_heartbeat_that_stops_mid_experiment(session, peer):
     axis.apply(0.0)
     peer.stop_heartbeat()
     with pytest.raises(Exception, match="heartbeat") as info:
-        for _ in range(5000):  # bounded: the supervision fires after 0.5 s at the latest
+        # bounded in time, not in cycles (5000 lockstep cycles can take less than the 0.5 s
+        # after which the supervision fires): it must fire well within 3 s
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
             axis.apply(0.0)
     assert "node 1" in str(info.value)
     assert peer.state == "SWITCH ON DISABLED"  # stopped by the session on the way out
