@@ -511,15 +511,8 @@ def write_and_verify(opened: OpenDrive, result: Any, limits: Any, sample_time_s:
                                   setpoint_filters=list(sp.biquads) if sp is not None else [])
     console.say("Written and read back (not stored yet).")
     duration = float(pred.time_s[-1]) - float(pred.time_s[0])
-    try:
+    with _put_back_on_failure(drive, previous, console):  # a fault or Ctrl-C: the loop is not checked
         step = drive.velocity_step(float(pred.step_rad_s), duration, sample_time_s)
-    except BaseException as exc:  # a fault or Ctrl-C during the step: the new loop is not checked
-        note = _put_back(drive, previous)
-        if isinstance(exc, CommissioningError):
-            exc.args = (f"{exc}; {note}",) + exc.args[1:]
-        else:
-            console.note(note)
-        raise
     step = {k: [float(x) for x in v] for k, v in step.items()}
     v = verify_step(step, pred, sample_time_s, torque_limit_nm=float(limits.torque_nm))
     result.verification = v
@@ -588,9 +581,22 @@ def _verify_disturbance(drive: Any, result: Any, limits: Any, sample_time_s: flo
         console.say(f"Load-torque step not run: {travel:.4g} rad of travel at {speed:g} rad/s does not fit "
                     f"the {float(limits.position_rad) - away_rad:.4g} rad left")
         return None
-    try:
+    with _put_back_on_failure(drive, previous, console):
         rec = drive.velocity_step(speed, duration, sample_time_s, hold_s=hold,
                                   offset_nm=float(dist.offset_nm), offset_from_s=settle)
+    rec = {k: [float(x) for x in v] for k, v in rec.items()}
+    noise = float(result.noise.velocity_rms_rad_s or 0.0)
+    dv = verify_disturbance(rec, dist, sample_time_s, noise)
+    console.say(f"Load-torque step {'PASSED' if dv.passed else 'FAILED'}: {dv.reason}")
+    return dv
+
+
+@contextlib.contextmanager
+def _put_back_on_failure(drive: Any, previous: dict, console: Console) -> Iterator[None]:
+    """On any exception in the block (a fault, Ctrl-C), write the previous parameters back first;
+    the error's message (or a note, for an interrupt) says what the drive now holds."""
+    try:
+        yield
     except BaseException as exc:
         note = _put_back(drive, previous)
         if isinstance(exc, CommissioningError):
@@ -598,11 +604,6 @@ def _verify_disturbance(drive: Any, result: Any, limits: Any, sample_time_s: flo
         else:
             console.note(note)
         raise
-    rec = {k: [float(x) for x in v] for k, v in rec.items()}
-    noise = float(result.noise.velocity_rms_rad_s or 0.0)
-    dv = verify_disturbance(rec, dist, sample_time_s, noise)
-    console.say(f"Load-torque step {'PASSED' if dv.passed else 'FAILED'}: {dv.reason}")
-    return dv
 
 
 def _put_back(drive: Any, previous: dict) -> str:
