@@ -141,14 +141,7 @@ class TuningWriter:
             whether the previous parameters were written back.
         """
         try:
-            try:
-                self.sdo.download(0x1010, 1, b"save")
-            except SdoAbortedError as e:
-                raise ParameterWriteError(
-                    f"storing the parameters (0x1010:1 'save') refused: SDO abort 0x{e.code:08X} "
-                    f"({abort_text(e)})", abort_code=e.code) from e
-            except CommissioningError as e:
-                raise ParameterWriteError(f"storing the parameters (0x1010:1 'save') failed: {e}") from e
+            store_parameters(self.sdo, ObjectRef(0x1010, 1), "save")
         except ParameterWriteError as e:
             if previous is None:
                 raise
@@ -279,15 +272,8 @@ class ProfileTuningWriter:
         store = self.profile.store
         if store is None:
             return
-        what = f"storing the parameters ({store.object} '{store.signature}')"
         try:
-            try:
-                self.sdo.download(store.object.index, store.object.subindex, store.signature.encode("ascii"))
-            except SdoAbortedError as e:
-                raise ParameterWriteError(f"{what} refused: SDO abort 0x{e.code:08X} ({abort_text(e)})",
-                                          abort_code=e.code) from e
-            except CommissioningError as e:
-                raise ParameterWriteError(f"{what} failed: {e}") from e
+            store_parameters(self.sdo, store.object, store.signature)
         except ParameterWriteError as e:
             if previous is None:
                 raise
@@ -336,3 +322,22 @@ def _as_held(sdo: SdoAccess, ref, value):
     """``value`` as the object's data type holds it (REAL32 rounds, integers are exact)."""
     var = sdo._var(*sdo._address(ref)).od
     return var.decode_raw(var.encode_raw(value))
+
+
+def store_parameters(sdo: SdoAccess, ref: ObjectRef, signature: str) -> None:
+    """The CiA 301 store command: the signature (``"save"``) written to ``ref`` (0x1010:01, or a
+    profile's category sub-index).
+
+    Raises
+    ------
+    ParameterWriteError
+        The drive refused the store (``abort_code`` set) or did not answer.
+    """
+    what = f"storing the parameters ({ref} '{signature}')"
+    try:
+        sdo.download(ref.index, ref.subindex, signature.encode("ascii"))
+    except SdoAbortedError as e:
+        raise ParameterWriteError(f"{what} refused: SDO abort 0x{e.code:08X} ({abort_text(e)})",
+                                  abort_code=e.code) from e
+    except CommissioningError as e:
+        raise ParameterWriteError(f"{what} failed: {e}") from e
