@@ -257,6 +257,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                 if getattr(exc, "result", None) is not None:
                     exc.result.timing = drive.timing
                 raise
+            if drive.pacing == "realtime":
+                _refuse_missing_cycles(axis.trace, ts, result, drive)
             done = getattr(progress, "done", None)
             if done is not None:
                 done()
@@ -324,6 +326,27 @@ def _record_drive_parameters(drive: Any, result: Result, sample_time_s: float) -
         result.warnings.append(f"the drive's tuning objects are not listed: {e}")
         return
     result.extra["drive_parameters"] = plan.listing(profile)
+
+
+def _refuse_missing_cycles(trace: Any, sample_time_s: float, result: Result, drive: Any) -> None:
+    """Realtime pacing: refuse a record that lacks cycles of the drive (a SYNC the drive answered
+    and the master did not see: every later sample is a cycle off its command, and no flag shows
+    it). The refusal keeps the result and the timing, as an identification refusal does."""
+    from .method.sections import Refusal
+    from .method.validation import missing_cycles
+
+    cols = trace.arrays()
+    resolution = float(drive.units.position_rad_per_count) if drive.units is not None else 0.0
+    holes = missing_cycles(cols["velocity_rad_s"], cols["position_rad"], sample_time_s, resolution)
+    if holes.size:
+        exc = IdentificationError(
+            f"{holes.size} cycle(s) of the drive are missing from the record (first after row "
+            f"{int(holes[0]) + 1}: the position moved two cycles' worth in one): the bus timing "
+            "spoiled the time axis; run again, or at a longer --sample-time")
+        result.timing = drive.timing
+        result.refusal = Refusal(reason=str(exc), exit_code=exc.exit_code)
+        exc.result = result
+        raise exc
 
 
 def _check_tuning_map(drive: Any, sample_time_s: float) -> None:

@@ -73,3 +73,40 @@ def replay_error(records: Iterable[tuple[np.ndarray, np.ndarray]], k: float, tp:
         err += float(np.sum(diff ** 2))
         ref += float(np.sum(np.asarray(velocity, float) ** 2))
     return math.sqrt(err / ref) if ref > 0 else math.inf
+
+
+def missing_cycles(velocity_rad_s: np.ndarray, position_rad: np.ndarray, sample_time_s: float,
+                   position_resolution_rad: float = 0.0) -> np.ndarray:
+    """Rows after which the record lacks a cycle of the drive: the position moved about twice
+    what the speed explains in one cycle.
+
+    The drive reports the cycle-mean speed of the cycle that ends at its sample, so from one
+    row to the next ``position[k+1] - position[k] = Ts * velocity[k+1]`` up to the resolutions.
+    A cycle the drive ran but the record has no row for (its measurement answered a SYNC the
+    master did not see) makes that step about ``2 Ts * velocity``, and shifts every later
+    sample by a cycle against the commands: a spoiled time axis that no flag shows.
+
+    Parameters
+    ----------
+    velocity_rad_s, position_rad : array, one value per row
+    sample_time_s : float
+        Ts, s.
+    position_resolution_rad : float
+        One position count, rad: rows whose step is below 20 counts are not judged.
+
+    Returns
+    -------
+    numpy array of int
+        Indices ``k`` of the rows ``k -> k + 1`` whose step is more than 1.5 times
+        ``Ts * velocity[k+1]`` (speeds above 1 rad/s only).
+    """
+    v = np.asarray(velocity_rad_s, float)
+    p = np.asarray(position_rad, float)
+    if v.size < 2:
+        return np.empty(0, dtype=int)
+    step = np.diff(p)
+    expected = sample_time_s * v[1:]
+    judged = (np.abs(v[1:]) > 1.0) & (np.abs(expected) > 20.0 * position_resolution_rad)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(judged, step / np.where(judged, expected, 1.0), 1.0)
+    return np.nonzero(judged & (ratio > 1.5))[0]
