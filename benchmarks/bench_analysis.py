@@ -14,8 +14,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from commissioning.axis import SimulatedAxis, Trace
+from commissioning.axis import Trace
 from commissioning.method import Limits, TuningOptions, analyze_trace, run_experiment
+from sim.axis import SimulatedAxis
 from sim.plant import load_plant
 
 TS = 1e-3

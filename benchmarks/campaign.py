@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
 from commissioning.method import Limits, TuningOptions, run_procedure
 from commissioning.verification import verify_step
+from sim.axis import SimulatedAxis
 from sim.plant import PlantParameters, frf, frf_extrema
 
 TORQUE_LIMIT_NM = 10.0

@@ -27,10 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import CommissioningError
 from commissioning.method import Limits, TuningOptions, response, run_procedure
-from commissioning.verification import predicted_figures, step_figures, step_onset, verify_disturbance
+from commissioning.verification import (
+    predicted_figures,
+    step_figures,
+    step_onset,
+    verify_disturbance,
+)
+from sim.axis import SimulatedAxis
 from sim.physics import PlantSimulator
 
 from .alternatives import optimum, ours

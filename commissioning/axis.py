@@ -2,7 +2,7 @@
 
 The procedure (``commissioning.method``) only calls :meth:`Axis.apply`; back ends implement
 :meth:`Axis._apply`. The same procedure thus runs on the simulated physics directly (fast
-tests), over CAN (``commissioning.bus``) and on recorded traces (:class:`ReplayAxis`).
+tests; ``sim.axis.SimulatedAxis``), over CAN (``commissioning.bus``) and on recorded traces (:class:`ReplayAxis`).
 Every applied cycle is recorded in :attr:`Axis.trace`, so a fault mid-experiment keeps the
 data recorded so far.
 """
@@ -115,30 +115,6 @@ class Axis(abc.ABC):
 
     def safe_stop(self) -> None:
         """Bring the axis to zero torque (and, on a drive, disabled). Safe to call twice."""
-
-
-class SimulatedAxis(Axis):
-    """The plant's physics stepped directly, no bus: for fast tests and offline studies.
-
-    Parameters
-    ----------
-    plant : sim.plant.PlantParameters
-    sample_time_s : float
-    seed : int or None
-        Seed of the measurement noise.
-    """
-
-    def __init__(self, plant, sample_time_s: float = 1e-3, seed: int | None = None):
-        super().__init__(sample_time_s)
-        from sim.physics import (
-            PlantSimulator,  # the simulated axis is the only user of sim here
-        )
-
-        self.simulator = PlantSimulator(plant, sample_time_s, seed=seed)
-
-    def _apply(self, torque_nm: float) -> tuple[float, float]:
-        m = self.simulator.step(torque_nm)
-        return m.velocity_rad_s, m.position_rad
 
 
 class ReplayAxis(Axis):

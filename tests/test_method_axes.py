@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 from commissioning.errors import IdentificationError
-
-from commissioning.axis import SimulatedAxis
 from commissioning.method import Limits, TuningOptions, run_procedure
 from commissioning.method.procedure import MODEL_FIRST_ORDER, MODEL_INERTIA
+from sim.axis import SimulatedAxis
 from sim.plant import PlantParameters, time_constant
 
 TS = 1e-3

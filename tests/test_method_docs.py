@@ -92,7 +92,7 @@ def test_importing_the_method_loads_no_bus_nor_simulator():
 
 
 def test_run_experiment_returns_only_its_own_samples():
-    from commissioning.axis import SimulatedAxis
+    from sim.axis import SimulatedAxis
     from sim.plant import load_plant
 
     ax = SimulatedAxis(load_plant("rigid"), 1e-3, seed=0)

@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 
 from benchmarks.plants import by_name
-from commissioning.axis import SimulatedAxis
 from commissioning.method import Limits, TuningOptions, response, run_procedure
+from sim.axis import SimulatedAxis
 from sim.physics import PlantSimulator
 from sim.plant import load_plant
 

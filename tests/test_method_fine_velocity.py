@@ -72,7 +72,7 @@ class _CoarseDrive:
     states them."""
 
     def __new__(cls, increments: int):
-        from commissioning.axis import SimulatedAxis
+        from sim.axis import SimulatedAxis
         from sim.plant import load_plant
 
         per = 2 * math.pi / increments

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from benchmarks.plants import by_name
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
 from commissioning.method import (
     Limits,
@@ -27,6 +26,7 @@ from commissioning.method import (
     run_experiment,
     run_procedure,
 )
+from sim.axis import SimulatedAxis
 from sim.plant import dc_gain, time_constant
 
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from commissioning.axis import SimulatedAxis, Trace
+from commissioning.axis import Trace
 from commissioning.errors import IdentificationError, LimitTripError
 from commissioning.method import (
     Limits,
@@ -17,6 +17,7 @@ from commissioning.method import (
     run_experiment,
     run_procedure,
 )
+from sim.axis import SimulatedAxis
 from sim.plant import (
     PRESETS,
     dc_gain,

@@ -10,9 +10,17 @@ import pytest
 
 from benchmarks.closed_loop import sampled_frf
 from benchmarks.plants import by_name
-from commissioning.axis import SimulatedAxis
-from commissioning.method import Limits, TuningOptions, margins, pi, resonance, response, run_procedure
+from commissioning.method import (
+    Limits,
+    TuningOptions,
+    margins,
+    pi,
+    resonance,
+    response,
+    run_procedure,
+)
 from commissioning.verification import verify_disturbance
+from sim.axis import SimulatedAxis
 from sim.physics import PlantSimulator
 
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)

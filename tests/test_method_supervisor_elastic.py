@@ -22,10 +22,10 @@ from test_property_method import assert_within_limits, limits_for
 from test_property_plants import SAMPLE_TIME_S, SPEED_LIMIT_RAD_S
 
 from commissioning import method
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
 from commissioning.method import excitation
 from commissioning.method.supervisor import Supervisor
+from sim.axis import SimulatedAxis
 from sim.physics import PlantSimulator
 from sim.plant import PlantParameters
 

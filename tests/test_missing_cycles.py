@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
 from commissioning.method.validation import missing_cycles
+from sim.axis import SimulatedAxis
 from sim.plant import load_plant
 
 TS = 1e-3

@@ -9,9 +9,9 @@ import math
 
 import pytest
 
-from commissioning.axis import SimulatedAxis
 from commissioning.method import Limits, TuningOptions, run_procedure
 from commissioning.method.excitation import three_traits
+from sim.axis import SimulatedAxis
 from sim.plant import dc_gain, frf_extrema, load_plant, time_constant
 
 TS = 1e-3

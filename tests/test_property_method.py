@@ -34,8 +34,8 @@ from test_property_plants import (
 )
 
 from commissioning import method
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import IdentificationError
+from sim.axis import SimulatedAxis
 from sim.plant import PlantParameters, dc_gain, frf_extrema, load_plant, time_constant
 
 K_TOL = 0.10

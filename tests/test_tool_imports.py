@@ -13,7 +13,6 @@ SIMULATOR = ("sim", "dbc")
 #: Where the tool may build a simulator: (file relative to commissioning/, function).
 ALLOWED = {
     ("commands/_common.py", "_start_simulator"),  # --simulate (the API's plant= too)
-    ("axis.py", "__init__"),  # SimulatedAxis: the plant stepped without a bus, for offline studies
 }
 
 

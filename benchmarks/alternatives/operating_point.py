@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
+from sim.axis import SimulatedAxis
 
 from ..closed_loop import drive_loop
 from ..common import BenchLimits

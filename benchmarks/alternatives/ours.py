@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
 from commissioning.errors import CommissioningError
+from sim.axis import SimulatedAxis
 
 from ..common import LIMITS, BenchLimits, Outcome, Tuning, trace_peaks
 

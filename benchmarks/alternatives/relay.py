@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from commissioning.axis import SimulatedAxis
+from sim.axis import SimulatedAxis
 
 from ..common import LIMITS, BenchLimits, Outcome, Tuning, trace_peaks
 
