@@ -321,6 +321,8 @@ class CyclicExchange:
             self._sync_start = None  # the grid's origin: from the first answer
             self._last_sync_n = -1
             belongs = 0
+        elif self._sync_start is None:  # no answer yet since the task started: no grid yet
+            belongs = 0
         else:
             belongs = int((sent - self._sync_start) // ts) + 1
         if not done.acquire(True, LOST_TPDO_CYCLES * ts):
