@@ -98,6 +98,18 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, cycles_s):
             (run_dir / "realtime-cycle.txt").write_text("\n".join(tried) + "\n")
             _keep(run_dir / "realtime-cycle.txt")
             print("realtime cycles tried:", *tried, sep="\n  ")
+        if pacing == "realtime" and done.returncode in NOT_HOLDING:
+            # no cycle of the ladder holds on this emulated machine: the tool must have refused
+            # cleanly (one line, the drive left disabled, nothing stored) rather than tuned on a
+            # spoiled record; that is the figure the run reports (realtime-cycle.txt)
+            assert done.stderr.strip().splitlines()[-1].startswith("commission: error: "), done.stderr
+            if done.returncode == 8:
+                assert json.loads((out / "result.json").read_text())["timing"]["pacing"] == "realtime"
+            read = subprocess.run([sys.executable, str(HERE / "read_tuning.py"), "--channel", VCAN_CHANNEL],
+                                  capture_output=True, text=True, timeout=120, check=False)
+            assert read.returncode == 0, read.stderr
+            assert json.loads(read.stdout)["statusword"] & 0x6F != 0x27  # not left enabled
+            return
         assert done.returncode == 0, done.stdout + done.stderr
         result = json.loads((out / "result.json").read_text())
         if pacing == "realtime":
