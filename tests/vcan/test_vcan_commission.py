@@ -86,6 +86,9 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, cycles_s):
                  "--position-limit", "500", "--yes", "--out", str(out)]
                 # realtime under emulation: the guest stalls now and then for tens of ms
                 + (["--tpdo-timeout", "0.5"] if pacing == "realtime" else [])
+                # at 4 ms, 10 Nm on the bare motor passes 283 of its 314 rad/s within the two
+                # cycles a brake needs: the tool refuses the limits (exit 2); 5 Nm fits every rung
+                + (["--torque-limit", "5"] if pacing == "realtime" else [])
                 # the default leaves this plant without filters: eqs. 6-9 put real ones on the bus
                 + (["--paper-mode"] if plant == "elastic" else []),
                 capture_output=True, text=True, timeout=600, check=False)
