@@ -142,8 +142,8 @@ class Presentation:
 
     def over_speed(self, values: dict, units: DriveUnits, velocity_rad_s: float) -> bool:
         ref = self.profile.velocity.max
-        if ref is None or ref.key not in values:
-            return False
+        if ref is None or not values.get(ref.key):
+            return False  # none, or 0 (an EDS without a default, the ZeroErr one): not supervised
         return abs(velocity_rad_s) > values[ref.key] * units.max_speed_rad_s_per_count
 
     def outside_position_limit(self, values: dict, units: DriveUnits, position_rad: float) -> bool:

@@ -24,6 +24,7 @@ from commissioning.cli import main
 EDS_DIR = Path(__file__).parent / "data" / "eds"
 ELMO = EDS_DIR / "Elmo_Gold.dcf"
 EPOS4 = EDS_DIR / "maxon_EPOS4_0110h_6551h.eds"
+ZEROERR = EDS_DIR / "ZeroErr_eDriver_V1.5.eds"
 LIMITS = ["--torque-limit", "10", "--speed-limit", "300", "--position-limit", "500"]
 TORQUE_COUNT_NM = 0.01  # one per mille of the simulator's default 10 Nm rated torque
 
@@ -56,6 +57,8 @@ def _assert_same_axis(result: dict, ref: dict) -> None:
 
 @pytest.mark.parametrize("eds,profile,extra", [
     (ELMO, "cia402", []),  # Elmo Gold DCF, standard objects only
+    # ZeroErr eDriver (eRob joints): no 0x608F, 0x6072, 0x60A9; 0x6076 and 0x6080 without a value
+    (ZEROERR, "cia402", ["--increments-per-rev", 65536]),
     pytest.param(EPOS4, "epos4", ["--increments-per-rev", 65536, "--rated-torque", 10],  # no 0x608F, 0x6076 = 0
                  marks=pytest.mark.slow),
 ])
