@@ -19,6 +19,7 @@ import argparse
 import glob
 import json
 import os
+import pathlib
 import shutil
 import signal
 import socket
@@ -138,7 +139,7 @@ def main() -> int:
             dump.kill()
             _, err = dump.communicate()
         logs = sorted(glob.glob(os.path.join(out, "candump-*.log")))
-        text = open(logs[-1]).read() if logs else ""
+        text = pathlib.Path(logs[-1]).read_text() if logs else ""
         want = [f"{m.arbitration_id:08X}" if m.is_extended_id else f"{m.arbitration_id:03X}" for m in sent]
         lines = text.splitlines()
         found = [w for w in want if any(f" {args.channel} {w}#" in line for line in lines)]

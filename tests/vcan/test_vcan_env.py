@@ -11,6 +11,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -44,7 +45,7 @@ def test_smoke_script_with_candump(requires_vcan, tmp_path):
     result = json.loads((tmp_path / "smoke-result.json").read_text())
     assert result["ok"], result
     logs = glob.glob(str(tmp_path / "candump-*.log"))
-    assert logs and f"{requires_vcan} 123#DEADBEEF" in open(logs[0]).read()
+    assert logs and f"{requires_vcan} 123#DEADBEEF" in pathlib.Path(logs[0]).read_text()
 
 
 def test_run_in_vm_usage():
