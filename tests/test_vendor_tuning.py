@@ -213,3 +213,21 @@ def test_a_refused_vendor_write_puts_the_previous_values_back(tmp_path):
     finally:
         network.disconnect()
         drive.close()
+
+
+def test_the_load_torque_step_goes_through_0x60b2_and_matches_the_prediction(commissioned):
+    """The vendor profiles map the torque offset 0x60B2 (what CSV adds to its loop's output) in
+    RPDO2, so the verification's load-torque step runs on them too: measured against predicted,
+    the speed drop and the recovery within 10 %."""
+    import cantools
+
+    profile, result, out, _ = commissioned
+    rpdo2 = cantools.database.load_file(str(out / "process-data.dbc")).get_message_by_frame_id(0x300 + NODE_ID)
+    assert [s.comment.split()[0] for s in rpdo2.signals] == ["0x60FF:00", "0x60B2:00"]
+    d = result.verification.disturbance
+    assert d is not None, f"{profile.name}: the load-torque step did not run"
+    assert d.passed, d.reason
+    assert d.offset_nm < 0  # a braking torque
+    got, want = d.measured, d.predicted
+    assert got.peak_drop_rad_s == pytest.approx(want.peak_drop_rad_s, rel=0.10)
+    assert got.recovery_s == pytest.approx(want.recovery_s, rel=0.10)

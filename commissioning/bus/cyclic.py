@@ -130,6 +130,10 @@ class CyclicExchange:
         self.has_target_velocity = "target_velocity" in self._rx_role
         self.velocity_target_scale = (pd.frame_of("target_velocity").scale("target_velocity")
                                       if self.has_target_velocity else None)
+        #: False for a drive without a torque offset (0x60B2) in its RPDOs.
+        self.has_torque_offset = "torque_offset" in self._rx_role
+        self.torque_offset_scale = (pd.frame_of("torque_offset").scale("torque_offset")
+                                    if self.has_torque_offset else None)
         self.torque_actual_scale = pd.frame_of("torque_actual").scale("torque_actual")
         self._velocity_scale = pd.frame_of("velocity").scale("velocity")
         self._position_scale = pd.frame_of("position").scale("position")
@@ -165,6 +169,17 @@ class CyclicExchange:
             return
         values, i = self._rx_role["target_velocity"]
         values[i] = velocity_raw
+        self._pack(self._rx)
+
+    def set_torque_offset(self, offset_raw: int = 0) -> None:
+        """Torque offset (counts); struct.error if it does not fit. Without a mapped torque
+        offset only 0 is taken (nothing to send)."""
+        if not self.has_torque_offset:
+            if offset_raw:
+                raise struct.error("no torque offset is mapped")
+            return
+        values, i = self._rx_role["torque_offset"]
+        values[i] = offset_raw
         self._pack(self._rx)
 
     @staticmethod

@@ -31,8 +31,9 @@ RPDO_COB_BASE = (0x200, 0x300, 0x400, 0x500)
 TPDO_COB_BASE = (0x180, 0x280, 0x380, 0x480)
 
 #: What the session writes (the target velocity only for the velocity step: a drive without
-#: cyclic synchronous velocity maps none).
-RPDO_ROLES = ("controlword", "mode", "torque", "target_velocity")
+#: cyclic synchronous velocity maps none; the torque offset 0x60B2, which cyclic synchronous
+#: velocity adds to its loop's output, only for the load-torque step, where the profile maps it).
+RPDO_ROLES = ("controlword", "mode", "torque", "target_velocity", "torque_offset")
 REQUIRED_RPDO_ROLES = ("controlword", "mode", "torque")
 #: What the session reads.
 TPDO_ROLES = ("statusword", "mode_display", "torque_actual", "velocity", "position")
@@ -143,6 +144,8 @@ def _roles(profile, units) -> tuple[dict, dict]:
           torque_ref.key: ("torque", torque_scale, "Nm")}
     if v.target is not None:
         rx[v.target.key] = ("target_velocity", units.velocity_rad_s_per_count, "rad/s")
+    if t.offset is not None and t.offset.key not in rx:  # in the same unit as the target torque
+        rx[t.offset.key] = ("torque_offset", units.torque_nm_per_count, "Nm")
     tx = {(0x6041, 0): ("statusword", 1.0, ""), (0x6061, 0): ("mode_display", 1.0, ""),
           actual_ref.key: ("torque_actual", actual_scale, "Nm"),
           v.actual.key: ("velocity", units.velocity_rad_s_per_count, "rad/s"),

@@ -646,9 +646,10 @@ class DriveSession:
         return_s : float or None
             Time at zero set-point after the step, s.
         offset_nm : float
-            A torque offset (the fine torque 0x2010 of RPDO1, which CSV adds to the loop's
-            output) from ``offset_from_s`` after the step until the step ends: a load-torque
-            disturbance, Nm.
+            A torque offset (the profile's fine torque, the sim's 0x2010 of RPDO1, else the
+            torque offset 0x60B2 where the profile maps it: what CSV adds to the loop's output)
+            from ``offset_from_s`` after the step until the step ends: a load-torque
+            disturbance, Nm (in whole counts of that object).
         offset_from_s : float or None
             When the offset starts, s after the step (None: no offset).
 
@@ -685,10 +686,16 @@ class DriveSession:
         n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
         if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
             raise UsageError(f"offset_nm must be a finite number, got {offset_nm!r}")
-        offset_raw = cyclic.torque_counts(offset_nm) if n_offset < n_step else 0
+        # the offset rides in the fine torque (which CSV adds), else in the mapped 0x60B2
+        via_command = self.profile.torque.fine_target is not None
+        if n_offset < n_step and not (via_command or cyclic.has_torque_offset):
+            raise UsageError(f"the drive profile {self.profile.name!r} maps no torque that CSV adds to "
+                             "its loop (a fine torque or 0x60B2): no load-torque step on this drive")
+        offset_scale = cyclic.torque_scale if via_command else cyclic.torque_offset_scale
+        offset_raw = round(offset_nm / offset_scale) if n_offset < n_step else 0
         if not -2**31 <= offset_raw < 2**31:  # the fine torque is an INTEGER32
             raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO")
-        offset_applied = offset_raw * cyclic.torque_scale
+        offset_applied = offset_raw * offset_scale if offset_raw else 0.0
         off = np.zeros(n_total)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
@@ -708,8 +715,14 @@ class DriveSession:
                 target = step_raw if n_hold <= k < n_step else 0
                 cyclic.set_target_velocity(target)
                 if k == n_offset or (k == n_step and n_offset < n_step):
-                    on = k < n_step
-                    cyclic.set_command(Command.ENABLE_OPERATION, mode, offset_raw if on else 0)
+                    raw = offset_raw if k < n_step else 0
+                    try:
+                        if via_command:
+                            cyclic.set_command(Command.ENABLE_OPERATION, mode, raw)
+                        else:
+                            cyclic.set_torque_offset(raw)
+                    except struct.error:
+                        raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO") from None
                 off[k] = offset_applied if n_offset <= k < n_step else 0.0
                 self._cycle(mode, True)
                 vel[k] = cyclic.velocity_rad_s
@@ -719,6 +732,7 @@ class DriveSession:
             k = n_total
         except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
             e.record = _step_record(vel, tq, sp, pos, k, ts, off)
+            cyclic.set_torque_offset(0)  # no offset left in the RPDO for a later torque mode
             self.safe_stop()
             raise
         self.safe_stop()
@@ -762,11 +776,13 @@ class DriveSession:
 
     @property
     def csv_takes_torque_offset(self) -> bool:
-        """Whether the torque the RPDOs carry is added to the loop's output in cyclic synchronous
-        velocity: the profile's fine torque (the sim profile's 0x2010) is; the target torque
-        0x6071 is not (CiA 402), so a load-torque step cannot be sent with it."""
-        t = self.profile.torque
-        return t.fine_target is not None
+        """Whether the RPDOs carry a torque that cyclic synchronous velocity adds to the loop's
+        output: the profile's fine torque (the sim profile's 0x2010) or the torque offset 0x60B2
+        where the profile maps it; the target torque 0x6071 is not added (CiA 402), so a
+        load-torque step cannot be sent with it."""
+        if self.profile.torque.fine_target is not None:
+            return True
+        return self.cyclic is not None and self.cyclic.has_torque_offset
 
     def _tuning_writer(self):
         profile = self.profile
