@@ -393,6 +393,12 @@ def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: An
 
 # --- analyze ---------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class _Kt:
+    """The torque constant where there is no drive (``_filter_slots`` reads it from units)."""
+
+    torque_constant_nm_per_a: float | None
+
 @dataclass
 class _NoDriveLimits:
     """Stands in for the drive's limits when there is no drive: nothing to be tighter than."""
@@ -406,24 +412,47 @@ class _NoDriveLimits:
 def analyze(source: str | Path | Any, *, sample_time_s: float | None = None,
             limits: Limits | Mapping[str, float] | None = None,
             options: TuningOptions | Mapping[str, Any] | None = None, out: str | Path | None = None,
-            node_id: int = 1, report: Callable[[str], Any] | None = None) -> Result:
+            node_id: int = 1, report: Callable[[str], Any] | None = None, profile: Any = None,
+            torque_constant_nm_per_a: float | None = None) -> Result:
     """The analysis again, offline, on a recorded trace (``commission analyze``); no bus.
 
     ``source`` is an output folder, a trace CSV or a :class:`commissioning.axis.Trace`. Limits,
     the sample time and the options not given come from the folder's result.json; a bare
     trace needs all five limits (the sample time defaults to the median step of ``time_s``).
     ``options`` as a mapping overrides the earlier run's options key by key. ``node_id`` is the
-    DCF's. Raises :class:`~commissioning.errors.IdentificationError` when the data give no
-    trustworthy model.
+    DCF's. ``profile`` (a shipped name, a TOML file or a DriveProfile; default: the earlier
+    result's drive profile where it is a shipped one) gives the filter slots the design places
+    its filters into, as the run on that drive does (``torque_constant_nm_per_a``: for gains in
+    current, their integer steps). Raises :class:`~commissioning.errors.IdentificationError`
+    when the data give no trustworthy model.
     """
     return run_analysis(source, given_limits(limits, API_NAMES), options, sample_time_s=sample_time_s,
-                        out=out, node_id=node_id, console=_report(report), names=API_NAMES)
+                        out=out, node_id=node_id, console=_report(report), names=API_NAMES,
+                        profile=profile, torque_constant_nm_per_a=torque_constant_nm_per_a)
+
+
+def _analysis_profile(profile: Any, earlier: Mapping[str, Any] | None, console: Any):
+    """The profile whose slots the offline design fills: the caller's, else the earlier
+    result's drive profile where it is a shipped one, else None (as designed)."""
+    from .profiles import DriveProfile, load_profile, shipped_profiles
+
+    if isinstance(profile, DriveProfile):
+        return profile
+    if profile is not None:
+        return load_profile(profile)
+    drive = (earlier or {}).get("drive")
+    name = drive.get("profile") if isinstance(drive, dict) else None
+    if isinstance(name, str) and name in shipped_profiles():
+        console.note(f"filter slots of the earlier run's drive profile {name!r} (--profile to choose another)")
+        return load_profile(name)
+    return None
 
 
 def run_analysis(source: Any, given: Mapping[str, float | None],
                  options: TuningOptions | Mapping[str, Any] | None, *, sample_time_s: float | None,
                  out: str | Path | None | Callable[[Path], Path], node_id: int, console: Any,
-                 names: Mapping[str, str]) -> Result:
+                 names: Mapping[str, str], profile: Any = None,
+                 torque_constant_nm_per_a: float | None = None) -> Result:
     """:func:`analyze` with its limits checked; ``out`` may be a function of the source's path
     (the CLI's default folder beside it)."""
     from .axis import Trace
@@ -452,13 +481,20 @@ def run_analysis(source: Any, given: Mapping[str, float | None],
         ts = trace_io.sample_time_of(trace)
     base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
     opts = _options(options, base)  # the earlier run's options, overridden by the caller's
+    drive_profile = _analysis_profile(profile, earlier, console)
+    slots = None
+    if drive_profile is not None:
+        slots = _filter_slots(drive_profile, _Kt(torque_constant_nm_per_a or drive_profile.torque_constant_nm_per_a))
+        console.say(f"  filter slots of drive profile {drive_profile.name!r}: "
+                    + (", ".join(f"{w} {len(drive_profile.slots(w))}" for w in ("forward", "command"))
+                       if slots is not None else "none (no tuning objects: designed as for the simulator's)"))
     show_limits(console, lim)
     console.say(f"  sample time {ts * 1e3:g} ms, {len(trace)} samples"
                 + (f" from {src}" if src is not None else ""))
     if callable(out):
         out = out(src)
     out_dir = _prepare_out(out, console)  # after reading: the source may be the output folder itself
-    result = analyze_trace(trace, ts, lim, opts)
+    result = analyze_trace(trace, ts, lim, opts, filter_slots=slots)
     if earlier and isinstance(earlier.get("drive"), dict):
         result.drive = DriveRecord.from_dict(earlier["drive"])
     show_result(console, result)

@@ -258,6 +258,12 @@ def run_cmd(**values: Any) -> None:
 @_limit_options
 @_common_options
 @click.option("--node-id", type=click.IntRange(1, 127), default=None, help="Node id for the DCF (default 1).")
+@click.option("--profile", default=None, metavar="NAME|FILE",
+              help="Drive profile whose filter slots the design fills: a shipped name or a TOML file "
+                   "(default: the earlier run's, where it is a shipped one).")
+@click.option("--torque-constant", type=float, default=None, metavar="NM_PER_A",
+              help="The motor's torque constant, Nm/A, for a profile whose gains are in current "
+                   "(their integer steps).")
 def analyze_cmd(path: str, **values: Any) -> None:
     """Re-run the analysis offline on a recorded trace (an output folder or a CSV); no bus."""
     from .commands.analyze import analyze_path

@@ -208,6 +208,46 @@ def test_analyze_reproduces_the_run(elastic_run, tmp_path):
             "traces.png"} <= {p.name for p in (tmp_path / "again").iterdir()}
 
 
+@pytest.mark.parametrize("profile", ["akd", "copley"])
+def test_analyze_designs_for_the_given_profile_s_filter_slots(elastic_run, tmp_path, profile):
+    """``analyze --profile NAME``: the filters go into that profile's slots (AKD-like: anti-
+    resonance filters, no command slot, so no set-point filter; Copley-like: one output and one
+    command biquad), not the simulator's (four forward, two command) the trace was recorded with."""
+    from commissioning.profiles import load_profile
+
+    _r, out, _tuning, _log = elastic_run
+    before = json.loads((out / "result.json").read_text())
+    assert len(before["setpoint_filter"]["biquads"]) == 2  # the sim's two command slots
+    again = _commission(["analyze", out, "--profile", profile, "--out", tmp_path / profile])
+    assert again.exit_code == 0, again.output
+    assert f"filter slots of drive profile {profile!r}" in again.stdout
+    after = json.loads((tmp_path / profile / "result.json").read_text())
+    p = load_profile(profile)
+    placement = after["filter_placement"]
+    forward = [x["slot"] for x in placement["forward"]["placed"]]
+    assert 1 <= len(forward) == len(after["biquads"]) <= len(p.slots("forward"))
+    assert set(forward) <= {slot.name for slot in p.slots("forward")}
+    assert {x["form"] for x in placement["forward"]["placed"]} == {p.slots("forward")[0].form}
+    command = p.slots("command")
+    if not command:
+        assert after["setpoint_filter"] == {}
+        assert "no command" in placement["command"]["not_placed"][0]["reason"]
+    else:
+        placed = [x["slot"] for x in placement["command"]["placed"]]
+        assert len(after["setpoint_filter"]["biquads"]) == len(placed) == len(command)
+        assert placed == [slot.name for slot in command]
+    # the model is the trace's, whatever the drive's slots
+    assert after["model"]["k"] == pytest.approx(before["model"]["k"], rel=1e-9)
+
+
+def test_analyze_with_an_unknown_profile_is_a_usage_error(elastic_run, tmp_path):
+    _r, out, _tuning, _log = elastic_run
+    again = _commission(["analyze", out, "--profile", "no-such-drive", "--out", tmp_path / "x"])
+    assert again.exit_code == 2
+    assert "no drive profile 'no-such-drive'" in again.stderr
+    assert not (tmp_path / "x").exists()
+
+
 def test_analyze_with_the_paper_rule(elastic_run, tmp_path):
     """``--pi-rule paper``: eq. 13's PI (torque limit / largest step) and no set-point filter."""
     _r, out, _tuning, _log = elastic_run
