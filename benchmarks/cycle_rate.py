@@ -1,21 +1,29 @@
-"""Cycle rate of a whole ``commission --simulate`` run against a bare python-can lockstep loop.
+"""Cycle rate of ``commission --simulate`` against a bare python-can lockstep loop, and the
+wall time of whole runs against their machine time.
 
-Both are timed in the same benchmark run, on the same machine, and reported as a ratio:
+All is timed in the same benchmark run, on the same machine, and reported as ratios:
 
 - bare: python-can only, two ``virtual`` buses on one channel, the "drive" in a thread that
   answers every SYNC with TPDO1 and TPDO2; the master sends RPDO1 and SYNC and waits for both
   TPDOs (the shape of a lockstep cycle, without canopen, cantools or physics);
-- ours: ``commission run --simulate --yes`` in a subprocess (the built-in simulated drive in
-  lockstep, the whole procedure, the write, the verification step), cycles counted from its
-  outputs (trace.csv and verification.csv), divided by the wall time of the whole process.
+- the cycle loop: the tool's own torque axis (``DriveSession.torque_axis``: canopen, the
+  compiled PDOs, the per-cycle check) against the simulated drive in lockstep (canopen
+  ``LocalNode``, its PDO engine, the CiA 402 state machine, the plant physics), the cycles
+  alone;
+- the whole run: ``commission run --simulate --yes`` in a subprocess per preset (the built-in
+  simulated drive in lockstep, the whole procedure, the write, the verification step, the
+  figures), cycles counted from its outputs (trace.csv and verification.csv), divided by the
+  wall time of the whole process (start-up and imports included); and that wall time against
+  the experiment's machine time (its cycles times Ts).
 
-The bare loop runs just before and just after the commission run (the machine is shared), and
-their mean is the reference.
+The bare loop runs before and after the others (the machine is shared), and their mean is the
+reference.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 import os
 import subprocess
 import sys
@@ -28,7 +36,9 @@ from pathlib import Path
 import can
 
 BARE_CYCLES = 5000
+LOOP_CYCLES = 5000
 COMMISSION_TIMEOUT_S = 150.0
+PRESETS = ("rigid", "elastic")
 
 
 def bare_lockstep_rate(cycles: int = BARE_CYCLES) -> float:
@@ -70,6 +80,29 @@ def bare_lockstep_rate(cycles: int = BARE_CYCLES) -> float:
         drive.shutdown()
 
 
+def cycle_loop_rate(cycles: int = LOOP_CYCLES, preset: str = "elastic") -> float:
+    """Cycles/s of the tool's torque axis against the simulated drive in lockstep (cycles only)."""
+    from commissioning.bus.session import DriveSession
+    from sim.drive import SimulatedDrive
+    from sim.plant import load_plant
+
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    with SimulatedDrive(load_plant(preset), channel, interface="virtual", seed=1):
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="lockstep") as session:
+                session.connect()
+                axis = session.torque_axis()
+                t0 = time.perf_counter()
+                for k in range(cycles):
+                    axis.apply(0.2 * math.sin(0.01 * k))
+                rate = cycles / (time.perf_counter() - t0)
+                session.safe_stop()
+        finally:
+            bus.shutdown()
+    return rate
+
+
 def _rows(path: Path) -> int:
     if not path.exists():
         return 0
@@ -77,16 +110,17 @@ def _rows(path: Path) -> int:
         return max(0, sum(1 for _ in csv.reader(fh)) - 1)
 
 
-def commission_rate() -> tuple[float, int, float, str]:
-    """(cycles/s, cycles, wall s, how it ended) of a whole ``commission run --simulate --yes``.
+def commission_run(preset: str = "elastic") -> dict:
+    """A whole ``commission run --simulate --yes --plant PRESET``: cycles, experiment cycles,
+    wall s, how it ended.
 
     A run that ends with an error after the experiment (a failed verification, exit 9) still
     ran its cycles: it is counted, and the ending is reported with the rate.
     """
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        cmd = [sys.executable, "-m", "commissioning.cli", "run", "--simulate", "--yes",
-               "--out", str(out)]
+        cmd = [sys.executable, "-m", "commissioning.cli", "run", "--simulate", "--plant", preset,
+               "--yes", "--out", str(out)]
         env = dict(os.environ, MPLBACKEND="Agg")
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMMISSION_TIMEOUT_S,
@@ -96,29 +130,47 @@ def commission_rate() -> tuple[float, int, float, str]:
         if proc.returncode != 0:
             last = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-1:] or ["?"]
             ending = f"exit {proc.returncode}: {last[0].split(' (outputs in')[0][:160]}"
-        cycles = _rows(out / "trace.csv") + _rows(out / "verification.csv")
+        experiment = _rows(out / "trace.csv")
+        cycles = experiment + _rows(out / "verification.csv")
+        figures = sorted(p.name for p in out.glob("*.png")) if out.exists() else []
     if cycles == 0:
         raise RuntimeError(f"commission wrote no trace ({ending})")
-    return cycles / wall, cycles, wall, ending
+    return {"preset": preset, "cycles": cycles, "experiment_cycles": experiment, "wall_s": wall,
+            "ending": ending, "figures": figures}
 
 
-def measure() -> str:
-    """One line for the README: both rates and their ratio, or why it was not measured."""
+def measure(sample_time_s: float = 1e-3) -> str:
+    """Lines for the README: the rates and their ratios, the wall time per preset, or why one
+    was not measured."""
     try:
         before = bare_lockstep_rate()
     except (can.CanError, OSError, TimeoutError) as exc:  # reported in the README line
         return f"not measured (bare loop failed: {type(exc).__name__}: {exc})"
-    try:
-        rate, cycles, wall, ending = commission_rate()
-    except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
-        return (f"bare python-can lockstep loop {before:,.0f} cycles/s; `commission --simulate` "
-                f"not measured ({type(exc).__name__}: {exc})")
+    loop = cycle_loop_rate()
+    runs = []
+    for preset in PRESETS:
+        try:
+            runs.append(commission_run(preset))
+        except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
+            runs.append({"preset": preset, "error": f"{type(exc).__name__}: {exc}"})
     after = bare_lockstep_rate()
     bare = 0.5 * (before + after)  # the machine is shared: the bare loop timed on both sides
-    return (f"`commission run --simulate --yes` {rate:,.0f} cycles/s ({cycles} cycles in "
-            f"{wall:.1f} s, the whole process: start-up, procedure, write, verification; "
-            f"{ending}) vs a bare python-can lockstep loop {bare:,.0f} cycles/s (timed before "
-            f"and after: {before:,.0f} and {after:,.0f}): ratio {rate / bare:.2f}.")
+    lines = [f"bare python-can lockstep loop {bare:,.0f} cycles/s (timed before and after: "
+             f"{before:,.0f} and {after:,.0f}); the tool's cycle loop against the simulated drive "
+             f"{loop:,.0f} cycles/s: ratio {loop / bare:.2f}."]
+    for r in runs:
+        if "error" in r:
+            lines.append(f"`commission run --simulate --plant {r['preset']}` not measured ({r['error']})")
+            continue
+        rate = r["cycles"] / r["wall_s"]
+        machine = r["experiment_cycles"] * sample_time_s
+        lines.append(
+            f"`commission run --simulate --plant {r['preset']} --yes` {r['cycles']} cycles in "
+            f"{r['wall_s']:.2f} s, the whole process ({r['ending']}; figures "
+            f"{', '.join(r['figures']) or 'none'}): {rate:,.0f} cycles/s, ratio {rate / bare:.2f} "
+            f"to the bare loop; wall time {r['wall_s'] / machine:.2f} of the experiment's "
+            f"{machine:.2f} s of machine time.")
+    return "\n".join(f"- {line}" for line in lines)
 
 
 if __name__ == "__main__":

@@ -249,7 +249,7 @@ def section(rows: list[Row], cycle_rate: str | None, runtime_s: float, seed: int
         "",
         *winners(rows),
         "",
-        *( [f"Cycle rate: {cycle_rate}", ""] if cycle_rate else [] ),
+        *( [f"Cycle rate:\n\n{cycle_rate}", ""] if cycle_rate else [] ),
         "![benchmark results](benchmarks/results.png)",
         END,
     ])

@@ -224,9 +224,14 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
     t0 = time.monotonic()
     out_dir = _prepare_out(out, console, conn.log_file, names)
     got = _Partial()
+    plotter = None
     try:
         with open_drive(conn, console) as opened:
             drive = opened.drive
+            if out_dir is not None and drive.pacing == "lockstep":
+                # the figures in their own process, which imports matplotlib meanwhile (in
+                # realtime the other core is left to the cycles: drawn here at the end)
+                plotter = outputs.PlotWorker()
             if out_dir is not None:
                 drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, opened.info)
@@ -251,7 +256,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             _limit_travel(drive, limits, console)
             got.axis = axis = drive.torque_axis()
             try:
-                result = run_procedure(axis, limits, options, progress=progress,
+                result = run_procedure(axis, limits, options,
+                                       progress=_drawing_the_experiment(progress, plotter, out_dir, axis, limits),
                                        filter_slots=_filter_slots(drive.profile, drive.units))
             except IdentificationError as exc:  # a refusal keeps the timing too (it may be why)
                 if getattr(exc, "result", None) is not None:
@@ -271,6 +277,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
                         "machine time")
             console.say(f"Timing          {describe_timing(result.timing)}")
             show_result(console, result)
+            if plotter is not None:  # drawn while the parameters are written and verified
+                outputs.submit_plots(plotter, out_dir, trace=axis.trace, result=result)
             onset, written = 0.0, None
             if not drive.profile.has_tuning_objects:
                 console.say(f"Not written: the drive profile {drive.profile.name!r} has no tuning objects; "
@@ -282,17 +290,22 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             if out_dir is not None:
                 paths = outputs.write_outputs(out_dir, trace=axis.trace, result=result, step=got.step,
                                               step_onset_s=onset, drive=drive if written else None,
-                                              node_id=conn.node_id)
+                                              node_id=conn.node_id, plotter=plotter)
+                plotter = None
                 console.say(f"Outputs         {len(paths)} files in {out_dir}")
             console.say(f"Wall time       {time.monotonic() - t0:.1f} s for the whole run "
                         f"({len(axis.trace) * ts:.2f} s of experiment machine time)")
     except KeyboardInterrupt as exc:
+        if plotter is not None:  # a failed run draws what it has itself
+            plotter.close()
         if getattr(exc, "record", None) is not None:  # interrupted in the verification step
             got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
         where = (f"data so far in {out_dir}" if _save_partial(out_dir, got, conn.node_id, console)
                  else "nothing was recorded yet")
         raise InterruptedByOperator(f"interrupted: the axis was stopped and disabled; {where}") from None
     except Exception as exc:  # any failure, a bug or a MemoryError too: the data recorded first
+        if plotter is not None:
+            plotter.close()
         if getattr(exc, "record", None) is not None:  # a failed verification step keeps its data
             got.step = {k: [float(x) for x in v] for k, v in exc.record.items()}
         if got.result is None and getattr(exc, "result", None) is not None:
@@ -305,6 +318,22 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
         raise
     _check_verification(result, written, out_dir)
     return result
+
+
+def _drawing_the_experiment(progress: ProgressCallback | None, plotter: Any, out_dir: Path | None,
+                            axis: Any, limits: Limits) -> ProgressCallback | None:
+    """``progress``, and traces.png handed to ``plotter`` once the experiment's cycles are done
+    (drawn while the analysis runs)."""
+    if plotter is None:
+        return progress
+
+    def report(phase: str, fraction: float) -> None:
+        if phase == "analysis" and fraction == 0.0:
+            outputs.submit_plots(plotter, out_dir, trace=axis.trace, limits=limits.to_dict())
+        if progress is not None:
+            progress(phase, fraction)
+
+    return report
 
 
 def _record_drive_parameters(drive: Any, result: Result, sample_time_s: float) -> None:

@@ -26,6 +26,12 @@ from .errors import CommissioningError, InterruptedByOperator
 
 PROG = "commission"
 
+# The method's matrices and the simulated drive's are tiny: BLAS threads only contend for the
+# cores (an expm of the simulator's tables took 15 ms instead of 0.02 ms on a loaded 2-core
+# machine). Before numpy loads (this module does not load it); the environment still wins.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
 
 class _DefaultRunGroup(click.Group):
     """A group whose default command is ``run``, with one-line error reports."""

@@ -35,7 +35,7 @@ from .axis import Trace
 from .errors import CommissioningError
 from .method.result import jsonable
 from .parameters import profile_has_tuning_objects, write_dcf_from_eds, write_parameter_list
-from .plots import db, filters_response, plot_bode, plot_traces, plot_verification
+from .plots import PlotWorker, bode_data, db, draw, filters_response, traces_data, verification_data
 
 RESULT_JSON = "result.json"
 TRACE_CSV = "trace.csv"
@@ -138,11 +138,50 @@ def prepare_out_dir(out_dir: str | Path) -> list[str]:
     return removed
 
 
+class _InProcess:
+    """The figures drawn in this process, at :meth:`finish` (the :class:`PlotWorker` interface)."""
+
+    def __init__(self) -> None:
+        self._jobs: list[tuple[str, Path, dict]] = []
+
+    def submitted(self, path: Path) -> bool:
+        return any(p == path for _, p, _ in self._jobs)
+
+    def submit(self, kind: str, path: Path, data: dict) -> None:
+        self._jobs.append((kind, path, data))
+
+    def finish(self) -> list[Path]:
+        for kind, path, data in self._jobs:
+            draw(kind, path, data)
+        return [p for _, p, _ in self._jobs]
+
+
+def submit_plots(plotter: Any, out_dir: str | Path, *, trace: Trace | None = None, result: Any = None,
+                 limits: Mapping[str, Any] | None = None,
+                 step: Mapping[str, Sequence[float]] | None = None, step_onset_s: float = 0.0) -> None:
+    """Hand the figures there are data for to ``plotter`` (a :class:`PlotWorker`), each once:
+    traces.png, bode.png, and verification.png when the step ran."""
+    out = Path(out_dir)
+    lim = result.limits.to_dict() if result is not None else limits
+    if trace is not None and len(trace) and not plotter.submitted(out / TRACES_PNG):
+        plotter.submit("traces", out / TRACES_PNG, traces_data(trace, lim))
+    if (result is not None and result.frf.omega_rad_s and result.model.k is not None
+            and not plotter.submitted(out / BODE_PNG)):
+        plotter.submit("bode", out / BODE_PNG, bode_data(result))
+    if (step is not None and result is not None and result.prediction is not None
+            and not plotter.submitted(out / VERIFICATION_PNG)):
+        v = result.verification
+        verdict = ("passed" if v is not None and v.passed else "failed") + (f": {v.reason}" if v else "")
+        plotter.submit("verification", out / VERIFICATION_PNG,
+                       verification_data(step, result.prediction, step_onset_s, verdict))
+
+
 def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
                   result: Any = None,
                   step: Mapping[str, Sequence[float]] | None = None, step_onset_s: float = 0.0,
                   drive: Any = None, node_id: int = 1, plots: bool = True,
-                  limits: Mapping[str, Any] | None = None) -> list[Path]:
+                  limits: Mapping[str, Any] | None = None,
+                  plotter: PlotWorker | None = None) -> list[Path]:
     """Write what there is into ``out_dir``; return the paths written.
 
     Parameters
@@ -159,6 +198,9 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
         EDS with the tuned values filled in.
     limits : mapping, optional
         Limits to draw on the trace plot when there is no result (keys of result.json's ``limits``).
+    plotter : PlotWorker, optional
+        Draws the figures in its own process (those :func:`submit_plots` handed it earlier are
+        not drawn twice); waited for before this returns. None: drawn here.
     """
     out = Path(out_dir)
     try:
@@ -190,13 +232,11 @@ def write_outputs(out_dir: str | Path, *, trace: Trace | None = None,
     if step is not None:
         _do(VERIFICATION_CSV, write_verification_csv, step)
     if plots:
-        lim = result.limits.to_dict() if result is not None else limits
-        if trace is not None and len(trace):
-            _do(TRACES_PNG, plot_traces, trace, lim)
-        if result is not None and result.frf.omega_rad_s and result.model.k is not None:
-            _do(BODE_PNG, plot_bode, result)
-        if step is not None and result is not None and result.prediction is not None:
-            v = result.verification
-            verdict = ("passed" if v is not None and v.passed else "failed") + (f": {v.reason}" if v else "")
-            _do(VERIFICATION_PNG, plot_verification, step, result.prediction, step_onset_s, verdict)
+        worker = plotter if plotter is not None else _InProcess()
+        submit_plots(worker, out, trace=trace, result=result, limits=limits, step=step,
+                     step_onset_s=step_onset_s)
+        try:
+            written.extend(worker.finish())
+        except OSError as exc:
+            raise OutputError(f"cannot write a figure in {out}: {exc.strerror or exc}") from exc
     return written

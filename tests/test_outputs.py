@@ -238,3 +238,34 @@ def test_read_trace_missing_and_binary(tmp_path):
     p.write_bytes(b"\xff\xfe\x00\x01" * 10)
     with pytest.raises(UsageError):
         trace_io.read_trace(p)
+
+
+def _png(path) -> bool:
+    return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_worker_draws_the_figures_in_its_own_process(tmp_path):
+    """The figures of a lockstep run: drawn by the worker process, all on disk when
+    write_outputs returns."""
+    worker = outputs.PlotWorker()
+    assert worker._proc is not None and worker._proc.poll() is None
+    trace = make_trace()
+    outputs.submit_plots(worker, tmp_path, trace=trace, limits={"torque_nm": 1.0})
+    written = outputs.write_outputs(tmp_path, trace=trace, result=Result.from_dict(make_result()),
+                                    plotter=worker)
+    assert {"traces.png", "bode.png"} <= {p.name for p in written}
+    assert _png(tmp_path / "traces.png") and _png(tmp_path / "bode.png")
+    assert set(worker.drawn_by_worker) == {tmp_path / "traces.png", tmp_path / "bode.png"}
+
+
+def test_a_dead_plot_worker_still_gives_every_figure(tmp_path):
+    """The worker killed before it drew: the figures are drawn in the tool's process instead."""
+    worker = outputs.PlotWorker()
+    worker._proc.kill()
+    worker._proc.wait()
+    trace = make_trace()
+    written = outputs.write_outputs(tmp_path, trace=trace, result=Result.from_dict(make_result()),
+                                    plotter=worker)
+    assert {"traces.png", "bode.png"} <= {p.name for p in written}
+    assert _png(tmp_path / "traces.png") and _png(tmp_path / "bode.png")
+    assert worker.drawn_by_worker == []
