@@ -160,3 +160,32 @@ def test_a_heartbeat_that_stops_mid_experiment(session, peer):
     assert "node 1" in str(info.value)
     assert peer.state == "SWITCH ON DISABLED"  # stopped by the session on the way out
 
+
+
+def test_an_answer_shorter_than_the_eds_says_is_a_drive_fault_of_one_line(session, peer):
+    """The drive holds 0x6076 in 16 bits where the EDS says UNSIGNED32: canopen's
+    ObjectDictionaryError becomes the tool's drive fault, naming the object and both sizes."""
+    from commissioning.bus.sdo import SdoSizeMismatchError
+
+    peer.objects[(0x6076, 0)] = struct.pack("<H", 10000)
+    with pytest.raises(SdoSizeMismatchError) as e:
+        session.connect()
+    assert isinstance(e.value, DriveFaultError) and e.value.exit_code == 6
+    message = str(e.value)
+    assert "\n" not in message
+    assert message.startswith("node 1 answered 0x6076 (") and "with 2 bytes" in message
+    assert "says UNSIGNED32 (4 bytes)" in message
+
+
+def test_commission_exits_as_for_a_drive_fault_when_an_answer_does_not_fit_the_eds(channel, peer, tmp_path):
+    from click.testing import CliRunner
+
+    from commissioning.cli import main
+
+    peer.objects[(0x6072, 0)] = b"\xe8"  # one byte of an UNSIGNED16
+    r = CliRunner().invoke(main, ["run", "--interface", "virtual", "--channel", channel, "--profile", "sim",
+                                  "--dry-run", "--motor-inertia", "2.8e-4", "--out", str(tmp_path / "out")])
+    assert r.exit_code == 6, r.output
+    errors = [line for line in r.output.splitlines() if line.startswith("commission: error:")]
+    assert len(errors) == 1 and "answered 0x6072" in errors[0] and "UNSIGNED16 (2 bytes)" in errors[0], r.output
+    assert "Traceback" not in r.output

@@ -8,7 +8,7 @@ import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
 from ..errors import UsageError
-from .sdo import SdoAccess, od_name
+from .sdo import SdoAccess, SdoSizeMismatchError, od_name
 
 logger = logging.getLogger(__name__)
 
@@ -30,6 +30,9 @@ def read_parameters(sdo: SdoAccess) -> list[dict]:
             value = sdo.read(var.index, var.subindex if _is_sub(var) else None)
         except SdoAbortedError as e:
             logger.debug("%s not readable: %s", od_name(var.index, var.subindex), e)
+            continue
+        except SdoSizeMismatchError as e:  # one odd object is no reason to lose the export
+            logger.warning("%s left out of the parameters: %s", od_name(var.index, var.subindex), e)
             continue
         rows.append({"index": var.index, "subindex": var.subindex, "name": _full_name(var), "value": value})
     return rows

@@ -17,10 +17,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
-from canopen.objectdictionary import ODVariable
+from canopen.objectdictionary import ObjectDictionaryError, ODVariable, datatypes
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from ..errors import BusError, CommunicationTimeoutError, UsageError
+from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -46,6 +46,15 @@ def retry_unexpected(transfer):
             if not str(e).startswith(_OTHER_MASTER) or attempt == SDO_UNEXPECTED_RETRIES:
                 raise
             logger.info("SDO: %s; asking again", e)
+
+
+#: CiA 301 data type code -> its name (canopen's constants), for messages.
+_TYPE_NAMES = {v: k for k, v in vars(datatypes).items() if k.isupper() and isinstance(v, int)}
+
+
+class SdoSizeMismatchError(DriveFaultError):
+    """The drive answered an SDO upload in another size than its object dictionary's data type
+    (the EDS does not describe this drive, or this firmware): a drive fault, exit 6."""
 
 
 def od_name(index: int, subindex: int | None) -> str:
@@ -115,9 +124,22 @@ class SdoAccess:
         return subindex is None or subindex in od[index]
 
     def read(self, index: int, subindex: int | None = None):
-        """Read an object by SDO, decoded with the object dictionary's data type."""
+        """Read an object by SDO, decoded with the object dictionary's data type.
+
+        Raises :class:`SdoSizeMismatchError` (one line: the object, the bytes the drive sent,
+        the type the dictionary says) where the answer is shorter than that type (canopen
+        truncates a longer one, as drives that answer in 32 bits do)."""
         var = self._var(index, subindex)
-        return self._run(lambda: var.raw, index, subindex, writing=False)
+        data = self._run(lambda: var.data, index, subindex, writing=False)
+        try:
+            return var.od.decode_raw(data)
+        except ObjectDictionaryError:
+            od = var.od
+            kind = _TYPE_NAMES.get(od.data_type, f"data type 0x{od.data_type:04X}")
+            raise SdoSizeMismatchError(
+                f"node {self.node_id} answered {od_name(index, subindex)} ({od.name}) with {len(data)} "
+                f"byte{'s' if len(data) != 1 else ''}, but the object dictionary {self.od_source} says "
+                f"{kind} ({len(od) // 8} bytes): that EDS does not describe this drive") from None
 
     def write(self, index: int, subindex: int | None, value) -> None:
         """Write an object by SDO, encoded with the object dictionary's data type."""
