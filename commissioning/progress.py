@@ -13,6 +13,7 @@ from typing import TextIO
 
 PHASE_NAMES = {
     "noise": "(i) velocity noise at standstill",
+    "hold": "(i) holding the load (it moved at zero torque)",
     "friction+": "(i) static friction, positive",
     "friction-": "(i) static friction, negative",
     "excitation1+": "(ii) torque steps, full torque, out",

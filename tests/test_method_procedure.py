@@ -243,12 +243,17 @@ def test_noisy_sensor_low_coherence_is_refused():
         run_procedure(ax, LIMITS)
 
 
-def test_a_load_beyond_the_stiction_is_refused():
+def test_a_load_beyond_the_stiction_is_held():
+    # stiction 0.05 Nm above a Coulomb friction of 0.01 Nm: the load falls at zero torque; it is
+    # held (commissioning.method.hold) and the experiment runs around the holding torque. (This
+    # plant's model is refused even without a load: its breakaway is not its sliding friction.)
     ax = FaultyAxis(load_plant(dict(PRESETS["rigid"], Ks=0.05, Kf=0.01, tau_load=0.2)), TS, seed=0,
                     fail_at=10**9)
-    with pytest.raises(IdentificationError, match="moves at zero torque"):
-        run_procedure(ax, LIMITS)
-    assert ax.stopped == 1
+    trace, info = run_experiment(ax, LIMITS, TuningOptions())
+    assert 0.15 <= info["hold"]["holding_torque_nm"] <= 0.25  # within the stiction band
+    assert info["load_online_nm"] == pytest.approx(0.2, abs=0.01)
+    assert {"hold", "noise", "friction+", "friction-", "excitation2-"} <= set(trace.phase)
+    assert ax.stopped == 0
 
 
 class RunawayAxis(SimulatedAxis):

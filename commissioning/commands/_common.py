@@ -288,6 +288,15 @@ def show_result(console: Console, r: Any) -> None:
     if f.kf is not None:
         console.say(f"Friction        Kf {f.kf:.4g} Nm"
                     + (f" (paper rule {f.kf_paper:.4g} Nm)" if f.kf_paper is not None else ""))
+    hold = getattr(r, "hold", None)
+    if hold:
+        fall = ""
+        if hold.get("bound"):
+            b = hold["bound"]
+            fall = (f"; it fell {hold['fall_travel_rad']:.3g} rad at up to {hold['fall_speed_rad_s']:.3g} rad/s "
+                    f"before held (bound {b['travel_rad']:.3g} rad, {b['speed_rad_s']:.3g} rad/s)")
+        console.say(f"Hold            holding torque {hold['holding_torque_nm']:.4g} Nm (a load beyond the "
+                    f"stiction){fall}")
     if r.excitation.levels:
         console.say("Plan (three-trait torque steps)")
         for lv in r.excitation.levels:

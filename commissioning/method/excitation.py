@@ -125,6 +125,8 @@ def staircase(torque_limit_nm: float, n_steps: int, hold_samples: int, sign: flo
 
 #: Phase labels of the experiment, in order (the analysis re-splits the trace by them).
 NOISE = "noise"
+#: An overhauling load being held before the noise window (commissioning.method.hold)
+HOLD = "hold"
 FRICTION_POS = "friction+"
 FRICTION_NEG = "friction-"
 EXCITATION_PHASES = ("excitation1+", "excitation1-", "excitation2+", "excitation2-")

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..axis import Axis, Trace
 from ..errors import IdentificationError
-from . import excitation, friction
+from . import excitation, friction, hold
 from .fine_velocity import position_velocity_resolution
 from .limits import Limits, TuningOptions
 from .supervisor import Supervisor
@@ -43,6 +43,8 @@ class _Runner:
         v_res, x_res = res.get("velocity_rad_s"), res.get("position_rad")
         self.fine = bool(v_res and x_res and position_velocity_resolution(x_res, self.ts) < v_res / 2)
         self.velocity = 0.0  # of the last cycle, as phase (i) reads it
+        self.hold_nm = 0.0  # the torque that holds an overhauling load (0: none)
+        self.hold_record: hold.HoldRecord | None = None
 
     # one cycle through the supervisor
     def cycle(self, planned_nm: float):
@@ -71,7 +73,7 @@ class _Runner:
         limit = int(round(self.options.max_rest_s / self.ts))
         quiet = 0
         for _ in range(limit):
-            self.cycle(0.0)
+            self.cycle(self.hold_nm)
             quiet = quiet + 1 if abs(self.velocity) <= self.threshold else 0
             if quiet >= need:
                 return True
@@ -82,14 +84,11 @@ class _Runner:
         ax, opt, lim = self.axis, self.options, self.limits
         excitation.check_plan(excitation.plan_levels(lim.torque_nm, lim.speed_rad_s, lim.position_rad,
                                                      lim.motor_inertia_kg_m2))
-        # (i) noise at standstill, zero torque
+        # (i) noise at standstill, zero torque (at the holding torque once a falling load is held)
         ax.phase = excitation.NOISE
         self.report(ax.phase, 0.0)
         n_noise = max(10, int(round(opt.noise_window_s / self.ts)))
-        vs = []
-        for _ in range(n_noise):
-            self.cycle(0.0)
-            vs.append(self.velocity)
+        vs = self._standstill(n_noise)
         start = self.last.position_rad
         if friction.moving_at_rest(np.array(vs)):
             raise IdentificationError(
@@ -104,8 +103,9 @@ class _Runner:
             ax.phase = phase
             self.sup.new_move(phase)
             self.report(phase, 0.0)
-            stairs = excitation.staircase(lim.torque_nm, opt.n_steps, opt.hold_samples, sign,
-                                          (getattr(ax, "resolutions", None) or {}).get("torque_nm", 0.0))
+            stairs = self.hold_nm + excitation.staircase(
+                lim.torque_nm, opt.n_steps, opt.hold_samples, sign,
+                (getattr(ax, "resolutions", None) or {}).get("torque_nm", 0.0))
             taus, vels = [], []
             k_det = None
             for k, planned in enumerate(stairs):
@@ -121,41 +121,82 @@ class _Runner:
                     if abs(v) > 8 * self.threshold or k - k_det >= 40:
                         break
             else:
-                self.cycle(0.0)
+                self.cycle(self.hold_nm)
                 raise IdentificationError(
                     f"the axis never moved in {phase} up to {lim.torque_nm:g} Nm: "
                     "stiction above the torque limit")
             try:
                 breakaway[phase] = friction.onset_breakaway(
-                    np.array(taus), np.array(vels), self.ts, self.threshold).breakaway_nm
+                    np.array(taus) - self.hold_nm, np.array(vels), self.ts, self.threshold).breakaway_nm
             except (IdentificationError, ValueError):
-                breakaway[phase] = abs(taus[k_det])
+                breakaway[phase] = abs(taus[k_det] - self.hold_nm)
             self.wait_rest(phase)
         kf, load = friction.separate_load(breakaway[excitation.FRICTION_POS],
                                           breakaway[excitation.FRICTION_NEG])
+        load += self.hold_nm
         self.sup.load_torque_nm = load
-        # (ii) the four moves of the paper
-        levels = excitation.plan_levels(lim.torque_nm, lim.speed_rad_s, lim.position_rad,
-                                        lim.motor_inertia_kg_m2)
+        # (ii) the four moves of the paper, around the holding torque
+        levels = excitation.plan_levels(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
+                                        lim.position_rad, lim.motor_inertia_kg_m2)
         phases = iter(excitation.EXCITATION_PHASES)
         for level in levels:
             for sign in (1.0, -1.0):
                 phase = next(phases)
                 ax.phase = phase
                 self.sup.new_move(phase)
-                law = excitation.law_samples(level, self.ts, sign)
+                law = self.hold_nm + excitation.law_samples(level, self.ts, sign)
                 for k, planned in enumerate(law):
                     if k % 200 == 0:
                         self.report(phase, k / law.size)
                     self.cycle(planned)
                 self.wait_rest(phase)
                 self.report(phase, 1.0)
-        return dict(
+        info = dict(
             noise_peak_rad_s=peak, noise_rms_rad_s=rms, motion_threshold_rad_s=self.threshold,
             start_position_rad=start, kf_online_nm=kf, load_online_nm=load,
             supervisor=dict(acted=self.sup.acted, events=list(self.sup.events),
                             inertia_estimate_kg_m2=self.sup.j_brake),
             levels=[lv.to_dict() for lv in levels], warnings=list(self.warnings))
+        if self.hold_record is not None:
+            info["hold"] = self.hold_record.to_dict()
+        return info
+
+    def _standstill(self, n_noise: int) -> list[float]:
+        """The noise window's speeds. When the position leaves its start (a load beyond the
+        stiction falls), the samples so far are relabelled ``hold``, the load is held
+        (:class:`.hold.Holder`) and the window starts again at the holding torque."""
+        ax = self.axis
+        res = getattr(ax, "resolutions", None) or {}
+        detect = hold.detect_distance_rad(res.get("position_rad"))
+        first = len(ax.trace)
+        positions: list[float] = []
+        vs: list[float] = []
+        k = 0
+        while k < n_noise:
+            self.cycle(self.hold_nm)
+            vs.append(self.velocity)
+            k += 1
+            if self.hold_record is not None:
+                continue
+            positions.append(self.last.position_rad)
+            if hold.fall_detected(positions, detect):
+                for i in range(first, len(ax.trace)):
+                    ax.trace.phase[i] = excitation.HOLD
+                ax.phase = excitation.HOLD
+                self.report(ax.phase, 0.0)
+                holder = hold.Holder(self._hold_step, positions, self.limits.torque_nm,
+                                     self.limits.speed_rad_s, self.limits.position_rad,
+                                     self.limits.motor_inertia_kg_m2, self.ts, detect)
+                self.hold_record = holder.run()
+                self.hold_nm = self.hold_record.holding_torque_nm
+                ax.phase = excitation.NOISE
+                self.report(ax.phase, 0.0)
+                vs, k = [], 0
+        return vs
+
+    def _hold_step(self, torque_nm: float) -> tuple[float, float]:
+        sample = self.cycle(torque_nm)
+        return sample.velocity_rad_s, sample.position_rad
 
 
 def run_experiment(axis: Axis, limits: Limits, options: TuningOptions | None = None,

@@ -61,17 +61,16 @@ def _blocks(phases: list[str]) -> dict[str, tuple[int, int]]:
     return out
 
 
-def _plan_deviations(cols: dict[str, np.ndarray], blocks, limits: Limits, options: TuningOptions,
-                     ts: float) -> list[dict[str, Any]]:
-    """Where the recorded torque departs from the plan (the supervisor acted)."""
+def _plan_deviations(cols: dict[str, np.ndarray], blocks, limits: Limits, levels: list,
+                     hold_nm: float, ts: float) -> list[dict[str, Any]]:
+    """Where the recorded torque departs from the plan (``levels``, around the holding
+    torque ``hold_nm``): the supervisor acted."""
     events = []
     tau, t = cols["torque_nm"], cols["time_s"]
-    levels = excitation.plan_levels(limits.torque_nm, limits.speed_rad_s, limits.position_rad,
-                                    limits.motor_inertia_kg_m2)
     plans = {}
     for ph, (lv, sg) in zip(excitation.EXCITATION_PHASES,
                             [(levels[0], 1.0), (levels[0], -1.0), (levels[1], 1.0), (levels[1], -1.0)]):
-        plans[ph] = excitation.law_samples(lv, ts, sg)
+        plans[ph] = hold_nm + excitation.law_samples(lv, ts, sg)
     for ph, plan in plans.items():
         if ph not in blocks:
             continue
@@ -262,10 +261,36 @@ def measure_noise(segs: Segments) -> Noise:
                  motion_threshold_rad_s=friction.motion_threshold(peak))
 
 
+def holding_torque(segs: Segments) -> float:
+    """The torque the standstill was held at, Nm: zero, or the holding torque of an
+    overhauling load (the ``noise`` phase then follows a ``hold`` phase, commissioning.method.hold);
+    the staircases and the moves are around it."""
+    if excitation.NOISE not in segs or excitation.HOLD not in segs:
+        return 0.0
+    return float(np.median(segs[excitation.NOISE]["torque_nm"]))
+
+
+def hold_record(segs: Segments, experiment_info: dict[str, Any] | None) -> dict[str, Any] | None:
+    """result.json's ``hold``: what the experiment reported of holding the load, or (a
+    recorded trace alone) the holding torque and the fall the trace shows; None without a hold."""
+    if excitation.HOLD not in segs:
+        return None
+    rec = dict((experiment_info or {}).get("hold") or {})
+    h = segs[excitation.HOLD]
+    x = h["position_rad"]
+    rec.setdefault("holding_torque_nm", holding_torque(segs))
+    rec["hold_phase_travel_rad"] = float(np.max(np.abs(x - x[0]))) if x.size else 0.0
+    rec["hold_phase_speed_rad_s"] = float(np.max(np.abs(h["velocity_rad_s"]))) if x.size else 0.0
+    return rec
+
+
 def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOptions,
                      warnings: list[str]) -> Friction:
-    """(i) Static friction from the staircases, both ways, and the load torque separated."""
+    """(i) Static friction from the staircases, both ways, and the load torque separated
+    (the staircases go from the holding torque of an overhauling load: the breakaways are
+    read from it, and the load is it plus what they separate)."""
     thr = noise.motion_threshold_rad_s
+    hold = holding_torque(segs)
     if excitation.FRICTION_POS not in segs:
         raise IdentificationError("the trace has no 'friction+' phase")
     onsets = {}
@@ -274,9 +299,10 @@ def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOpt
         if label not in segs:
             continue
         s = segs[label]
-        n = friction.staircase_end(s["torque_nm"])
-        paper[label] = friction.paper_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], thr)[0]
-        onsets[label] = friction.onset_breakaway(s["torque_nm"][:n], s["velocity_rad_s"][:n], ts, thr)
+        tau = s["torque_nm"] - hold
+        n = friction.staircase_end(tau)
+        paper[label] = friction.paper_breakaway(tau[:n], s["velocity_rad_s"][:n], thr)[0]
+        onsets[label] = friction.onset_breakaway(tau[:n], s["velocity_rad_s"][:n], ts, thr)
     kf_paper = paper[excitation.FRICTION_POS]
     kf_pos = onsets[excitation.FRICTION_POS].breakaway_nm
     if excitation.FRICTION_NEG in onsets:
@@ -285,9 +311,10 @@ def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOpt
         kf_neg = kf_pos
         warnings.append("no 'friction-' phase: the load torque is taken as zero")
     if options.paper_mode:
-        kf, load, method = kf_paper, 0.0, "paper: first sample above 1.5 x noise, positive direction"
+        kf, load, method = kf_paper, hold, "paper: first sample above 1.5 x noise, positive direction"
     else:
         kf, load = friction.separate_load(kf_pos, kf_neg)
+        load += hold
         method = "onset back-extrapolated, both directions, load separated"
     if kf < 0:
         raise IdentificationError(f"negative friction estimate {kf:.4g} Nm: the breakaways are inconsistent")
@@ -296,8 +323,10 @@ def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOpt
 
 
 def plan_record(segs: Segments, ts: float, limits: Limits) -> Excitation:
-    """(ii) The three-trait plan of eq. 2 for the limits, and the phases recorded."""
-    levels = excitation.plan_levels(limits.torque_nm, limits.speed_rad_s, limits.position_rad,
+    """(ii) The three-trait plan of eq. 2 for the limits (the torque left beside a holding
+    torque), and the phases recorded."""
+    levels = excitation.plan_levels(limits.torque_nm - abs(holding_torque(segs)), limits.speed_rad_s,
+                                    limits.position_rad,
                                     limits.motor_inertia_kg_m2)
     return Excitation(levels=list(levels), duration_s=float(len(segs.trace) * ts),
                       phases=[p for p in excitation.EXCITATION_PHASES if p in segs])
@@ -556,13 +585,15 @@ def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, lim
 
 
 def supervision(segs: Segments, ts: float, limits: Limits, options: TuningOptions,
-                experiment_info: dict[str, Any] | None) -> tuple[SupervisorRecord, Peaks]:
+                experiment_info: dict[str, Any] | None, plan: Excitation | None = None
+                ) -> tuple[SupervisorRecord, Peaks]:
     """What the supervisor did (as the experiment reported it, or inferred from where the
     recorded torque departs from the plan) and the peaks the experiment reached."""
     cols = segs.columns
     events = list((experiment_info or {}).get("supervisor", {}).get("events", []))
     if experiment_info is None:
-        events = _plan_deviations(cols, segs.blocks, limits, options, ts)
+        levels = plan.levels if plan is not None else plan_record(segs, ts, limits).levels
+        events = _plan_deviations(cols, segs.blocks, limits, levels, holding_torque(segs), ts)
     start = cols["position_rad"][0] if len(segs.trace) else 0.0
     peaks = Peaks(torque_nm=float(np.max(np.abs(cols["torque_nm"]))),
                   speed_rad_s=float(np.max(np.abs(cols["velocity_rad_s"]))),
@@ -620,6 +651,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     res.warnings = warnings = list((experiment_info or {}).get("warnings", []))
     segs = Segments(flagged_cycles(trace, warnings))
     res.noise = noise = measure_noise(segs)
+    res.hold = hold_record(segs, experiment_info)
     res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
     res.excitation = plan = plan_record(segs, ts, limits)
     m = measure_frf(segs, ts, noise, fr, options, warnings)
@@ -664,7 +696,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
         res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
     res.request = step_request(given_step, model, fr, limits, prediction, ts)
-    res.supervisor, res.peaks = supervision(segs, ts, limits, options, experiment_info)
+    res.supervisor, res.peaks = supervision(segs, ts, limits, options, experiment_info, plan)
     if res.supervisor.acted:
         warnings.append("the supervisor acted during the experiment (see supervisor.events); "
                         "the identification used the torque actually commanded")
@@ -727,7 +759,14 @@ def run_procedure(axis: Axis, limits: Limits, options: TuningOptions | None = No
     """Experiment, ``axis.safe_stop()``, then analysis. A fault mid-experiment propagates (after
     ``axis.safe_stop()``); ``axis.trace`` keeps the data recorded so far."""
     options = options or TuningOptions()
-    trace, info = run_experiment(axis, limits, options, progress)
+    try:
+        trace, info = run_experiment(axis, limits, options, progress)
+    except IdentificationError as exc:  # a load that cannot be held: what was seen of its fall
+        if getattr(exc, "hold", None) is not None and getattr(exc, "result", None) is None:
+            exc.result = Result(sample_time_s=axis.sample_time_s, limits=limits, options=options,
+                                trace=axis.trace, hold=dict(exc.hold),
+                                refusal=Refusal(reason=str(exc), exit_code=exc.exit_code))
+        raise
     axis.safe_stop()  # zero torque and disabled while the analysis runs (no SYNC meanwhile)
     if progress is not None:
         progress("analysis", 0.0)

@@ -44,7 +44,8 @@ _KEYS = ("sample_time_s", "limits", "options", "noise", "friction", "excitation"
          "resonances", "biquads", "model", "pi", "margins", "prediction", "supervisor", "peaks",
          "verification", "warnings")
 # added after schema 1 was first written: absent in older files
-_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance", "timing")
+_OPTIONAL_KEYS = ("filters", "drive", "request", "setpoint_filter", "refusal", "disturbance", "timing",
+                  "hold")
 # optional sections written as {} when there is none (absent only where a file read lacked them)
 _EMPTY_WHEN_NONE = ("setpoint_filter", "disturbance")
 
@@ -113,6 +114,9 @@ class Result:
     # the experiment's cycle timing on the bus (SYNC period p50/p99/max ms, late RPDOs and SYNCs,
     # lost TPDOs, held torques, overruns; commissioning.bus.timing); None offline
     timing: dict[str, Any] | None = None
+    # an overhauling load held before the experiment (commissioning.method.hold.HoldRecord's
+    # keys: holding_torque_nm, the fall's bound and the fall measured); None without one
+    hold: dict[str, Any] | None = None
     trace: Trace | None = None
     extra: dict[str, Any] = field(default_factory=dict, repr=False)  # top-level keys not known here
 
@@ -192,6 +196,10 @@ class Result:
                 kw["request"] = StepRequestRecord.from_dict(d["request"], f"{where}: request")
             if d.get("drive") is not None:
                 kw["drive"] = DriveRecord.from_dict(d["drive"], f"{where}: drive")
+            if d.get("hold") is not None:
+                if not isinstance(d["hold"], dict):
+                    raise UsageError(f"{where}: hold is not an object")
+                kw["hold"] = dict(d["hold"])
             if d.get("timing") is not None:
                 if not isinstance(d["timing"], dict):
                     raise UsageError(f"{where}: timing is not an object")

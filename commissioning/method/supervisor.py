@@ -77,6 +77,7 @@ class Supervisor:
     speed_cycles: float = 4.0
     load_torque_nm: float = 0.0
     rest_speed_rad_s: float = 0.0
+    hold_torque_nm: float = 0.0
     events: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -114,24 +115,26 @@ class Supervisor:
         lim = self.limits
         ts = self.sample_time_s
         v = velocity_rad_s
-        tau = max(-lim.torque_nm, min(lim.torque_nm, planned_nm))
+        hold = self.hold_torque_nm
+        tau = self._clip(planned_nm)
+        last_net = last_torque_nm - hold  # what accelerates the axis beyond the held load
         # inertia seen on this move (impulse / speed gained while the torque pushes along)
         direction = math.copysign(1.0, v) if v else 0.0
         if self._v0 is None or direction != self._direction:
             self._v0, self._impulse, self._direction = v, 0.0, direction  # a new motion
         else:
-            self._impulse += last_torque_nm * ts
+            self._impulse += last_net * ts
         dv = v - self._v0
-        if abs(dv) > 0.5 and last_torque_nm * v > 0 and self._impulse * dv > 0:
+        if abs(dv) > 0.5 and last_net * v > 0 and self._impulse * dv > 0:
             self.j_brake = max(lim.motor_inertia_kg_m2, abs(self._impulse / dv))
         jm = lim.motor_inertia_kg_m2
         j_inst = jm
         accel_measured = None if self._v_prev is None else (v - self._v_prev) / ts
         tau_before, self._tau_prev = self._tau_prev, last_torque_nm
-        if self._v_prev is not None and abs(last_torque_nm) > 0.05 * lim.torque_nm:
+        if self._v_prev is not None and abs(last_net) > 0.05 * lim.torque_nm:
             accel = accel_measured
-            if accel * last_torque_nm > 0:
-                j_inst = min(max(jm, abs(last_torque_nm / accel)), 10.0 * jm)
+            if accel * last_net > 0:
+                j_inst = min(max(jm, abs(last_net / accel)), 10.0 * jm)
         self._v_prev = v
         at_rest = abs(v) <= self.rest_speed_rad_s
         if self.braking:
@@ -139,13 +142,13 @@ class Supervisor:
                 self.braking = 0.0
                 self.hold_zero = True
             else:
-                return -self.braking * self._brake_nm(v)
+                return self._clip(hold - self.braking * self._brake_nm(v))
         # speed, whatever else drives it (the spring of a two-mass axis giving back its energy,
         # a load): the measured acceleration beyond the most the torque of the last two cycles
         # (cycle means, the torque's lag) gives the motor alone, extrapolated over the latency
         if accel_measured is not None and v != 0.0:
             s = math.copysign(1.0, v)
-            pushed = max(0.0, s * last_torque_nm, s * tau_before) / jm
+            pushed = max(0.0, s * last_net, s * (tau_before - hold)) / jm
             rising = accel_measured * s - pushed
             vmax = self.speed_margin * lim.speed_rad_s
             ahead = abs(v) + rising * self.latency_cycles * ts
@@ -157,40 +160,45 @@ class Supervisor:
             # zero torque for the rest of the move, unless the axis heads for the travel limit
             # again (a nearly frictionless two-mass axis: the load's spring pulls the stopped
             # motor on; without this check it drifted to -500 rad of a 500 rad limit)
-            tau = 0.0
+            tau = hold
             if at_rest or v * (position_rad - self.start_position_rad) <= 0.0:
-                return 0.0
+                return hold
         # travel: brake when the braking distance reaches the margin; at rest the direction is
         # the push's (the sign of the noise is no direction), and a push is cut, never braked
-        s = math.copysign(1.0, v) if not at_rest else (math.copysign(1.0, tau) if tau else 0.0)
+        net = tau - hold  # the push beyond the held load
+        s = math.copysign(1.0, v) if not at_rest else (math.copysign(1.0, net) if net else 0.0)
         if s:
             travel = (position_rad - self.start_position_rad) * s  # along the motion
             room = self.travel_margin * lim.position_rad - travel
             decel = max(lim.torque_nm - abs(self.load_torque_nm), 0.1 * lim.torque_nm) / self.j_brake
             latency = (self.latency_cycles + 1.0) * ts
             coast = v * v / (2.0 * decel) + abs(v) * latency
-            reach = coast + abs(tau) / lim.motor_inertia_kg_m2 * latency**2
+            reach = coast + abs(net) / lim.motor_inertia_kg_m2 * latency**2
             if reach >= room and at_rest:
                 allowed = max(0.0, (room - coast) * lim.motor_inertia_kg_m2 / latency**2)
                 self._event("travel", time_s, position_rad=position_rad, velocity_rad_s=v,
                             braking_distance_rad=reach, planned_nm=planned_nm,
-                            commanded_nm=math.copysign(allowed, tau))
-                tau = math.copysign(min(abs(tau), allowed), tau)
+                            commanded_nm=hold + math.copysign(allowed, net))
+                net = math.copysign(min(abs(net), allowed), net)
+                tau = hold + net
             elif reach >= room:
                 self.braking = s
                 self._event("travel", time_s, position_rad=position_rad, velocity_rad_s=v,
                             braking_distance_rad=reach, inertia_kg_m2=self.j_brake)
-                return -s * self._brake_nm(v)
+                return self._clip(hold - s * self._brake_nm(v))
         # speed: limit a torque along the motion (from rest: along the push)
-        if tau * v > 0 or (at_rest and tau):
+        if net * v > 0 or (at_rest and net):
             vmax = self.speed_margin * lim.speed_rad_s
             allowed = (vmax - abs(v)) * j_inst / (self.speed_cycles * ts)
             allowed = max(0.0, allowed)
-            if abs(tau) > allowed:
+            if abs(net) > allowed:
                 self._event("speed", time_s, velocity_rad_s=v, planned_nm=planned_nm,
-                            commanded_nm=math.copysign(allowed, tau))
-                tau = math.copysign(allowed, tau)
+                            commanded_nm=hold + math.copysign(allowed, net))
+                tau = hold + math.copysign(allowed, net)
         return tau
+
+    def _clip(self, torque_nm: float) -> float:
+        return max(-self.limits.torque_nm, min(self.limits.torque_nm, torque_nm))
 
     def refuse_infeasible(self) -> None:
         """Refuse, before anything moves, limits within which the experiment cannot proceed.

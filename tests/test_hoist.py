@@ -1,0 +1,110 @@
+"""Overhauling loads: a hoist whose gravity exceeds the stiction is held before the experiment.
+
+Over the virtual bus through the CLI (`commission --simulate --plant FILE`): the load is held at
+its holding torque, the experiment runs around it, the recorded trace stays within the limits,
+and the fall before holding stays within the bound the tool named; a load beyond the torque
+limit is refused early, with the figure. On the simulated physics directly: both directions,
+a two-mass hoist.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from commissioning.cli import main
+from commissioning.method import Limits, TuningOptions
+from commissioning.method.experiment import run_experiment
+from commissioning.trace_io import read_trace
+from sim.axis import SimulatedAxis
+from sim.plant import load_plant
+
+# Table 1's rigid axis: Kf 0.05 Nm (the stiction too), torque limit 10 Nm
+RIGID = dict(Jm=2.8e-4, JL=0.007, Kf=0.05, Bm=0.032, i=5.0, te=2.5e-4, noise=3e-3)
+LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
+
+
+def _plant_file(tmp_path, **changes):
+    path = tmp_path / "hoist.toml"
+    path.write_text("".join(f"{k} = {v!r}\n" for k, v in dict(RIGID, **changes).items()))
+    return path
+
+
+def _commission(tmp_path, plant, out, *extra):
+    return CliRunner().invoke(main, ["--simulate", "--plant", str(plant), "--out", str(out), *extra])
+
+
+def _hold_phase(trace):
+    a = trace.arrays()
+    hold = np.array([p == "hold" for p in trace.phase])
+    return a, hold
+
+
+def test_hoist_beyond_the_stiction_is_held_and_tuned(tmp_path):
+    load = 0.2  # 4 x the stiction
+    out = tmp_path / "out"
+    r = _commission(tmp_path, _plant_file(tmp_path, tau_load=load), out, "--yes")
+    assert r.exit_code == 0, r.output
+    assert "holding torque" in r.output
+    result = json.loads((out / "result.json").read_text())
+    hold = result["hold"]
+    # held within the stiction band (load +- 0.05 Nm), its middle found within a fifth of it
+    assert hold["holding_torque_nm"] == pytest.approx(load, abs=0.01)
+    assert result["friction"]["load_torque_nm"] == pytest.approx(load, abs=0.005)
+    assert result["friction"]["kf"] == pytest.approx(RIGID["Kf"], rel=0.03)
+    assert result["model"]["k"] == pytest.approx(1 / RIGID["Bm"], rel=0.02)
+    assert result["verification"]["passed"]
+    trace, _ = read_trace(out / "trace.csv")
+    a, in_hold = _hold_phase(trace)
+    lim = result["limits"]
+    assert np.max(np.abs(a["torque_nm"])) <= lim["torque_nm"] * (1 + 1e-9)
+    assert np.max(np.abs(a["velocity_rad_s"])) <= lim["speed_rad_s"]
+    assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= lim["position_rad"]
+    # the whole hold phase (fall, catch, scan of the band) within the bound named at the detection
+    assert trace.phase[0] == "hold" and in_hold.sum() > 10
+    x = a["position_rad"][in_hold]
+    bound = hold["bound"]
+    assert np.max(np.abs(x - x[0])) <= bound["travel_rad"]
+    assert np.max(np.abs(a["velocity_rad_s"][in_hold])) <= bound["speed_rad_s"]
+    assert hold["fall_travel_rad"] <= bound["travel_rad"] and hold["fall_speed_rad_s"] <= bound["speed_rad_s"]
+    # the experiment ran around the holding torque: the standstill was held there
+    noise = np.array([p == "noise" for p in trace.phase])
+    assert np.all(a["torque_nm"][noise] == pytest.approx(hold["holding_torque_nm"]))
+
+
+def test_hoist_too_heavy_for_the_torque_limit_is_refused_early(tmp_path):
+    out = tmp_path / "out"
+    r = _commission(tmp_path, _plant_file(tmp_path, tau_load=12.0), out, "--yes")
+    assert r.exit_code == 8, r.output
+    assert "too heavy for the 10 Nm torque limit" in r.output
+    result = json.loads((out / "result.json").read_text())
+    assert "too heavy" in result["refusal"]["reason"]
+    assert result["hold"]["bound"]["travel_rad"] > 0
+    trace, _ = read_trace(out / "trace.csv")
+    assert set(trace.phase) <= {"noise", "hold"}
+    assert len(trace) * 1e-3 < 0.2  # refused within a fifth of a second of the fall
+    a = trace.arrays()
+    assert np.max(np.abs(a["torque_nm"])) <= 10.0 * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("plant, load", [
+    (dict(RIGID, JL=0.2), -0.5),  # a heavy axis (Jtot 30 Jm), the load pulling the other way
+    ("elastic", 0.3),  # the two-mass preset: the motor pulled through the spring
+])
+def test_holding_torque_within_the_stiction_band(plant, load):
+    p = (load_plant(plant) if isinstance(plant, str) else load_plant(plant)).replace(tau_load=load)
+    axis = SimulatedAxis(p, 1e-3, seed=2)
+    trace, info = run_experiment(axis, LIMITS, TuningOptions())
+    hold = info["hold"]
+    assert abs(hold["holding_torque_nm"] - load) <= 0.3 * p.Kf
+    x = np.asarray(trace.position_rad)[[ph == "hold" for ph in trace.phase]]
+    assert np.max(np.abs(x - x[0])) <= hold["bound"]["travel_rad"]
+
+
+def test_no_hold_when_the_stiction_holds_the_load():
+    axis = SimulatedAxis(load_plant("rigid").replace(tau_load=0.04), 1e-3, seed=1)
+    trace, info = run_experiment(axis, LIMITS, TuningOptions())
+    assert "hold" not in info and "hold" not in trace.phase
