@@ -308,15 +308,15 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
 
 
 def _record_drive_parameters(drive: Any, result: Result, sample_time_s: float) -> None:
-    """A vendor profile's tuning objects as the writer would write them, in the drive's units,
-    into ``result.extra["drive_parameters"]`` (parameters.txt lists them); nothing for the sim
-    profile (its objects are the SI values) or a profile without tuning objects."""
-    from .bus.tuning import TUNING_OBJECTS
+    """The profile's tuning objects as the writer would write them, in the drive's units, into
+    ``result.extra["drive_parameters"]`` (parameters.txt lists them) when they depend on what
+    the drive's units know and the profile does not (the torque constant); nothing otherwise
+    (the result's profile gives them again) or for a profile without tuning objects."""
     from .profiles import tuning_writes
 
     profile = drive.profile
-    if (not profile.has_tuning_objects or profile.tuning_objects() == TUNING_OBJECTS
-            or result.pi.kp is None):
+    kt = drive.units.torque_constant_nm_per_a if drive.units is not None else None
+    if not profile.has_tuning_objects or result.pi.kp is None or kt == profile.torque_constant_nm_per_a:
         return
     sp = result.setpoint_filter
     try:

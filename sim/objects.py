@@ -40,10 +40,10 @@ DEFAULT_RATED_TORQUE_MNM = 10000  # 10 Nm, the paper's torque limit
 DEFAULT_MAX_TORQUE_PERMILLE = 1000
 DEFAULT_MAX_SPEED_RPM = 3000  # 314 rad/s, above the paper's 300 rad/s speed limit (Table 1)
 DEFAULT_HEARTBEAT_MS = 100
-BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
 BIQUAD_NAMES = ("b0", "b1", "b2", "a1", "a2")
-# the speed set-point filter (velocity command filter): two biquads on the CSV target velocity
-SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
+#: The drive profile whose tuning objects (velocity loop, filter slots) the drive's own
+#: dictionary holds, as REAL64: commissioning/profiles/sim.toml says which they are.
+OWN_PROFILE = "sim"
 # What "store parameters" (0x1010) keeps: sim.dictionary.stored_keys, from the drive profile.
 
 # Process-data mapping (docs/drive-interface.md, "Process data"): (index, subindex, bits).
@@ -135,13 +135,7 @@ def build_object_dictionary() -> ObjectDictionary:
 
     add(_var("Torque set-point fine", 0x2010, 0, I32, "rww", 0))
     add(_var("Torque actual fine", 0x2011, 0, I32, "rwr", 0))
-    add(_record("Velocity loop", 0x2100, [("Kp", F64, "rw", 0.0), ("Ti", F64, "rw", 0.0)]))
-    for n, index in enumerate(BIQUAD_INDICES, start=1):
-        add(_record(f"Biquad {n}", index,
-                    [(name, F64, "rw", value) for name, value in zip(BIQUAD_NAMES, PASS_THROUGH)]))
-    for n, index in enumerate(SETPOINT_BIQUAD_INDICES, start=1):
-        add(_record(f"Velocity set-point biquad {n}", index,
-                    [(name, F64, "rw", value) for name, value in zip(BIQUAD_NAMES, PASS_THROUGH)]))
+    _add_own_tuning_objects(add, own_profile())
 
     add(_var("Error code", 0x603F, 0, U16, "ro", 0))
     add(_var("Controlword", 0x6040, 0, U16, "rww", 0))
@@ -163,6 +157,31 @@ def build_object_dictionary() -> ObjectDictionary:
     add(_var("Target velocity", 0x60FF, 0, I32, "rww", 0))
     add(_var("Supported drive modes", 0x6502, 0, U32, "ro", SUPPORTED_MODES_BITS))
     return od
+
+
+def own_profile():
+    """The drive profile of the simulator's own dictionary (:data:`OWN_PROFILE`)."""
+    from commissioning.profiles import load_profile
+
+    return load_profile(OWN_PROFILE)
+
+
+def _add_own_tuning_objects(add, profile) -> None:
+    """The profile's velocity loop and filter slots as REAL64 records (read back bit for bit):
+    the gains' record "Velocity loop" (Kp, Ti: 0, no gain), one record per slot named after it
+    (its fields, the slot's empty values: a pass-through). Every object must sit in a record
+    of its own gains or slot, sub-indices 1.. in the profile's order."""
+    loop = profile.velocity_loop
+    gains = [(name, g.object) for name, g in (("Kp", loop.kp), ("Ti", loop.ti), ("Ki", loop.ki)) if g is not None]
+    records = [("Velocity loop", [(name, ref, 0.0) for name, ref in gains])]
+    for slot in profile.filters:
+        records.append((slot.name[:1].upper() + slot.name[1:],
+                        [(field, ref, slot.off[field]) for field, ref in slot.objects.items()]))
+    for name, members in records:
+        index = members[0][1].index
+        if [(ref.index, ref.subindex) for _, ref, _ in members] != [(index, sub) for sub in range(1, len(members) + 1)]:
+            raise ValueError(f"profile {profile.name!r}: {name} is not sub-indices 1.. of one object")
+        add(_record(name, index, [(member, F64, "rw", default) for member, _, default in members]))
 
 
 def _add_pdo(add, com_index, map_index, label, cob_base, entries) -> None:
@@ -193,7 +212,7 @@ def profile_object_dictionary(profile, node_id: int = NODE_ID_DEFAULT) -> Object
     od = build_object_dictionary()
     named = {ref.index for ref in profile.tuning_objects()}
     named |= {f.object.index for f in (profile.torque.fine_target, profile.torque.fine_actual) if f}
-    for index in (0x2010, 0x2011, 0x2100, *BIQUAD_INDICES):
+    for index in {0x2010, 0x2011} | {ref.index for ref in own_profile().tuning_objects()}:
         if index not in named:
             del od[index]
     add = od.add_object

@@ -294,14 +294,17 @@ BIQUADS = [(0.9, -1.7, 0.85, -1.7, 0.75), (1.1, -1.6, 0.7, -1.6, 0.7)]
 def test_write_read_back_store(session, drive, sdo, channel, tmp_path):
     session.connect()
     before = session.read_tuning()
-    assert session.write_tuning(0.031, 0.0125, BIQUADS) == before  # what to write back
+    previous = session.write_tuning(0.031, 0.0125, BIQUADS)  # what the drive held: to write back
     expected = [tuple(b) for b in BIQUADS] + [PASS_THROUGH] * 2
     assert session.read_tuning() == {"kp": 0.031, "ti": 0.0125, "biquads": expected}
+    session.restore_tuning(previous)
+    assert session.read_tuning() == before
+    assert session.write_tuning(0.031, 0.0125, BIQUADS) == previous
     assert sdo.read(0x2100, 1) == 0.031
     assert sdo.read(0x2100, 2) == 0.0125
     assert [tuple(sdo.read(i, s) for s in range(1, 6)) for i in range(0x2101, 0x2105)] == expected
     assert not (tmp_path / "store.json").exists()  # written, not stored: that waits for the check
-    session.store_tuning(before)
+    session.store_tuning(previous)
     assert (tmp_path / "store.json").exists()
     # a restarted drive comes back tuned (it read what 0x1010 stored)
     drive.close()
@@ -332,11 +335,11 @@ def test_invalid_biquad_aborts_and_rolls_back(session, sdo):
 
 
 @pytest.mark.parametrize("kp,ti", [(-1.0, 0.01), (float("nan"), 0.01), (0.01, float("inf"))])
-def test_invalid_gains_abort(session, kp, ti):
+def test_invalid_gains_are_refused_before_anything_is_written(session, sdo, kp, ti):
     session.connect()
-    with pytest.raises(ParameterWriteError) as err:
+    with pytest.raises(UsageError, match="finite and >= 0"):
         session.write_tuning(kp, ti, [])
-    assert err.value.abort_code == ABORT_VALUE_RANGE
+    assert (sdo.read(0x2100, 1), sdo.read(0x2100, 2)) == (0.0, 0.0)
 
 
 def test_malformed_tuning_is_usage_error(session, sdo):

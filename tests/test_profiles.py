@@ -117,11 +117,33 @@ def test_sim_profile_describes_the_simulator_exactly():
     assert p.emcy_trips == {sim_drive.TRIP_OVER_SPEED: "over-speed",
                             sim_drive.TRIP_POSITION_LIMIT: "software position limit",
                             sim_drive.TRIP_SYNC_WATCHDOG: "SYNC watchdog"}
-    assert [s.objects["b0"].index for s in p.slots("forward")] == list(obj.BIQUAD_INDICES)
     assert (p.velocity_loop.kp.object, p.velocity_loop.ti.object) == (ObjectRef(0x2100, 1), ObjectRef(0x2100, 2))
     units = resolve_units(p, {(0x6076, 0): obj.DEFAULT_RATED_TORQUE_MNM})
     assert units.fine_torque_nm_per_count == 1e-6
     assert units.velocity_rad_s_per_count == 1e-6 and units.position_rad_per_count == 1e-5
+
+
+def test_the_simulator_holds_exactly_the_sim_profile_s_tuning_objects():
+    """The tuning objects live in sim.toml alone: the simulator's dictionary (its table and the
+    committed EDS both copies) holds every one of them and no other 0x2100..0x21FF object, as
+    REAL64 (the writer reads them back bit for bit), rw, an empty slot a pass-through."""
+    from canopen import objectdictionary as odm
+
+    from sim import EDS_PATH
+    from sim.objects import build_object_dictionary
+
+    p = load_profile("sim")
+    tuning = {ref.key for ref in p.tuning_objects()}
+    empty = {ref.key: slot.off[field] for slot in p.filters for field, ref in slot.objects.items()}
+    assert len(tuning) == 32 and all(v == (1.0 if k[1] == 1 else 0.0) for k, v in empty.items())
+    for od in (build_object_dictionary(), odm.import_od(str(EDS_PATH), 1), odm.import_od(str(p.eds), 1)):
+        held = {(v.index, v.subindex): v for entry in od.values() if 0x2100 <= entry.index <= 0x21FF
+                for v in (entry.values() if not isinstance(entry, odm.ODVariable) else [entry])
+                if v.subindex != 0}
+        assert set(held) == tuning
+        assert {v.data_type for v in held.values()} == {odm.REAL64}
+        assert {v.access_type for v in held.values()} == {"rw"}
+        assert {k: float(held[k].default) for k in empty} == empty
 
 
 # --- units ----------------------------------------------------------------------------------

@@ -167,7 +167,7 @@ def test_copley_s_integer_gains_are_what_the_design_predicts_with(commissioned):
 def test_parameters_txt_lists_the_profile_s_objects_as_the_drive_holds_them(commissioned):
     profile, _, out, values = commissioned
     lines = [ln.split() for ln in (out / "parameters.txt").read_text().splitlines() if not ln.startswith("#")]
-    listed = {ln[0]: float(ln[2]) for ln in lines}
+    listed = {ln[0]: float(ln[2]) for ln in lines if ln[1] != "communication_cycle_period"}
     by_name = {str(ref): ref.key for ref in profile.tuning_objects()}
     loop = profile.velocity_loop
     written = {str(g.object) for g in (loop.kp, loop.ti, loop.ki) if g is not None} | {
@@ -181,7 +181,7 @@ def test_a_refused_vendor_write_puts_the_previous_values_back(tmp_path):
     """The simulated Copley-like drive refuses an unstable biquad (SDO abort 0x06090030): the
     writer writes the drive's previous values back and reads them back, nothing is stored."""
     from commissioning.bus.sdo import SdoAccess
-    from commissioning.bus.tuning import ProfileTuningWriter
+    from commissioning.bus.tuning import TuningWriter
     from commissioning.errors import ParameterWriteError
     from commissioning.method.resonance import Biquad
     from commissioning.profiles import resolve_units
@@ -199,7 +199,7 @@ def test_a_refused_vendor_write_puts_the_previous_values_back(tmp_path):
         profile = load_profile("copley")
         units = resolve_units(profile, {(0x6076, 0): 10_000}, increments_per_rev=1 << 16,
                               torque_constant_nm_per_a=KT_NM_PER_A)
-        writer = ProfileTuningWriter(SdoAccess(node, 2.0, str(eds)), profile, units, TS)
+        writer = TuningWriter(SdoAccess(node, 2.0, str(eds)), profile, units, TS)
         stable = Biquad("notch", 700.0, (1 / 700.0**2, 0.1 / 700.0, 1.0), (1 / 700.0**2, 1.0 / 700.0, 1.0),
                         0.9, -1.7, 0.85, -1.7, 0.75)
         writer.write(0.05, 0.004, [stable])

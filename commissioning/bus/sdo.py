@@ -162,6 +162,14 @@ class SdoAccess:
             raise UsageError(f"{ref} is not in the object dictionary {self.od_source}")
         self.write(*address, value)
 
+    def variable(self, ref) -> ODVariable:
+        """The object dictionary's entry of a profile's object (its data type encodes and
+        decodes); UsageError when the dictionary lacks it."""
+        address = self._address(ref)
+        if address is None:
+            raise UsageError(f"{ref} is not in the object dictionary {self.od_source}")
+        return self._var(*address).od
+
     def has_ref(self, ref) -> bool:
         return self._address(ref) is not None
 

@@ -66,7 +66,7 @@ from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
 from .power import Cia402Power, safe_stop_objects
 from .sdo import SdoAccess, abort_text, od_name
-from .tuning import TUNING_OBJECTS, ProfileTuningWriter, TuningWriter
+from .tuning import TuningWriter
 from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
@@ -247,7 +247,6 @@ class DriveSession:
         self.pd = None
         self.units = None
         self.pdo_setup: PdoSetup | None = None
-        self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
         self.travel_cap = TravelCap(self.sdo)
         #: Set by :meth:`close` when it could not write back the drive's own limits: what it holds.
@@ -725,22 +724,25 @@ class DriveSession:
         return _step_record(vel, tq, sp, pos, n_total, ts, off)
 
     # ------------------------------------------------------------------ tuning
-    def read_tuning(self) -> dict:
-        """PI and biquads from the drive by SDO: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
+    def read_tuning(self, setpoint: bool = False) -> dict:
+        """The loop the drive runs, read by SDO, in SI: ``dict(kp=, ti=, biquads=[(b0, b1, b2,
+        a1, a2)] per forward slot)``, with ``setpoint`` also ``setpoint_biquads``
+        (:meth:`.tuning.TuningWriter.loop`)."""
         self._ensure_connected()
-        return self.tuning.read()
+        return self._tuning_writer().loop(setpoint)
 
-    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None, *, filters=None,
+    def write_tuning(self, kp: float, ti: float, biquads=None, setpoint_biquads=None, *, filters=None,
                      setpoint_filters=None) -> dict:
-        """Write PI and biquads by SDO and read each back; nothing is stored.
+        """Write PI and filters by SDO, as the drive profile maps them, and read each back;
+        nothing is stored (:meth:`.tuning.TuningWriter.write`).
 
-        The ``sim`` profile's objects (0x2100..0x2106) take ``biquads``/``setpoint_biquads``
-        (b0, b1, b2, a1, a2) and compare bit for bit (:meth:`.tuning.TuningWriter.write`); a
-        vendor profile's tuning map takes the designed ``filters``/``setpoint_filters``
-        (:class:`~commissioning.method.resonance.Biquad`, placed into its slots) in the drive's
-        own units (:meth:`.tuning.ProfileTuningWriter.write`). Refused (UsageError) while the
-        drive is enabled. Store with :meth:`store_tuning` once the new loop is checked, or put
-        the previous parameters back with :meth:`restore_tuning`.
+        ``filters``/``setpoint_filters`` are the designed filters
+        (:class:`~commissioning.method.resonance.Biquad`, placed into the profile's slots);
+        ``biquads``/``setpoint_biquads`` (b0, b1, b2, a1, a2) stand for them where the slots
+        take coefficients (the ``sim`` profile). ``setpoint_*`` None leaves the speed set-point
+        filter's objects alone. Refused (UsageError) while the drive is enabled. Store with
+        :meth:`store_tuning` once the new loop is checked, or put the previous parameters back
+        with :meth:`restore_tuning`.
 
         Returns
         -------
@@ -753,12 +755,8 @@ class DriveSession:
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        if isinstance(writer, ProfileTuningWriter):
-            if filters is None:
-                raise UsageError(f"the drive profile {self.profile.name!r} needs the designed filters "
-                                 "(filters=, setpoint_filters=), not coefficients")
-            return writer.write(kp, ti, filters, setpoint_filters or ())
-        return writer.write(kp, ti, biquads, setpoint_biquads)
+        return writer.write(kp, ti, filters if filters is not None else biquads,
+                            setpoint_filters if setpoint_filters is not None else setpoint_biquads)
 
     @property
     def csv_takes_torque_offset(self) -> bool:
@@ -768,33 +766,26 @@ class DriveSession:
         t = self.profile.torque
         return t.fine_target is not None
 
-    def _tuning_writer(self):
-        profile = self.profile
-        if not profile.has_tuning_objects:
-            raise UsageError(f"the drive profile {profile.name!r} has no tuning objects: nothing "
-                             "vendor-specific is written")
-        if profile.tuning_objects() == TUNING_OBJECTS:
-            return self.tuning
-        return ProfileTuningWriter(self.sdo, profile, self.units, self.sample_time_s)
+    def _tuning_writer(self) -> TuningWriter:
+        """The profile's tuning writer (UsageError for a profile without tuning objects)."""
+        return TuningWriter(self.sdo, self.profile, self.units, self.sample_time_s)
 
     def restore_tuning(self, previous: dict) -> None:
-        """Write back what :meth:`write_tuning` returned, read back; nothing is stored."""
+        """Write back what :meth:`write_tuning` returned, read back; nothing is stored
+        (ParameterWriteError when that fails: the drive may hold a partial set)."""
         self._check_open()
-        self._writer_of(previous).restore(previous)
+        self._tuning_writer().restore(previous)
+
+    def roll_back_tuning(self, previous: dict) -> str:
+        """:meth:`restore_tuning` after another failure: never raises; says what the drive holds."""
+        self._check_open()
+        return self._tuning_writer().roll_back(previous)
 
     def store_tuning(self, previous: dict | None = None) -> None:
         """Store the parameters the drive holds (the profile's store, 0x1010:1 'save'); on failure
         ``previous`` is written back."""
         self._check_open()
-        if previous is None:
-            self._tuning_writer().store(None)
-        else:
-            self._writer_of(previous).store(previous)
-
-    def _writer_of(self, previous: dict):
-        if "profile_values" in previous:
-            return ProfileTuningWriter(self.sdo, self.profile, self.units, self.sample_time_s)
-        return self.tuning
+        self._tuning_writer().store(previous)
 
     # ------------------------------------------------------------------ session torque limit
     def limit_torque(self, torque_nm: float) -> float:

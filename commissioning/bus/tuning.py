@@ -1,15 +1,21 @@
-"""The tuning writer: velocity-loop PI and biquads into the drive by SDO, verified and stored.
+"""The tuning writer: the velocity-loop PI and its filters into the drive by SDO, as the drive
+profile maps them, each value read back, stored on request, the previous values written back
+on failure.
 
-Tuning objects (docs/drive-interface.md): PI 0x2100 sub 1 Kp, sub 2 Ti; biquads 0x2101..0x2104,
-each REAL64 b0, b1, b2, a1, a2; the speed set-point filter 0x2105, 0x2106 (the simulator
-profile's "command" slots), the same form, written when the result has one. Every value is read back and compared bit for bit; the store
-(0x1010:1 "save") is a separate step, made once the new loop is checked. On a failed write or
-store the previous values are written back and the error says whether that worked.
+One writer for every profile. :func:`commissioning.profiles.tuning_writes` gives the
+(object, value) writes of the designed loop in the drive's own units (the ``sim`` profile:
+Kp Nm/(rad/s) and Ti s in 0x2100, biquads b0 b1 b2 a1 a2 in 0x2101..0x2106, as sim.toml states
+them; a vendor profile: its gains and filter slots). Coefficient slots are written a1 = 0, a2,
+a1, b0, b1, b2, so a drive that checks stability on each write accepts every step of a valid
+update. Every value is read back and compared bit for bit as the object's data type (the EDS)
+holds it: REAL64 exactly, REAL32 rounded once, integers exact. The store (the profile's,
+0x1010:1 "save") is a separate step, made once the new loop is checked. On a failed write or
+store the previous values are written back, and the error says whether that worked.
 """
 
 from __future__ import annotations
 
-import struct
+import math
 
 from canopen.sdo.exceptions import SdoAbortedError
 
@@ -20,98 +26,158 @@ from ..errors import (
     ParameterWriteError,
     UsageError,
 )
-from ..method.resonance import PASS_THROUGH
+from ..method.resonance import Biquad
 from ..profiles.model import ObjectRef
 from .sdo import SdoAccess, abort_text, od_name
 
-PI_INDEX = 0x2100
-BIQUAD_INDICES = (0x2101, 0x2102, 0x2103, 0x2104)
-BIQUAD_FIELDS = ("b0", "b1", "b2", "a1", "a2")
-#: The speed set-point filter (velocity command filter): two biquads on the CSV target velocity.
-SETPOINT_BIQUAD_INDICES = (0x2105, 0x2106)
-#: Order in which a biquad's sub-indices are written: a1 to 0 first, then a2, a1, the b's.
-#: Every intermediate denominator z^2 + a1 z + a2 is then stable when the old and the new one
-#: are ((0, a2_old) and (0, a2_new) lie inside the stability triangle), so a drive that checks
-#: stability on each write accepts every step of a valid update.
-_BIQUAD_WRITE_ORDER = ((4, "zero"), (5, "new"), (4, "new"), (1, "new"), (2, "new"), (3, "new"))
+#: What a failed write, read-back or store raises (besides the SDO abort it maps).
+_WRITE_ERRORS = (ParameterWriteError, CommunicationTimeoutError, BusError)
+#: Said when the previous parameters are back after a failure.
+PUT_BACK = "the previous parameters were written back, nothing was stored"
 
-_REAL64 = struct.Struct("<d")
 
-#: The objects this writer touches, in the order a profile lists them (Kp, Ti, then each
-#: biquad's b0 b1 b2 a1 a2, the forward ones and the set-point ones): only a profile with
-#: exactly these is written by it.
-TUNING_OBJECTS = (ObjectRef(PI_INDEX, 1), ObjectRef(PI_INDEX, 2)) + tuple(
-    ObjectRef(index, sub) for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES for sub in range(1, 6))
+def _partial_set(error: Exception, too: bool) -> str:
+    """What the drive may hold when writing the previous parameters back failed too."""
+    return (f"writing back the previous parameters failed{' too' if too else ''} ({error}): the drive "
+            "may hold a PARTIAL set; write the parameters again before running it")
+
+
+def coefficient_filters(filters, what: str = "biquad") -> list[Biquad]:
+    """Designed filters (:class:`~commissioning.method.resonance.Biquad`) as they are, and
+    ``(b0, b1, b2, a1, a2)`` tuples as discrete-only filters (kind ``"coefficients"``, no
+    s-domain form: only a coefficient slot takes them).
+
+    Raises
+    ------
+    UsageError
+        A tuple that is not five numbers.
+    """
+    out = []
+    for i, f in enumerate(filters or []):
+        if isinstance(f, Biquad):
+            out.append(f)
+            continue
+        try:
+            c = tuple(float(x) for x in f)
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"{what} {i + 1}: tuning values must be numbers: {e}") from e
+        if len(c) != 5:
+            raise UsageError(f"{what} {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(c)}")
+        out.append(Biquad("coefficients", math.nan, None, None, *c))
+    return out
 
 
 class TuningWriter:
-    """Reads and writes the tuning objects of one drive over :class:`~.sdo.SdoAccess`."""
+    """Reads and writes one drive's tuning objects, as its profile maps them, over
+    :class:`~.sdo.SdoAccess`.
 
-    def __init__(self, sdo: SdoAccess):
-        self.sdo = sdo
+    Parameters
+    ----------
+    sdo : SdoAccess
+    profile : DriveProfile
+        A profile with tuning objects (``velocity_loop``).
+    units : DriveUnits or None
+        The drive's units (the torque constant, for gains in current); None: the profile's.
+    sample_time_s : float
+        The cycle, s (s-domain slots are realised at it).
+    """
 
-    def read(self, setpoint: bool = False) -> dict:
-        """PI and biquads from the drive: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``;
-        with ``setpoint`` also ``setpoint_biquads`` (two)."""
-        up = self.sdo.upload
-        kp = _REAL64.unpack(up(PI_INDEX, 1))[0]
-        ti = _REAL64.unpack(up(PI_INDEX, 2))[0]
+    def __init__(self, sdo: SdoAccess, profile, units, sample_time_s: float):
+        if not profile.has_tuning_objects:
+            raise UsageError(f"the drive profile {profile.name!r} has no tuning objects: nothing "
+                             "vendor-specific is written")
+        self.sdo, self.profile, self.units, self.sample_time_s = sdo, profile, units, sample_time_s
 
-        def quads(indices):
-            return [tuple(_REAL64.unpack(up(index, sub))[0] for sub in range(1, 6)) for index in indices]
+    # --- reading ---------------------------------------------------------------------------
+    def objects(self, setpoint: bool = True) -> tuple[ObjectRef, ...]:
+        """The tuning objects of the profile; without ``setpoint`` those of its command slots
+        (the speed set-point filter) are left out."""
+        command = set() if setpoint else {ref.key for slot in self.profile.slots("command")
+                                          for ref in _slot_objects(slot)}
+        return tuple(ref for ref in self.profile.tuning_objects() if ref.key not in command)
 
-        out = {"kp": kp, "ti": ti, "biquads": quads(BIQUAD_INDICES)}
+    def read(self, setpoint: bool = True) -> dict:
+        """``{"profile_values": {(index, sub): value}}`` of :meth:`objects`, as the drive holds
+        them: what :meth:`write` returns, for :meth:`restore` and :meth:`store`."""
+        return {"profile_values": {ref.key: self.sdo.read_ref(ref, required=True)
+                                   for ref in self.objects(setpoint)}}
+
+    def loop(self, setpoint: bool = False) -> dict:
+        """The loop the drive runs, in SI: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] per
+        forward slot)``, with ``setpoint`` also ``setpoint_biquads`` (its command slots); empty
+        slots are pass-through (:func:`commissioning.profiles.read_tuning`)."""
+        from ..profiles import read_tuning
+
+        values = self.read(setpoint)["profile_values"]
+        t = read_tuning(self.profile, values, self.units, self.sample_time_s)
+        out = {"kp": t.kp_nm_s_rad, "ti": t.ti_s, "biquads": list(t.filters)}
         if setpoint:
-            out["setpoint_biquads"] = quads(SETPOINT_BIQUAD_INDICES)
+            out["setpoint_biquads"] = list(read_tuning(self.profile, values, self.units, self.sample_time_s,
+                                                       where="command").filters)
         return out
 
-    def write(self, kp: float, ti: float, biquads, setpoint_biquads=None) -> dict:
-        """Write PI and biquads by SDO and read each back (compared exactly); nothing is stored.
+    # --- writing ---------------------------------------------------------------------------
+    def plan(self, kp: float, ti: float, filters, setpoint_filters=None):
+        """The profile's writes for the designed loop (:func:`commissioning.profiles.tuning_writes`);
+        ``setpoint_filters`` None leaves the command slots alone."""
+        from ..profiles import tuning_writes
 
-        Store with :meth:`store` once the new loop is checked, or put the previous parameters
-        back with :meth:`restore`.
+        try:
+            kp, ti = float(kp), float(ti)
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"tuning values must be numbers: {e}") from e
+        return tuning_writes(self.profile, kp, ti, coefficient_filters(filters),
+                             self.units, self.sample_time_s,
+                             None if setpoint_filters is None
+                             else coefficient_filters(setpoint_filters, "set-point biquad"))
+
+    def write(self, kp: float, ti: float, filters, setpoint_filters=None) -> dict:
+        """Write the gains and filters, read each back; nothing is stored.
 
         Parameters
         ----------
         kp : float
-            Velocity loop gain 0x2100:1, Nm/(rad/s).
+            Velocity loop gain, Nm/(rad/s).
         ti : float
-            Integral time 0x2100:2, s (0: no integral action).
-        biquads : sequence of up to 4 (b0, b1, b2, a1, a2)
-            Into 0x2101.. in order; unused slots written as pass-through (1, 0, 0, 0, 0).
-        setpoint_biquads : sequence of up to 2 (b0, b1, b2, a1, a2), optional
-            The speed set-point filter into 0x2105, 0x2106 (unused slots pass-through); None
-            leaves those objects alone.
+            Integral time, s (0: no integral action).
+        filters : sequence of Biquad or (b0, b1, b2, a1, a2)
+            The forward filters in series order, placed into the profile's forward slots (the
+            empty ones written as a pass-through); coefficient tuples fit coefficient slots only.
+        setpoint_filters : sequence, optional
+            The speed set-point filter, into the command slots likewise; None leaves those
+            objects alone.
 
         Returns
         -------
         dict
-            The parameters the drive held before (as :meth:`read`), for :meth:`restore` and
-            :meth:`store`.
+            What the drive held before (:meth:`read`), for :meth:`restore` and :meth:`store`.
 
         Raises
         ------
-        ParameterWriteError
-            On an SDO abort (``abort_code`` set) or a read-back mismatch. The previous
-            parameters are then written back, and the message says whether that worked (so a
-            partial set is never left unannounced).
         UsageError
-            Malformed arguments (nothing written).
+            Values that cannot be written (not numbers, negative or non-finite gains, more
+            filters than the slots take): nothing written.
+        ParameterWriteError
+            An SDO abort (``abort_code`` set) or a read-back mismatch. The previous values are
+            then written back, and the message says whether that worked (a partial set is never
+            left unannounced).
         """
-        new = tuning_values(kp, ti, biquads, setpoint_biquads)
-        old = self.read(setpoint=setpoint_biquads is not None)
+        plan = self.plan(kp, ti, filters, setpoint_filters)
+        if not plan.placement.complete:
+            raise UsageError("the drive's filter slots cannot take the filters: "
+                             + "; ".join(n.reason for n in plan.placement.not_placed))
+        old = self.read(setpoint=setpoint_filters is not None)
         try:
-            self._write_verify(new)
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"{e}; {self._roll_back(_values_of(old))}",
-                                      abort_code=getattr(e, "abort_code", None)) from e
+            self._write_verify(list(plan.writes))
+        except _WRITE_ERRORS as e:
+            raise ParameterWriteError(f"{e}; {self.roll_back(old)}", abort_code=getattr(e, "abort_code", None)) from e
         except KeyboardInterrupt as e:  # Ctrl-C mid-write: never leave a partial set behind
-            e.add_note(f"interrupted while writing the parameters; {self._roll_back(_values_of(old))}")
+            e.add_note(f"interrupted while writing the parameters; {self.roll_back(old)}")
             raise
         return old
 
     def restore(self, previous: dict) -> None:
-        """Write back parameters read by :meth:`read` (returned by :meth:`write`) and read each
+        """Write back what :meth:`write` returned (in the profile's safe order) and read each
         back; nothing is stored.
 
         Raises
@@ -120,19 +186,21 @@ class TuningWriter:
             The write-back failed: the message says the drive may hold a partial set.
         """
         try:
-            self._write_verify(_values_of(previous))
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"writing back the previous parameters failed ({e}): the drive may "
-                                      f"hold a PARTIAL set; write the parameters again before running it",
-                                      abort_code=getattr(e, "abort_code", None)) from e
+            self._write_verify(self._previous_writes(previous))
+        except _WRITE_ERRORS as e:
+            raise ParameterWriteError(_partial_set(e, too=False), abort_code=getattr(e, "abort_code", None)) from e
+
+    def roll_back(self, previous: dict) -> str:
+        """:meth:`restore` after another failure: never raises, says what the drive holds."""
+        try:
+            self._write_verify(self._previous_writes(previous))
+        except Exception as e:  # report, do not hide the first error
+            return _partial_set(e, too=True)
+        return PUT_BACK
 
     def store(self, previous: dict | None = None) -> None:
-        """Store the parameters the drive holds (0x1010:1 'save').
-
-        Parameters
-        ----------
-        previous : dict or None
-            What :meth:`write` returned: when the store fails these are written back.
+        """The profile's store command (0x1010:01 'save'); on failure ``previous`` (what
+        :meth:`write` returned) is written back.
 
         Raises
         ------
@@ -140,135 +208,6 @@ class TuningWriter:
             The store was refused (``abort_code`` set) or got no answer; the message says
             whether the previous parameters were written back.
         """
-        try:
-            store_parameters(self.sdo, ObjectRef(0x1010, 1), "save")
-        except ParameterWriteError as e:
-            if previous is None:
-                raise
-            raise ParameterWriteError(f"{e}; {self._roll_back(_values_of(previous))}", abort_code=e.abort_code) from e
-
-    def _write_verify(self, values: dict) -> None:
-        """Write ``values`` ({(index, sub): float}) in a safe order and read each back."""
-        for index, sub, value in write_sequence(values):
-            self._write_real(index, sub, value)
-        for (index, sub), value in values.items():
-            data = self.sdo.upload(index, sub)
-            if bytes(data) != _REAL64.pack(value):
-                got = _REAL64.unpack(data)[0] if len(data) == 8 else data.hex()
-                raise ParameterWriteError(f"read-back of {od_name(index, sub)} gives {got!r}, "
-                                          f"written {value!r}")
-
-    def _write_real(self, index: int, sub: int, value: float) -> None:
-        try:
-            self.sdo.download(index, sub, _REAL64.pack(value))
-        except SdoAbortedError as e:
-            raise ParameterWriteError(f"the drive refused {od_name(index, sub)} = {value!r}: SDO abort "
-                                      f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
-
-    def _roll_back(self, old: dict) -> str:
-        try:
-            self._write_verify(old)
-        except Exception as e:  # report, do not hide the first error
-            return (f"writing back the previous parameters failed too ({e}): the drive may hold a "
-                    f"PARTIAL set; write the parameters again before running it")
-        return "the previous parameters were written back, nothing was stored"
-
-
-def _values_of(tuning: dict) -> dict:
-    return tuning_values(tuning["kp"], tuning["ti"], tuning["biquads"], tuning.get("setpoint_biquads"))
-
-
-def tuning_values(kp, ti, biquads, setpoint_biquads=None) -> dict:
-    """{(index, sub): float} of every tuning object, unused biquads as pass-through; the
-    set-point biquads only when given."""
-    try:
-        kp, ti = float(kp), float(ti)
-    except (TypeError, ValueError) as e:
-        raise UsageError(f"tuning values must be numbers: {e}") from e
-    values = {(PI_INDEX, 1): kp, (PI_INDEX, 2): ti}
-    values.update(_biquad_values(biquads, BIQUAD_INDICES, "biquad"))
-    if setpoint_biquads is not None:
-        values.update(_biquad_values(setpoint_biquads, SETPOINT_BIQUAD_INDICES, "set-point biquad"))
-    return values
-
-
-def _biquad_values(biquads, indices, what: str) -> dict:
-    try:
-        biquads = [tuple(float(c) for c in bq) for bq in (biquads or [])]
-    except (TypeError, ValueError) as e:
-        raise UsageError(f"tuning values must be numbers: {e}") from e
-    if len(biquads) > len(indices):
-        raise UsageError(f"the drive has {len(indices)} {what}s, got {len(biquads)}")
-    for i, bq in enumerate(biquads):
-        if len(bq) != 5:
-            raise UsageError(f"{what} {i + 1} needs 5 coefficients (b0, b1, b2, a1, a2), got {len(bq)}")
-    biquads += [PASS_THROUGH] * (len(indices) - len(biquads))
-    return {(index, sub): c for index, bq in zip(indices, biquads) for sub, c in enumerate(bq, start=1)}
-
-
-def write_sequence(values: dict):
-    """(index, sub, value) in write order: the PI, then each biquad as in :data:`_BIQUAD_WRITE_ORDER`."""
-    seq = [(PI_INDEX, 1, values[(PI_INDEX, 1)]), (PI_INDEX, 2, values[(PI_INDEX, 2)])]
-    for index in BIQUAD_INDICES + SETPOINT_BIQUAD_INDICES:
-        if (index, 1) not in values:
-            continue
-        for sub, which in _BIQUAD_WRITE_ORDER:
-            seq.append((index, sub, 0.0 if which == "zero" else values[(index, sub)]))
-    return seq
-
-
-class ProfileTuningWriter:
-    """Reads and writes a vendor profile's tuning objects (its velocity loop and filter slots,
-    :func:`commissioning.profiles.tuning_writes`) in the drive's own units and data types.
-
-    Each value is written through the object dictionary (REAL32, integers as the EDS says) and
-    read back; the read-back must equal the written value as the data type holds it. The order
-    and the restore-on-failure are those of :class:`TuningWriter`; the store is the profile's."""
-
-    def __init__(self, sdo: SdoAccess, profile, units, sample_time_s: float):
-        self.sdo, self.profile, self.units, self.sample_time_s = sdo, profile, units, sample_time_s
-
-    def read(self) -> dict:
-        """``{"profile_values": {(index, sub): value}}`` of every tuning object of the profile."""
-        return {"profile_values": {ref.key: self.sdo.read_ref(ref, required=True)
-                                   for ref in self.profile.tuning_objects()}}
-
-    def plan(self, kp: float, ti: float, filters, setpoint_filters=()):
-        """The profile's writes for the designed loop (:func:`commissioning.profiles.tuning_writes`)."""
-        from ..profiles import tuning_writes
-
-        return tuning_writes(self.profile, float(kp), float(ti), list(filters or []), self.units,
-                             self.sample_time_s, list(setpoint_filters or []))
-
-    def write(self, kp: float, ti: float, filters, setpoint_filters=()) -> dict:
-        """Write the gains and filters (designed :class:`~commissioning.method.resonance.Biquad`)
-        in the drive's units and read each back; nothing is stored. Returns what the drive held
-        before (for :meth:`restore` and :meth:`store`). Raises as :meth:`TuningWriter.write`."""
-        plan = self.plan(kp, ti, filters, setpoint_filters)
-        if not plan.placement.complete:  # the design placed them already: a mismatch is a bug
-            raise UsageError("the drive's filter slots cannot take the result's filters: "
-                             + "; ".join(n.reason for n in plan.placement.not_placed))
-        old = self.read()
-        try:
-            self._write_verify(list(plan.writes))
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"{e}; {self._roll_back(old)}",
-                                      abort_code=getattr(e, "abort_code", None)) from e
-        except KeyboardInterrupt as e:
-            e.add_note(f"interrupted while writing the parameters; {self._roll_back(old)}")
-            raise
-        return old
-
-    def restore(self, previous: dict) -> None:
-        try:
-            self._write_previous(previous)
-        except (ParameterWriteError, CommunicationTimeoutError, BusError) as e:
-            raise ParameterWriteError(f"writing back the previous parameters failed ({e}): the drive may "
-                                      f"hold a PARTIAL set; write the parameters again before running it",
-                                      abort_code=getattr(e, "abort_code", None)) from e
-
-    def store(self, previous: dict | None = None) -> None:
-        """The profile's store command (e.g. 0x1010:01 'save'); on failure ``previous`` is written back."""
         store = self.profile.store
         if store is None:
             return
@@ -277,51 +216,57 @@ class ProfileTuningWriter:
         except ParameterWriteError as e:
             if previous is None:
                 raise
-            raise ParameterWriteError(f"{e}; {self._roll_back(previous)}", abort_code=e.abort_code) from e
+            raise ParameterWriteError(f"{e}; {self.roll_back(previous)}", abort_code=e.abort_code) from e
 
-    def _write_previous(self, previous: dict) -> None:
+    # --- the transfers -----------------------------------------------------------------------
+    def _previous_writes(self, previous: dict) -> list[tuple[ObjectRef, float | int]]:
+        """The writes that put ``previous`` back: the gains, then each slot's type selector and
+        fields in the profile's safe order (:func:`commissioning.profiles.tuning.slot_writes`)."""
+        from ..profiles.tuning import slot_writes
+
         values = previous["profile_values"]
-        # the slots' type selectors and coefficients in the profile's safe order, then the gains
-        from ..profiles.tuning import _slot_writes
-
         writes = []
         loop = self.profile.velocity_loop
         for g in (loop.kp, loop.ti, loop.ki):
             if g is not None:
                 writes.append((g.object, values[g.object.key]))
         for slot in self.profile.filters:
-            writes += _slot_writes(slot, {k: values[r.key] for k, r in slot.objects.items()})
+            if not all(ref.key in values for ref in _slot_objects(slot)):
+                continue  # a command slot this write left alone
+            writes += slot_writes(slot, {k: values[r.key] for k, r in slot.objects.items()})
             if slot.type is not None:  # its own on/off state last
                 writes.append((slot.type, values[slot.type.key]))
-        self._write_verify(writes)
+        return writes
 
     def _write_verify(self, writes) -> None:
+        """Write each (object, value) in order, then read every object written back once, in
+        the profile's order of its tuning objects."""
+        from ..profiles.tuning import object_names
+
+        names = object_names(self.profile)
         last: dict = {}
         for ref, value in writes:
             try:
                 self.sdo.write_ref(ref, value)
             except SdoAbortedError as e:
-                raise ParameterWriteError(f"the drive refused {ref} = {value!r}: SDO abort "
+                raise ParameterWriteError(f"the drive refused {_name(ref, names)} = {value!r}: SDO abort "
                                           f"0x{e.code:08X} ({abort_text(e)})", abort_code=e.code) from e
             last[ref.key] = (ref, value)
-        for ref, value in last.values():
+        order = {ref.key: n for n, ref in enumerate(self.profile.tuning_objects())}
+        for ref, value in sorted(last.values(), key=lambda rv: order.get(rv[0].key, len(order))):
             got = self.sdo.read_ref(ref, required=True)
-            if got != _as_held(self.sdo, ref, value):
-                raise ParameterWriteError(f"read-back of {ref} gives {got!r}, written {value!r}")
-
-    def _roll_back(self, old: dict) -> str:
-        try:
-            self._write_previous(old)
-        except Exception as e:  # report, do not hide the first error
-            return (f"writing back the previous parameters failed too ({e}): the drive may hold a "
-                    f"PARTIAL set; write the parameters again before running it")
-        return "the previous parameters were written back, nothing was stored"
+            var = self.sdo.variable(ref)
+            if var.encode_raw(got) != var.encode_raw(value):
+                raise ParameterWriteError(f"read-back of {_name(ref, names)} gives {got!r}, written {value!r}")
 
 
-def _as_held(sdo: SdoAccess, ref, value):
-    """``value`` as the object's data type holds it (REAL32 rounds, integers are exact)."""
-    var = sdo._var(*sdo._address(ref)).od
-    return var.decode_raw(var.encode_raw(value))
+def _slot_objects(slot) -> list[ObjectRef]:
+    return list(slot.objects.values()) + ([slot.type] if slot.type is not None else [])
+
+
+def _name(ref: ObjectRef, names: dict) -> str:
+    name = names.get(ref.key, ("", ""))[0]
+    return od_name(ref.index, ref.subindex) + (f" ({name})" if name else "")
 
 
 def store_parameters(sdo: SdoAccess, ref: ObjectRef, signature: str) -> None:

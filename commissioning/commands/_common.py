@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from .. import outputs
-from ..parameters import biquad_tuples, setpoint_tuples
 from ..config import Settings
 from ..errors import CommissioningError, ParameterWriteError, UsageError
 
@@ -506,8 +505,7 @@ def write_and_verify(opened: OpenDrive, result: Any, limits: Any, sample_time_s:
     pred = check_verification_step(result.prediction, limits, offset_rad)
     drive = opened.drive
     sp = result.setpoint_filter
-    previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), biquads=biquad_tuples(result),
-                                  setpoint_biquads=setpoint_tuples(result), filters=list(result.biquads),
+    previous = drive.write_tuning(float(result.pi.kp), float(result.pi.ti), filters=list(result.biquads),
                                   setpoint_filters=list(sp.biquads) if sp is not None else [])
     console.say("Written and read back (not stored yet).")
     duration = float(pred.time_s[-1]) - float(pred.time_s[0])
@@ -608,11 +606,7 @@ def _put_back_on_failure(drive: Any, previous: dict, console: Console) -> Iterat
 
 def _put_back(drive: Any, previous: dict) -> str:
     """Write the previous parameters back after a failed step; say what the drive holds."""
-    try:
-        drive.restore_tuning(previous)
-    except ParameterWriteError as exc:
-        return str(exc)
-    return "the previous parameters were written back and read back, nothing was stored"
+    return drive.roll_back_tuning(previous)
 
 
 def compare_results(console: Console, earlier: Mapping[str, Any], now: Any, rtol: float) -> None:

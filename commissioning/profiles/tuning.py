@@ -125,6 +125,8 @@ def slot_values(slot: FilterSlot, bq: Biquad, sample_time_s: float) -> dict[str,
     if slot.form == "coefficients":
         s = slot.denominator_sign
         return {"b0": bq.b0, "b1": bq.b1, "b2": bq.b2, "a1": s * bq.a1, "a2": s * bq.a2}
+    if bq.num_s is None or bq.den_s is None:
+        raise NotPlaceable("it is given as discrete coefficients only; the slot takes a continuous filter")
     num, den = np.asarray(bq.num_s, float), np.asarray(bq.den_s, float)
     if slot.form == "lowpass":
         return {"f": _lowpass_hz(slot, num, den)}
@@ -273,7 +275,8 @@ def place_filters(slots: Sequence[FilterSlot], filters: Sequence[Biquad], sample
                 why = f"all {len(slots)} slots are taken"
             else:
                 why = "; ".join(reasons)
-            missed.append(NotPlaced(bq, f"{bq.kind} at {bq.omega_rad_s / _TWO_PI:.4g} Hz: {why}"))
+            at = f" at {bq.omega_rad_s / _TWO_PI:.4g} Hz" if math.isfinite(bq.omega_rad_s) else ""
+            missed.append(NotPlaced(bq, f"{bq.kind}{at}: {why}"))
     placed.sort(key=lambda p: p[0])
     return Placement(tuple(p for _, p in placed), tuple(missed), tuple(free))
 
@@ -327,23 +330,31 @@ class TuningPlan:
     def listing(self, profile: DriveProfile) -> list[dict]:
         """Every object written, once, with its final value, name and unit (for parameters.txt):
         ``[{"object": "0x3548:00", "name": ..., "value": ..., "unit": ...}]``."""
-        names: dict[tuple[int, int], tuple[str, str]] = {}
-        loop = profile.velocity_loop
-        for what, g in (("velocity loop Kp", loop.kp), ("velocity loop Ti", loop.ti),
-                        ("velocity loop Ki", loop.ki)):
-            if g is not None:
-                names[g.object.key] = (what, g.unit if g.scale == 1 else f"x{g.scale:g}_{g.unit}")
-        for slot in profile.filters:
-            for field, ref in slot.objects.items():
-                names[ref.key] = (f"{slot.name} {field}", "Hz" if field.startswith("f") else "-")
-            if slot.type is not None:
-                names[slot.type.key] = (f"{slot.name} type", "-")
+        names = object_names(profile)
         final = {ref.key: (ref, v) for ref, v in self.writes}
         return [{"object": str(ref), "name": names.get(key, ("", ""))[0], "value": v,
                  "unit": names.get(key, ("", ""))[1]} for key, (ref, v) in final.items()]
 
 
-def _slot_writes(slot: FilterSlot, values: Mapping[str, float] | None):
+def object_names(profile: DriveProfile) -> dict[tuple[int, int], tuple[str, str]]:
+    """(name, unit) of each tuning object of ``profile``: ``"velocity loop Kp"``,
+    ``"biquad 1 b0"`` (the slot's name and field), ``"... type"``."""
+    names: dict[tuple[int, int], tuple[str, str]] = {}
+    loop = profile.velocity_loop
+    if loop is not None:
+        for what, g in (("velocity loop Kp", loop.kp), ("velocity loop Ti", loop.ti),
+                        ("velocity loop Ki", loop.ki)):
+            if g is not None:
+                names[g.object.key] = (what, g.unit if g.scale == 1 else f"x{g.scale:g}_{g.unit}")
+    for slot in profile.filters:
+        for field, ref in slot.objects.items():
+            names[ref.key] = (f"{slot.name} {field}", "Hz" if field.startswith("f") else "-")
+        if slot.type is not None:
+            names[slot.type.key] = (f"{slot.name} type", "-")
+    return names
+
+
+def slot_writes(slot: FilterSlot, values: Mapping[str, float] | None):
     """(object, value) for one slot; ``values`` None = empty. Coefficient slots are written
     a1 = 0, a2, a1, b0, b1, b2: every intermediate filter is then stable (a drive may refuse an
     unstable one), from any stable filter to any other."""
@@ -365,12 +376,12 @@ def _slot_writes(slot: FilterSlot, values: Mapping[str, float] | None):
 
 
 def tuning_writes(profile: DriveProfile, kp_nm_s_rad: float, ti_s: float, filters: Sequence[Biquad],
-                  units: DriveUnits, sample_time_s: float,
-                  setpoint_filters: Sequence[Biquad] = ()) -> TuningPlan:
+                  units: DriveUnits | None, sample_time_s: float,
+                  setpoint_filters: Sequence[Biquad] | None = ()) -> TuningPlan:
     """The writes that give the drive the designed loop: gains, then every forward slot in
     series order (placed filters, the others emptied), then every command slot likewise with
-    ``setpoint_filters``; the plan's placement is the forward one's, plus the command one's
-    ``not_placed``.
+    ``setpoint_filters`` (None: the command slots are not written); the plan's placement is the
+    forward one's, plus the command one's. ``units`` None: the profile's torque constant.
 
     Raises
     ------
@@ -384,16 +395,17 @@ def tuning_writes(profile: DriveProfile, kp_nm_s_rad: float, ti_s: float, filter
                          "vendor-specific; set the exported parameters on the drive yourself")
     if not (math.isfinite(kp_nm_s_rad) and kp_nm_s_rad >= 0 and math.isfinite(ti_s) and ti_s >= 0):
         raise UsageError(f"Kp {kp_nm_s_rad!r} Nm/(rad/s) and Ti {ti_s!r} s must be finite and >= 0")
-    kt = units.torque_constant_nm_per_a
+    kt = units.torque_constant_nm_per_a if units is not None else profile.torque_constant_nm_per_a
     writes: list[tuple[ObjectRef, float | int]] = [
         (loop.kp.object, kp_to_drive(loop.kp, kp_nm_s_rad, kt))]
     gain = loop.ti or loop.ki
     writes.append((gain.object, integral_to_drive(gain, kp_nm_s_rad, ti_s, kt, loop.ki is not None)))
     placement = place_filters(profile.slots("forward"), filters, sample_time_s)
-    command = place_filters(profile.slots("command"), setpoint_filters, sample_time_s)
+    command_slots = profile.slots("command") if setpoint_filters is not None else ()
+    command = place_filters(command_slots, setpoint_filters or (), sample_time_s)
     by_slot = {p.slot.name: p.values for p in placement.placed + command.placed}
-    for slot in profile.slots("forward") + profile.slots("command"):
-        writes += _slot_writes(slot, by_slot.get(slot.name))
+    for slot in profile.slots("forward") + command_slots:
+        writes += slot_writes(slot, by_slot.get(slot.name))
     placement = Placement(placement.placed + command.placed, placement.not_placed + command.not_placed,
                           placement.empty + command.empty)
     return TuningPlan(tuple(writes), placement)
