@@ -26,6 +26,12 @@ from .errors import CommissioningError, InterruptedByOperator
 
 PROG = "commission"
 
+# The method's matrices and the simulated drive's are tiny: BLAS threads only contend for the
+# cores (an expm of the simulator's tables took 15 ms instead of 0.02 ms on a loaded 2-core
+# machine). Before numpy loads (this module does not load it); the environment still wins.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
 
 class _DefaultRunGroup(click.Group):
     """A group whose default command is ``run``, with one-line error reports."""
@@ -258,6 +264,12 @@ def run_cmd(**values: Any) -> None:
 @_limit_options
 @_common_options
 @click.option("--node-id", type=click.IntRange(1, 127), default=None, help="Node id for the DCF (default 1).")
+@click.option("--profile", default=None, metavar="NAME|FILE",
+              help="Drive profile whose filter slots the design fills: a shipped name or a TOML file "
+                   "(default: the earlier run's, where it is a shipped one).")
+@click.option("--torque-constant", type=float, default=None, metavar="NM_PER_A",
+              help="The motor's torque constant, Nm/A, for a profile whose gains are in current "
+                   "(their integer steps).")
 def analyze_cmd(path: str, **values: Any) -> None:
     """Re-run the analysis offline on a recorded trace (an output folder or a CSV); no bus."""
     from .commands.analyze import analyze_path
