@@ -33,6 +33,23 @@ def tuned(name, seed, robustness="normal"):
                          TuningOptions(robustness=robustness))
 
 
+@functools.cache
+def tuned_paper(name, seed=1):
+    bp = by_name(name)
+    return run_procedure(SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed), LIMITS,
+                         TuningOptions(pi_rule="paper"))
+
+
+def true_drop(name, r):
+    """The measured speed's largest deviation per Nm of a load-torque step on the true sampled
+    plant with the result's PI and biquads (the discrete loop's response, by the inverse DTFT)."""
+    bp = by_name(name)
+    ts = bp.sample_time_s
+    w = np.geomspace(0.1, 0.98 * math.pi / ts, 3000)
+    loop0 = sampled_frf(bp.plant, w, ts) * np.exp(-1j * w * ts)
+    return pi.LoadStep(w, loop0, resonance.cascade_response(list(r.biquads), w, ts), ts).peak_drop(r.pi.kp, r.pi.ti)
+
+
 def true_margins(name, r):
     """The drive's loop with the result's PI and biquads on the true sampled plant, one cycle of
     delay, 0.1 rad/s to 0.98 of Nyquist."""
@@ -51,15 +68,19 @@ def test_the_margins_hold_on_the_true_plant(name):
     assert r.pi.rule == "stiff"
     mg = true_margins(name, r)
     assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg
-    # and it is stiffer than eq. 13: the integral gain at least 2.5 times the paper's (2.7 on
-    # three-mass, whose second mode limits it; 9-30 elsewhere)
-    assert r.pi.kp / r.pi.ti > 2.5 * (LIMITS.torque_nm / LIMITS.max_step_rad_s) / r.model.tp
+    # and it is stiffer than eq. 13 under a load torque on the true plant: a smaller peak drop
+    # (0.4-0.7 of eq. 13's on rigid, elastic, light; 0.87 on flexible, whose dip sits at the
+    # mechanical pole) and a larger integral gain
+    paper = tuned_paper(name)
+    share = 0.75 if name in ("rigid", "elastic", "light") else 0.95
+    assert true_drop(name, r) < share * true_drop(name, paper)
+    assert r.pi.kp / r.pi.ti > 1.5 * paper.pi.kp / paper.pi.ti
 
 
 def test_robustness_trades_speed_for_margins():
     low, high = tuned("rigid", 1, "low"), tuned("rigid", 1, "high")
     normal = tuned("rigid", 1)
-    assert low.pi.integral_gain_nm_rad > normal.pi.integral_gain_nm_rad > high.pi.integral_gain_nm_rad
+    assert true_drop("rigid", low) < true_drop("rigid", normal) < true_drop("rigid", high)
     mg = true_margins("rigid", high)
     assert mg.gain_margin_db >= 12.0 and mg.phase_margin_deg >= 50.0 and mg.sensitivity_peak <= 1.4
 
@@ -127,15 +148,20 @@ def test_the_step_check_compares_the_settling_time():
 
 
 def test_the_benchmarks_true_margins_take_the_filters():
-    """benchmarks.closed_loop.true_margins (the benchmark's figures) on a tuning with a biquad:
-    the same margins as this file's own computation (it once raised on the biquads)."""
+    """benchmarks.closed_loop.true_margins (the benchmark's figures) on a tuning with a biquad
+    (a pole shift at the elastic plant's resonance): the same margins as this file's own
+    computation (it once raised on the biquads)."""
+    import dataclasses
+
     from benchmarks.alternatives.ours import _tuning
     from benchmarks.closed_loop import true_margins as bench_margins
 
-    r = tuned("elastic", 1)
-    assert r.biquads
     bp = by_name("elastic")
-    got = bench_margins(bp.plant, _tuning(r.to_dict()), bp.sample_time_s)
-    want = true_margins("elastic", r)
+    r = tuned("elastic", 1)
+    bq = resonance.pole_replacement_biquad(198.1, 0.05, 1.4, bp.sample_time_s)
+    with_filter = dataclasses.replace(r, biquads=[bq])
+    got = bench_margins(bp.plant, _tuning(with_filter.to_dict()), bp.sample_time_s)
+    want = true_margins("elastic", with_filter)
     assert got.gain_margin_db == pytest.approx(want.gain_margin_db, abs=0.1)
     assert got.sensitivity_peak == pytest.approx(want.sensitivity_peak, abs=0.01)
+    assert want.sensitivity_peak != pytest.approx(true_margins("elastic", r).sensitivity_peak, abs=0.01)

@@ -2,8 +2,8 @@
 brute force on the TRUE plant (no experiment, no model error).
 
 The same objective as the tool's default (:func:`commissioning.method.design.stiff_design`: the
-largest integral gain Kp/Ti keeping GM 10 dB, PM 45 deg, Ms 1.6, here with no guard band and a
-grid twice as fine), on the exact response of the sampled axis
+smallest peak speed drop under a load-torque step keeping GM 10 dB, PM 45 deg, Ms 1.6, here
+with no guard band and a grid twice as fine), on the exact response of the sampled axis
 (:func:`benchmarks.closed_loop.sampled_frf`, one cycle of delay); the filter candidates sit on
 the true coupled modes; the set-point filter
 (:func:`commissioning.method.setpoint.design_setpoint_filter`) on the true transfer functions of
@@ -76,7 +76,7 @@ def run(bp, limits: BenchLimits = LIMITS, seed: int = 0) -> Outcome:
                            n_ti=2 * pi.N_TI, n_kp=2 * pi.N_KP)
 
     best, chosen = solve([]), []
-    for m in (tm.modes if tm else []):  # per mode: none or the pole shift that integrates most
+    for m in (tm.modes if tm else []):  # per mode: none or the pole shift that drops least
         pick = None
         for factor in design.POLE_SHIFT_FACTORS:
             try:
@@ -84,7 +84,7 @@ def run(bp, limits: BenchLimits = LIMITS, seed: int = 0) -> Outcome:
             except ValueError:
                 continue
             r = solve(chosen + [bq])
-            if r is not None and (best is None or r.integral_gain > best.integral_gain):
+            if r is not None and (best is None or r.peak_drop_rad_s_per_nm < best.peak_drop_rad_s_per_nm):
                 best, pick = r, bq
         if pick is not None:
             chosen.append(pick)

@@ -37,7 +37,8 @@ MAX_FIT_ERROR = 0.05
 # the stiff PI is designed to margins this much stricter than asked (dB, deg, Ms), for the
 # measured FRF's error: the asked margins must hold on the true plant
 STIFF_GUARD = (0.7, 2.0, 0.04)
-# with the stiff PI, filters are kept when they raise the integral gain by this fraction
+# with the stiff PI, filters are kept when they cut the predicted peak speed drop under a load
+# torque by this fraction (or leave it no larger and raise the integral gain by as much)
 MIN_STIFFNESS_GAIN = 0.05
 
 
@@ -224,11 +225,11 @@ def measured_loop(omega_rad_s: np.ndarray, h: np.ndarray, sample_time_s: float,
 def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.RationalFit | None,
                  sample_time_s: float, kp_reference: float, ti_reference_s: float,
                  request: StiffRequest) -> tuple[pi.StiffPI | None, list, dict]:
-    """PI and filters chosen together for the largest integral gain: the stiff PI
-    (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
+    """PI and filters chosen together for the smallest speed drop under a load-torque step: the
+    stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
-    biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it integrates at least
-    :data:`MIN_STIFFNESS_GAIN` more. Returns ``(stiff PI or None, biquads, report)``."""
+    biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it drops at least
+    :data:`MIN_STIFFNESS_GAIN` less, or no more and integrates that much faster. Returns ``(stiff PI or None, biquads, report)``."""
     w = np.asarray(omega_rad_s, float)
     targets = request.targets.tightened(*STIFF_GUARD)
 
@@ -237,11 +238,20 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                            sample_time_s, targets, kp_reference, ti_reference_s,
                            request.noise_rms_rad_s, request.max_torque_ripple_nm)
 
+    def drop(r):
+        return None if r is None else r.peak_drop_rad_s_per_nm
+
+    def stiffer(r, than):  # a smaller peak drop, or as small a one and a larger integral gain
+        gain = 1.0 - MIN_STIFFNESS_GAIN
+        return (r.peak_drop_rad_s_per_nm < gain * than.peak_drop_rad_s_per_nm
+                or (r.peak_drop_rad_s_per_nm <= than.peak_drop_rad_s_per_nm
+                    and gain * r.integral_gain > than.integral_gain))
+
     best = solve([])
     modes = fit.modes if fit is not None else []
     chosen: list = [None] * len(modes)
     factors: list = [None] * len(modes)
-    tried = [dict(mode=None, factor=None,
+    tried = [dict(mode=None, factor=None, peak_drop_rad_s_per_nm=drop(best),
                   integral_gain=None if best is None else best.integral_gain)]
     for j, m in enumerate(modes):
         improvement = None
@@ -255,18 +265,19 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
             trial = list(chosen)
             trial[j] = bq
             r = solve([b for b in trial if b is not None])
-            tried.append(dict(mode=j, factor=factor, integral_gain=None if r is None else r.integral_gain))
-            if r is not None and (best is None
-                                  or r.integral_gain > (1.0 + MIN_STIFFNESS_GAIN) * best.integral_gain):
+            tried.append(dict(mode=j, factor=factor, peak_drop_rad_s_per_nm=drop(r),
+                              integral_gain=None if r is None else r.integral_gain))
+            if r is not None and (best is None or stiffer(r, best)):
                 best, improvement = r, (bq, factor)
         if improvement is not None:
             chosen[j], factors[j] = improvement
-    report = dict(rule=("the largest integral gain Kp/Ti keeping the margins on the measured loop "
-                        f"(asked GM {request.targets.gain_margin_db:g} dB, PM "
+    report = dict(rule=("the smallest peak speed drop under a load-torque step keeping the margins "
+                        f"on the measured loop (asked GM {request.targets.gain_margin_db:g} dB, PM "
                         f"{request.targets.phase_margin_deg:g} deg, Ms {request.targets.sensitivity_peak:g}; "
                         f"designed to GM {targets.gain_margin_db:g}, PM {targets.phase_margin_deg:g}, "
                         f"Ms {targets.sensitivity_peak:g}); per resonance none, a notch or a pole-shift "
-                        f"biquad, kept if it integrates {MIN_STIFFNESS_GAIN:.0%} more"),
+                        f"biquad, kept if it drops {MIN_STIFFNESS_GAIN:.0%} less, or no more and integrates "
+                        f"{MIN_STIFFNESS_GAIN:.0%} faster"),
                   factors=factors, tried=tried)
     return best, [b for b in chosen if b is not None], report
 

@@ -7,10 +7,11 @@ The drive (docs/drive-interface.md) integrates by backward Euler:
 I[k] = I[k-1] + Kp Ts/Ti e[k], u[k] = Kp e[k] + I[k], i.e.
 C(z) = Kp ((1 + Ts/Ti) - z^-1) / (1 - z^-1).
 
-The stiff rule (:func:`stiff_pi`, the default's): the largest integral gain Kp/Ti, the gain a
-constant load torque's speed error is integrated with, whose loop on the measured FRF keeps a
-gain margin, a phase margin and a sensitivity peak (:class:`.margins.MarginTargets`). The
-largest step then needs a set-point filter (:mod:`.setpoint`) to stay within the torque.
+The stiff rule (:func:`stiff_pi`, the default's): the PI whose loop on the measured FRF keeps a
+gain margin, a phase margin and a sensitivity peak (:class:`.margins.MarginTargets`) with the
+smallest peak speed drop under a load-torque step (:class:`LoadStep`, from the same measured
+loop). The largest step then needs a set-point filter (:mod:`.setpoint`) to stay within the
+torque.
 """
 
 from __future__ import annotations
@@ -42,14 +43,26 @@ def pi_response(kp: float, ti_s: float, omega_rad_s: np.ndarray, sample_time_s: 
     return (b[0] + b[1] * z1) / (a[0] + a[1] * z1)
 
 
-# --- the stiff rule: the largest integral gain the margins allow -------------------------
+# --- the stiff rule: the smallest speed drop under a load torque the margins allow -------
 
-#: the integral times searched, as multiples of the rigid-body time constant tp (the paper's Ti)
-TI_SPAN = (0.02, 3.0)
+#: the integral times searched: from this many cycles ...
+TI_MIN_CYCLES = 2.0
+#: ... up to this many times the rigid-body time constant tp (the paper's Ti), at least
+#: :data:`TI_MAX_CYCLES` cycles
+TI_MAX_TP = 3.0
+TI_MAX_CYCLES = 100.0
 N_TI = 36
 #: the gains searched, from the paper's rule down 10x and up 100x
 KP_SPAN = (0.1, 100.0)
 N_KP = 48
+#: the objectives :func:`stiff_pi` knows: the smallest peak speed drop under a load-torque
+#: step (the default), or the largest integral gain Kp/Ti
+OBJECTIVES = ("drop", "integral")
+#: the drop is flat in Ti near its optimum: of the PIs within this fraction of the smallest drop,
+#: the one with the largest integral gain (the load torque's error integrated away soonest)
+DROP_TOLERANCE = 0.03
+#: the load-torque step's response is computed on a uniform grid of this many points (FFT)
+N_FFT = 4096
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,9 @@ class StiffPI:
     ti: float  # s
     margins: margins_module.Margins
     torque_ripple_nm: float  # RMS torque the speed noise puts through the PI and filters
+    # the largest measured-speed deviation per Nm of a load-torque step (rad/s per Nm), from
+    # the measured loop (:class:`LoadStep`)
+    peak_drop_rad_s_per_nm: float = math.nan
 
     @property
     def integral_gain(self) -> float:
@@ -81,24 +97,82 @@ def noise_torque_rms(omega_rad_s: np.ndarray, controller_filters: np.ndarray,
     return float(noise_rms_rad_s) * math.sqrt(integral * sample_time_s / math.pi)
 
 
+class LoadStep:
+    """The measured speed's response to a 1 Nm step of torque at the plant's input (a load
+    torque, or the drive's torque offset), from the loop's frequency response: the discrete
+    loop's y = H / (1 + C B H z^-1) d, by the inverse DTFT on a uniform grid (:data:`N_FFT`
+    points; the log grid's H and B H interpolated in log |.| and unwrapped phase, held below
+    its first point and above its last).
+
+    ``plant_loop`` is H z^-1 on ``omega_rad_s`` (the loop without PI and filters, with its
+    cycle of delay), ``filters`` the feedback biquads' response there."""
+
+    def __init__(self, omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarray,
+                 sample_time_s: float, n_fft: int = N_FFT):
+        w = np.asarray(omega_rad_s, float)
+        loop0 = np.asarray(plant_loop, complex)
+        half = n_fft // 2
+        self.n_fft, self.ts = int(n_fft), float(sample_time_s)
+        self.omega = np.arange(half + 1) * math.pi / (sample_time_s * half)
+        lx = np.log(np.clip(self.omega, w[0], w[-1]))
+        lw = np.log(w)
+
+        def interp(x):
+            return np.exp(np.interp(lx, lw, np.log(np.abs(x))) + 1j * np.interp(lx, lw, np.unwrap(np.angle(x))))
+
+        self.h = interp(loop0 * np.exp(1j * w * sample_time_s))
+        self.g = interp(loop0 * np.broadcast_to(np.asarray(filters, complex), w.shape))
+        self.z1 = np.exp(-1j * self.omega * sample_time_s)
+
+    def response(self, kp: float, ti_s: float) -> np.ndarray:
+        """The measured speed after the step, rad/s per Nm, sample k at the end of cycle k
+        (over half the FFT's window)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if ti_s > 0:
+                c = kp * ((1.0 + self.ts / ti_s) - self.z1) / (1.0 - self.z1)
+            else:
+                c = np.full(self.z1.shape, kp, complex)
+            f = self.h / (1.0 + c * self.g)
+        if ti_s > 0:
+            f[0] = 0.0  # the integral takes a constant torque out entirely
+        return np.cumsum(np.fft.irfft(f, self.n_fft))[: self.n_fft // 2]
+
+    def peak_drop(self, kp: float, ti_s: float) -> float:
+        """The largest deviation of the measured speed, rad/s per Nm."""
+        return float(np.max(np.abs(self.response(kp, ti_s))))
+
+
 def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarray,
              sample_time_s: float, targets: margins_module.MarginTargets, kp_reference: float,
              ti_reference_s: float, noise_rms_rad_s: float = 0.0,
              max_torque_ripple_nm: float = math.inf, n_ti: int = N_TI,
-             n_kp: int = N_KP) -> StiffPI | None:
-    """The PI with the largest integral gain Kp/Ti whose loop keeps ``targets`` and whose noise
-    torque (:func:`noise_torque_rms`) stays within ``max_torque_ripple_nm``.
+             n_kp: int = N_KP, objective: str = "drop") -> StiffPI | None:
+    """The PI with the smallest peak speed drop under a load-torque step (``objective``
+    "drop", :class:`LoadStep`; "integral": the largest integral gain Kp/Ti) whose loop keeps
+    ``targets`` and whose noise torque (:func:`noise_torque_rms`) stays within
+    ``max_torque_ripple_nm``.
 
     ``plant_loop`` is the loop without the PI and filters on ``omega_rad_s`` (the drive's FRF
     with its zero-order hold and delay, up to near Nyquist), ``filters`` the biquads' response
-    there. Brute force on a grid: for each Ti (:data:`TI_SPAN` times ``ti_reference_s``) the
+    there. Brute force on a grid: for each Ti (from :data:`TI_MIN_CYCLES` cycles to
+    :data:`TI_MAX_TP` times ``ti_reference_s``, at least :data:`TI_MAX_CYCLES` cycles) the
     largest Kp (:data:`KP_SPAN` times ``kp_reference``) of the first feasible run upwards,
-    refined by bisection; then Ti refined around the best. None when no PI of the grid keeps
-    the targets. ``n_ti``, ``n_kp``: the grid's sizes.
+    refined by bisection (the drop falls with Kp at a given Ti, the margins bound it); then Ti
+    refined around the best; of the PIs within :data:`DROP_TOLERANCE` of the smallest drop, the
+    largest integral gain. None when no PI of the grid keeps the targets. ``n_ti``,
+    ``n_kp``: the grid's sizes.
+
+    Why the drop and not the integral gain: the peak of the speed drop comes within a few
+    cycles, before the integral has acted; it is set by the loop's gain near the crossover,
+    i.e. by Kp. On the benchmark's rigid plant the largest integral gain (Ti 5 ms) drops 0.43
+    of eq. 13's, the smallest drop (Ti 29 ms, Kp 45 % higher) 0.39, both at the same margins.
     """
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective {objective!r}: one of {', '.join(OBJECTIVES)}")
     w = np.asarray(omega_rad_s, float)
     g = np.asarray(plant_loop, complex) * np.asarray(filters, complex)
     z1 = np.exp(-1j * w * sample_time_s)
+    load_step = LoadStep(w, plant_loop, filters, sample_time_s)
 
     def evaluate(kp, ti, final=False):
         c = kp * ((1.0 + sample_time_s / ti) - z1) / (1.0 - z1)
@@ -108,7 +182,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         ripple = 0.0
         if (ok or final) and noise_rms_rad_s > 0:
             ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + loop), noise_rms_rad_s, sample_time_s)
-            ok = ripple <= max_torque_ripple_nm
+            ok = ok and ripple <= max_torque_ripple_nm
         return ok, mg, ripple
 
     def best_kp(ti):
@@ -131,23 +205,31 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
                 hi = mid
         return lo
 
-    best = None  # (integral gain, kp, ti)
-    tis = ti_reference_s * np.geomspace(*TI_SPAN, n_ti)
+    def score(kp, ti):  # smaller is better
+        return load_step.peak_drop(kp, ti) if objective == "drop" else -kp / ti
+
+    found = []  # (score, kp, ti) of every Ti with a feasible Kp
+    ti_lo = TI_MIN_CYCLES * sample_time_s
+    ti_hi = max(TI_MAX_TP * ti_reference_s, TI_MAX_CYCLES * sample_time_s)
+    tis = np.geomspace(ti_lo, max(ti_hi, 2 * ti_lo), n_ti)
+
+    def search(ti):
+        kp = best_kp(ti)
+        if kp is not None:
+            found.append((score(kp, ti), kp, ti))
+
     for ti in tis:
-        if ti < sample_time_s:
-            continue
-        kp = best_kp(ti)
-        if kp is not None and (best is None or kp / ti > best[0]):
-            best = (kp / ti, kp, ti)
-    if best is None:
+        search(ti)
+    if not found:
         return None
-    step = (TI_SPAN[1] / TI_SPAN[0]) ** (1.0 / (n_ti - 1))
-    for ti in best[2] * np.geomspace(1.0 / step, step, 9):
-        if ti < sample_time_s:
-            continue
-        kp = best_kp(ti)
-        if kp is not None and kp / ti > best[0]:
-            best = (kp / ti, kp, ti)
+    step = tis[1] / tis[0]
+    for ti in min(found)[2] * np.geomspace(1.0 / step, step, 9):
+        if ti >= ti_lo:
+            search(ti)
+    best = min(found)
+    if objective == "drop":  # a flat optimum: the largest integral gain near it
+        near = [f for f in found if f[0] <= (1.0 + DROP_TOLERANCE) * best[0]]
+        best = max(near, key=lambda f: f[1] / f[2])
     _, kp, ti = best
     _, mg, ripple = evaluate(kp, ti, final=True)
-    return StiffPI(float(kp), float(ti), mg, float(ripple))
+    return StiffPI(float(kp), float(ti), mg, float(ripple), load_step.peak_drop(kp, ti))
