@@ -38,7 +38,8 @@ MAX_FIT_ERROR = 0.05
 # measured FRF's error: the asked margins must hold on the true plant
 STIFF_GUARD = (0.7, 2.0, 0.04)
 # with the stiff PI, filters are kept when they cut the predicted peak speed drop under a load
-# torque by this fraction (or leave it no larger and raise the integral gain by as much)
+# torque by this fraction, or leave it no larger and raise the integral gain by this one
+MIN_DROP_GAIN = 0.01
 MIN_STIFFNESS_GAIN = 0.05
 
 
@@ -229,7 +230,8 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
     stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
     biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it drops at least
-    :data:`MIN_STIFFNESS_GAIN` less, or no more and integrates that much faster. Returns ``(stiff PI or None, biquads, report)``."""
+    :data:`MIN_DROP_GAIN` less, or no more and integrates :data:`MIN_STIFFNESS_GAIN` faster.
+    Returns ``(stiff PI or None, biquads, report)``."""
     w = np.asarray(omega_rad_s, float)
     targets = request.targets.tightened(*STIFF_GUARD)
 
@@ -242,10 +244,9 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
         return None if r is None else r.peak_drop_rad_s_per_nm
 
     def stiffer(r, than):  # a smaller peak drop, or as small a one and a larger integral gain
-        gain = 1.0 - MIN_STIFFNESS_GAIN
-        return (r.peak_drop_rad_s_per_nm < gain * than.peak_drop_rad_s_per_nm
+        return (r.peak_drop_rad_s_per_nm < (1.0 - MIN_DROP_GAIN) * than.peak_drop_rad_s_per_nm
                 or (r.peak_drop_rad_s_per_nm <= than.peak_drop_rad_s_per_nm
-                    and gain * r.integral_gain > than.integral_gain))
+                    and r.integral_gain > (1.0 + MIN_STIFFNESS_GAIN) * than.integral_gain))
 
     best = solve([])
     modes = fit.modes if fit is not None else []
@@ -276,7 +277,7 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                         f"{request.targets.phase_margin_deg:g} deg, Ms {request.targets.sensitivity_peak:g}; "
                         f"designed to GM {targets.gain_margin_db:g}, PM {targets.phase_margin_deg:g}, "
                         f"Ms {targets.sensitivity_peak:g}); per resonance none, a notch or a pole-shift "
-                        f"biquad, kept if it drops {MIN_STIFFNESS_GAIN:.0%} less, or no more and integrates "
+                        f"biquad, kept if it drops {MIN_DROP_GAIN:.0%} less, or no more and integrates "
                         f"{MIN_STIFFNESS_GAIN:.0%} faster"),
                   factors=factors, tried=tried)
     return best, [b for b in chosen if b is not None], report
