@@ -59,6 +59,8 @@ def _assert_same_axis(result: dict, ref: dict) -> None:
     (ELMO, "cia402", []),  # Elmo Gold DCF, standard objects only
     # ZeroErr eDriver (eRob joints): no 0x608F, 0x6072, 0x60A9; 0x6076 and 0x6080 without a value
     (ZEROERR, "cia402", ["--increments-per-rev", 65536]),
+    # Maxon EPOS4 with standard objects only: no 0x1006 (the profile's fixed 1 ms), no 0x608F
+    (EPOS4, "cia402", ["--increments-per-rev", 65536, "--rated-torque", 10]),
     pytest.param(EPOS4, "epos4", ["--increments-per-rev", 65536, "--rated-torque", 10],  # no 0x608F, 0x6076 = 0
                  marks=pytest.mark.slow),
 ])
