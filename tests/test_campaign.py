@@ -61,11 +61,11 @@ def test_most_are_tuned():
     assert len(tuned) >= 0.75 * N, campaign.table(outs)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the stiff PI's set-point lag (3.3 rad/s on #14, a nearly frictionless three-mass axis with "
-    "Kf 0.27 Nm) keeps the predicted torque at 0.09 Nm, below the Coulomb friction the "
-    "prediction leaves out: the real axis sticks and never reaches 63.2 % of the step"))
 def test_every_tuned_plant_verifies():
+    """The verification step (the drive's loop on the physics, friction and all) against the
+    prediction: on #14, a three-mass axis tuned on its inertia with Kf 0.27 Nm, the stiff PI's
+    set-point filter rises with Ti (0.3 s); the prediction once ended at 0.2 s, frictionless,
+    at 0.09 Nm, and the axis, which needs 0.36 Nm to move at all, "never reached 63.2 %"."""
     tuned = [o for o in outcomes() if o.status == "tuned"]
     assert [(o.index, o.verification) for o in tuned if not o.verified] == []
 

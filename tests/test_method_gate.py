@@ -52,12 +52,14 @@ def assert_true_model(bp, r):
 def test_tuned_despite_the_excitation_notch(name, seed):
     bp, r = tune(name, seed)
     assert_true_model(bp, r)
-    # the point the old gate stopped at is still there, and it is the notch
+    # the point the old gate stopped at is still there, and it is the notch: the only point
+    # near it whose coherence may fall below 0.9 (it sees as input only what the friction
+    # compensation left; with the breakaways refitted on the model that is often clean)
     w = np.array(r.frf.omega_rad_s)
     c = np.array(r.frf.coherence)
     i = int(np.argmin(np.abs(w - NOTCH_RAD_S)))
     assert abs(w[i] / NOTCH_RAD_S - 1) < 1e-3
-    assert c[i] < 0.9 and np.min(np.delete(c[w <= 2 * NOTCH_RAD_S], i)) > 0.9
+    assert np.flatnonzero(c[w <= 2 * NOTCH_RAD_S] < 0.9).tolist() in ([], [i])
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -160,10 +160,11 @@ MISSED_RESONANCES = [
 
 
 def test_friction_dominated_plant_is_right_or_refused():
-    """Once a silent wrong answer (tp 63 % low): the time-domain replay check now refuses it."""
+    """Once a silent wrong answer (tp 63 % low): now refused, by the time-domain replay or by
+    the FRF's reliable low band (tp 0.026 s there against 0.095 s)."""
     plant = PlantParameters(**FRICTION_DOMINATED)
     axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=0)
-    with pytest.raises(IdentificationError, match="does not explain the recorded motion"):
+    with pytest.raises(IdentificationError, match="does not explain the recorded motion|trustworthy model"):
         method.run_procedure(axis, limits_for(plant), method.TuningOptions())
     assert_within_limits(axis.trace)
 

@@ -324,7 +324,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d = Design()
     last = w.size - 1
     for i_dip, i_peak in resonance.find_pairs(w, h, np.asarray(sigma_db, float),
-                                               input_power=input_power):
+                                               input_power=input_power,
+                                               skip=None if paper_mode else unreliable):
         wa, ma = resonance.refine_extremum(evaluate, w[max(i_dip - 1, 0)], w[min(i_dip + 1, last)], "min")
         wr, mr = resonance.refine_extremum(evaluate, w[max(i_peak - 1, 0)], w[min(i_peak + 1, last)], "max")
         if wr < wa * (w[1] / w[0]):

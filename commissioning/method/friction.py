@@ -178,3 +178,36 @@ def staircase_end(torque_nm: np.ndarray) -> int:
     k_max = int(np.argmax(tau))
     zeros = np.flatnonzero(tau[k_max:] == 0.0)
     return k_max + (int(zeros[0]) if zeros.size else tau.size - k_max)
+
+
+def model_breakaway(torque_nm: np.ndarray, velocity_rad_s: np.ndarray, sample_time_s: float,
+                    k: float, tp_s: float, first_guess_nm: float) -> float:
+    """The breakaway torque of a friction record (its staircase and the coast to rest after it,
+    one direction) that makes the identified first-order model ``k / (tp s + 1)`` with that
+    stiction (:func:`.validation.replay_velocity`) follow the recorded speed best, Nm.
+
+    :func:`onset_breakaway` assumes the speed grows as (t - t0)^2 after the onset, which holds
+    while t - t0 is short against tp; on a strongly viscous axis (tp a few ms) the speed is
+    already a ramp k r (t - t0 - tp) when it crosses the motion threshold, and the quadratic
+    read the onset late (Kf 26 % high at tp 6 ms). With k and tp known the whole record, stuck
+    part, ramp and coast, pins the breakaway torque (least squares, bounded around
+    ``first_guess_nm``)."""
+    from .validation import replay_velocity
+
+    tau = np.abs(np.asarray(torque_nm, float))
+    v = np.asarray(velocity_rad_s, float)
+    sign = 1.0 if float(np.sum(v)) >= 0 else -1.0
+    y = sign * v
+
+    def cost(b: float) -> float:
+        r = replay_velocity(tau, k, tp_s, b, 0.0, sample_time_s) - y
+        return float(r @ r)
+
+    g = max(float(first_guess_nm), 1e-9)
+    grid = np.linspace(0.5 * g, 1.5 * g, 41)
+    costs = [cost(b) for b in grid]
+    j = int(np.argmin(costs))
+    res = optimize.minimize_scalar(cost, method="bounded",
+                                   bounds=(grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]),
+                                   options=dict(xatol=1e-5 * g))
+    return float(res.x)

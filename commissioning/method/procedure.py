@@ -295,6 +295,33 @@ def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOpt
                     load_torque_nm=load, method=method, kf_paper_negative=paper.get(excitation.FRICTION_NEG))
 
 
+#: The breakaways refitted on the model are used when they move Kf or the load torque by more
+#: than this fraction of Kf
+FRICTION_REFIT_CHANGE = 0.01
+
+
+def refine_friction(segs: Segments, ts: float, fr: Friction, k: float, tp: float) -> Friction | None:
+    """(i) again, once the model is known: each direction's breakaway torque refitted on the
+    model (:func:`.friction.model_breakaway`), Kf and the load separated again; None when that
+    changes neither by :data:`FRICTION_REFIT_CHANGE` of Kf (or cannot be done)."""
+    if not (k > 0 and tp > 0 and math.isfinite(k) and math.isfinite(tp) and fr.kf > 0):
+        return None
+    if excitation.FRICTION_POS not in segs or excitation.FRICTION_NEG not in segs:
+        return None
+    b = {}
+    for label, guess in ((excitation.FRICTION_POS, fr.kf_positive), (excitation.FRICTION_NEG, fr.kf_negative)):
+        s = segs[label]
+        b[label] = friction.model_breakaway(s["torque_nm"], s["velocity_rad_s"], ts, k, tp, guess)
+    kf, load = friction.separate_load(b[excitation.FRICTION_POS], b[excitation.FRICTION_NEG])
+    if not (kf > 0) or max(abs(kf - fr.kf), abs(load - fr.load_torque_nm)) <= FRICTION_REFIT_CHANGE * fr.kf:
+        return None
+    return dataclasses.replace(fr, kf=kf, kf_positive=b[excitation.FRICTION_POS],
+                               kf_negative=b[excitation.FRICTION_NEG], load_torque_nm=load,
+                               method=(f"{fr.method}; refitted on the model (k {k:.4g} rad/s/Nm, tp "
+                                       f"{tp:.4g} s) over each staircase and its coast (was Kf "
+                                       f"{fr.kf:.4g} Nm, load {fr.load_torque_nm:+.4g} Nm)"))
+
+
 def plan_record(segs: Segments, ts: float, limits: Limits) -> Excitation:
     """(ii) The three-trait plan of eq. 2 for the limits, and the phases recorded."""
     levels = excitation.plan_levels(limits.torque_nm, limits.speed_rad_s, limits.position_rad,
@@ -394,6 +421,8 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
         if step != provisional:
             d, inertia, kind = design_for(step)
         limits = dataclasses.replace(limits, max_step_rad_s=step)
+    if d.fit is not None:
+        d.pairs = extrema_on_fit(d.pairs, d.fit, w, m.evaluate_continuous)
     if kind == MODEL_INERTIA:
         warnings.append(
             f"the viscous friction is too small for moves of {longest:.3g} s "
@@ -401,6 +430,31 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
             f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
     warnings.extend(d.warnings)
     return d, kind, inertia, limits
+
+
+#: A dip or peak is looked for on the fitted model within this many grid steps of the FRF's own
+EXTREMUM_SEARCH_STEPS = 3
+
+
+def extrema_on_fit(pairs: list, fit, omega_rad_s: np.ndarray, evaluate) -> list:
+    """The pairs' dips and peaks located on the fitted model (:class:`.model.RationalFit`) near
+    the FRF's own (within :data:`EXTREMUM_SEARCH_STEPS` grid steps), their magnitudes read on
+    the FRF there (``evaluate``, continuous).
+
+    A damped mode's extremum is flat: a few hundredths of a dB of noise moved the FRF's own
+    by 4 % (a dip at 57.95 rad/s read at 60.3); the fit rests on every point of the band."""
+    w = np.asarray(omega_rad_s, float)
+    r = (w[1] / w[0]) ** EXTREMUM_SEARCH_STEPS
+    out = []
+    for p in pairs:
+        wa, _ = resonance.refine_extremum(fit.response, p.omega_a / r, p.omega_a * r, "min", n=201)
+        wr, _ = resonance.refine_extremum(fit.response, p.omega_r / r, p.omega_r * r, "max", n=201)
+        if not (wa < wr):
+            out.append(p)
+            continue
+        ma, mr = np.abs(evaluate(np.array([wa, wr])))
+        out.append(resonance.Pair(wa, wr, float(ma), float(mr), 20.0 * math.log10(mr / ma)))
+    return out
 
 
 def resonance_records(d: design.Design) -> list[Resonance]:
@@ -431,12 +485,12 @@ def check_identified_model(segs: Segments, m: FrfMeasurement, ts: float, fr: Fri
     w, est = m.grid_rad_s, m.estimate
     k, tp = estimate.k, estimate.tp
     # the FRF and its fit can be wrong together (friction removal off): check in the time domain.
-    # The first-order model answers for the rigid-body motion only, below the first dip; where
-    # no two-mass model fits the FRF (default mode) the check stays on the whole band: that is
-    # how a friction-dominated plant's distorted FRF is caught
+    # The first-order model answers for the rigid-body motion only, below the first dip (fit or
+    # not: a three-mass axis whose two-mode fit failed had k and tp within 3 % and a replay
+    # error of 70 % from its elastic modes alone); the FRF gate after it catches a distorted
+    # low band
     replay_lowpass = None
-    # (an inertia model speaks for the rigid-body motion alone, fit or not)
-    if d.pairs and (d.fit is not None or options.paper_mode or estimate.kind == MODEL_INERTIA):
+    if d.pairs:
         replay_lowpass = 0.5 * min(p.omega_a for p in d.pairs)
     records = [(segs[label]["torque_nm"], segs[label]["velocity_rad_s"])
                for label in excitation.EXCITATION_PHASES if label in segs]
@@ -519,11 +573,38 @@ def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
                                            limits.max_step_rad_s, d.fit, max_biquads=max_biquads)
 
 
+#: The predicted step lasts at least this many settling times of the set-point filter alone
+SETPOINT_SETTLINGS = 1.5
+
+
+def setpoint_settling_s(coefficients: list, ts: float, band: float = 0.02, longest_s: float = 60.0) -> float:
+    """Time until the unit step through the set-point biquads ``coefficients`` (b0, b1, b2, a1,
+    a2) stays within ``band`` of 1, s (0 without biquads; at most ``longest_s``)."""
+    if not coefficients:
+        return 0.0
+    from scipy import signal
+
+    n = int(round(longest_s / ts))
+    y = np.ones(n)
+    for b0, b1, b2, a1, a2 in coefficients:
+        y = signal.lfilter([b0, b1, b2], [1.0, a1, a2], y)
+    outside = np.flatnonzero(np.abs(y - 1.0) > band)
+    return 0.0 if outside.size == 0 else float(min(outside[-1] + 1, n) * ts)
+
+
 def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
-                 options: TuningOptions, spd: setpoint.SetpointDesign | None = None) -> response.StepPrediction:
+                 options: TuningOptions, spd: setpoint.SetpointDesign | None = None,
+                 fr: Friction | None = None) -> response.StepPrediction:
     """The closed-loop step of the drive's discrete loop on the model (the rational fit with
-    its resonances and the filters when there is one), through the set-point filter if any."""
+    its resonances and the filters when there is one), through the set-point filter if any.
+
+    Default mode: with the identified friction and load torque in front of the model
+    (``fr``, :class:`.response.CoulombFriction`), as the axis will run it: a slow set-point
+    leaves the loop a small torque, and the integral must first build up the friction (a
+    nearly frictionless model predicted 0.09 Nm on an axis that needs 0.36 Nm to move).
+    Paper mode: the frictionless designer's intent."""
     kp, ti = gains.kp, gains.ti
+    friction = None if options.paper_mode or fr is None else (fr.kf, fr.load_torque_nm)
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in biquads]
     # the window (default mode): ten Ti, or a few closed-loop time constants Jtot / Kp when
     # shorter (a long tp, a lower bound on an inertia model, needs no 10 Ti to show the step)
@@ -531,15 +612,19 @@ def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits:
     sp_coef: list = []
     if spd is not None:
         sp_coef = setpoint.coefficients(spd.biquads)
-        window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s)
+        # the filtered set-point must itself arrive within the window: its poles at the PI's
+        # zero rise with about Ti, longer than the window a stiff loop needs (Ti 0.3 s on a
+        # 0.2 s window: the prediction, and then the verification, never saw 63.2 % of the step)
+        window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s,
+                     SETPOINT_SETTLINGS * setpoint_settling_s(sp_coef, ts))
     if model.rational_fit is not None:
         num, den = model.rational_fit.polynomials()
         return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
                                               limits.max_step_rad_s, duration_s=window,
-                                              setpoint_biquads=sp_coef)
+                                              setpoint_biquads=sp_coef, friction=friction)
     return response.predict_step(model.k, model.tp, kp, ti, coef, limits.torque_nm, ts,
                                  limits.max_step_rad_s, fit_on_compensated=True, duration_s=window,
-                                 setpoint_biquads=sp_coef)
+                                 setpoint_biquads=sp_coef, friction=friction)
 
 
 def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, limits: Limits,
@@ -548,6 +633,13 @@ def step_request(given_step_rad_s: float | None, model: Model, fr: Friction, lim
     written, with the figures (IdentificationError)."""
     req = request.resolve_step(given_step_rad_s, model.k, model.tp, fr.kf, fr.load_torque_nm,
                                limits.torque_nm, limits.speed_rad_s, limits.position_rad)
+    if given_step_rad_s is None and limits.max_step_rad_s is not None and limits.max_step_rad_s < req.step_rad_s:
+        # the default step, made smaller for the travel of the predicted step (its window: the
+        # set-point filter's, or the closed loop's, longer than the rule's estimate)
+        req = dataclasses.replace(req, step_rad_s=float(limits.max_step_rad_s),
+                                  travel_bound_rad_s=float(limits.max_step_rad_s),
+                                  rule=f"{req.rule}; made smaller so that the predicted step "
+                                       f"travels {request.TRAVEL_FRACTION:g} x the travel limit")
     travel = float(np.sum(np.abs(prediction.velocity_rad_s)) * ts)
     window = float(prediction.time_s[-1])
     request.check_travel(req, travel, window, model.k, model.tp, limits.torque_nm,
@@ -625,7 +717,30 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     m = measure_frf(segs, ts, noise, fr, options, warnings)
     res.frf = m.record()
     given_step = limits.max_step_rad_s
-    d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
+    scratch = list(warnings)
+    d, kind, inertia, designed = design_loop(m, ts, limits, plan, noise, fr, options, scratch)
+    # default mode: when the model passes its checks, the breakaways again on it; then the
+    # FRF and the design again with them when they moved (a model the checks refuse is no
+    # ground for a friction: refitted on one with tp 15 times too long, a disturbed record
+    # then passed with k and tp 3-5 % off)
+    refined = None
+    if not options.paper_mode:
+        tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
+        try:
+            check_identified_model(segs, m, ts, fr, d, model_estimate(m, d, kind, inertia, tp_measurable),
+                                   inertia, options)
+        except IdentificationError:
+            pass  # refused below, with the reason of this pass
+        else:
+            refined = refine_friction(segs, ts, fr, d.k, d.tp)
+    if refined is None:
+        warnings.extend(scratch[len(warnings):])
+        limits = designed
+    else:
+        res.friction = fr = refined
+        m = measure_frf(segs, ts, noise, fr, options, [])  # (its warnings are the first pass's)
+        res.frf = m.record()
+        d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
     res.limits = limits
     placement: dict[str, Any] = {}
     if filter_slots is not None:  # the loop the drive will run: its slots' filters only
@@ -660,7 +775,16 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
             for miss in rec.get("not_placed", []):
                 warnings.append(f"filter not placed ({where}): {miss['reason']}; left out of the "
                                 "drive's parameters and of the prediction")
-    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd)
+    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr)
+    if given_step is None:  # the default step: what the axis can do within the travel, too
+        for _ in range(3):
+            travel = float(np.sum(np.abs(prediction.velocity_rad_s)) * ts)
+            room = request.TRAVEL_FRACTION * limits.position_rad
+            if travel <= room:
+                break
+            limits = dataclasses.replace(limits, max_step_rad_s=limits.max_step_rad_s * 0.98 * room / travel)
+            res.limits = limits
+            res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr)
     if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
         res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
     res.request = step_request(given_step, model, fr, limits, prediction, ts)

@@ -50,8 +50,8 @@ def magnitude_uncertainty_db(coherence: np.ndarray, snr: np.ndarray, n_records: 
 
 def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
                min_rise_db: float = 3.0, n_sigma: float = 8.0, max_pairs: int = 2,
-               input_power: np.ndarray | None = None, notch_fraction: float = 1e-4
-               ) -> list[tuple[int, int]]:
+               input_power: np.ndarray | None = None, notch_fraction: float = 1e-4,
+               skip: np.ndarray | None = None) -> list[tuple[int, int]]:
     """Grid indices ``(i_dip, i_peak)`` of the significant dip/peak pairs, by frequency.
 
     Parameters
@@ -75,7 +75,16 @@ def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
         skipped. A dip and a peak on neighbouring grid points are no pair either (narrower than
         the grid resolves; :func:`design.design_from_frf` also drops pairs whose refined dip and
         peak are closer than a grid step).
+    skip : bool array, shape (m,), optional
+        Grid points that are neither dip nor peak nor bound one (the excitation's spectral
+        zeros, :func:`.frf.input_notches`: one such point 6 dB high split a pair in two).
     """
+    if skip is not None and np.any(skip):
+        keep = np.flatnonzero(~np.asarray(skip, bool))
+        sub = find_pairs(np.asarray(omega_rad_s)[keep], np.asarray(h)[keep], np.asarray(sigma_db)[keep],
+                         min_rise_db, n_sigma, max_pairs,
+                         None if input_power is None else np.asarray(input_power)[keep], notch_fraction)
+        return [(int(keep[i]), int(keep[j])) for i, j in sub]
     a = 20.0 * np.log10(np.abs(h))
     m = a.size
     minima = [i for i in range(1, m - 1) if a[i] < a[i - 1] and a[i] <= a[i + 1]]
@@ -86,9 +95,16 @@ def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
         later = [j for j in maxima if j > i_dip]
         if not later:
             continue
-        # among the maxima up to the next significant minimum, the highest
-        nxt_min = [j for j in minima if j > i_dip and a[j] < a[i_dip]]
-        bound = nxt_min[0] if nxt_min else m
+        # among the maxima up to the next minimum that is deeper, or that a significant peak
+        # separates from this one (it rises min_rise_db above both: a dip of its own; a
+        # three-mass axis's first pair was read as its first dip and its second peak), the
+        # highest
+        bound = m
+        for j in (j for j in minima if j > i_dip):
+            top = float(np.max(a[i_dip:j + 1]))
+            if a[j] < a[i_dip] or (top - a[i_dip] >= min_rise_db and top - a[j] >= min_rise_db):
+                bound = j
+                break
         cands = [j for j in later if j < bound] or [later[0]]
         i_peak = max(cands, key=lambda j: a[j])
         rise = a[i_peak] - a[i_dip]

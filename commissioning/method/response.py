@@ -140,6 +140,32 @@ class InverseBiquads:
         return DriveLoop._cascade(self.coef, self.state, x)
 
 
+class CoulombFriction:
+    """A plant step with the identified friction in front: the torque the plant sees is
+    tau - load - Kf sgn(speed) while it moves; at rest it stays at rest (input 0) while
+    |tau - load| <= Kf (eq. 14's stiction = Coulomb friction, and a constant load torque), Nm.
+
+    The speed the sign is taken from is the last one measured (the cycle-mean speed), so a
+    reversal is seen one cycle late, as the friction acts on the true axis within the cycle.
+    """
+
+    def __init__(self, plant_step: Callable[[float], float], kf_nm: float, load_nm: float):
+        self.plant_step, self.kf, self.load = plant_step, abs(float(kf_nm)), float(load_nm)
+        self.v = 0.0
+
+    def step(self, tau: float) -> float:
+        drive = tau - self.load
+        if self.v == 0.0 and abs(drive) <= self.kf:
+            u = 0.0
+        else:
+            u = drive - self.kf * math.copysign(1.0, self.v if self.v != 0.0 else drive)
+        v = self.plant_step(u)
+        if self.v != 0.0 and v * self.v < 0.0 and abs(drive) <= self.kf:
+            v = 0.0  # the friction brought it to rest within the cycle
+        self.v = v
+        return v
+
+
 def closed_loop_step(loop: DriveLoop, plant_step: Callable[[float], float], step_rad_s: float,
                      n_samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the loop against ``plant_step(torque) -> measured speed`` from rest.
@@ -217,8 +243,10 @@ def step_metrics(t: np.ndarray, v: np.ndarray, step: float) -> tuple[float, floa
 def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequence[Sequence[float]],
                  torque_limit_nm: float, sample_time_s: float, step_rad_s: float,
                  fit_on_compensated: bool = True, duration_s: float | None = None,
-                 setpoint_biquads: Sequence[Sequence[float]] = ()) -> StepPrediction:
-    """Predicted response of the drive's loop to a set-point step (see the module docstring)."""
+                 setpoint_biquads: Sequence[Sequence[float]] = (),
+                 friction: tuple[float, float] | None = None) -> StepPrediction:
+    """Predicted response of the drive's loop to a set-point step (see the module docstring).
+    ``friction``: (Kf, load torque) Nm put in front of the plant (:class:`CoulombFriction`)."""
     if duration_s is None:
         duration_s = max(0.2, 10.0 * ti_s)
     n = int(round(duration_s / sample_time_s))
@@ -229,6 +257,8 @@ def predict_step(k: float, tp_s: float, kp: float, ti_s: float, biquads: Sequenc
         step = lambda tau: plant.step(inv.step(tau))
     else:
         step = plant.step
+    if friction is not None:
+        step = CoulombFriction(step, *friction).step
     t, v, u = closed_loop_step(loop, step, step_rad_s, n)
     tc, os_ = step_metrics(t, v, step_rad_s)
     return StepPrediction(step_rad_s, t, v, u, tc, os_, float(np.max(np.abs(u))))
@@ -238,16 +268,19 @@ def predict_step_on_model(num_s: Sequence[float], den_s: Sequence[float], kp: fl
                           biquads: Sequence[Sequence[float]], torque_limit_nm: float,
                           sample_time_s: float, step_rad_s: float,
                           duration_s: float | None = None,
-                          setpoint_biquads: Sequence[Sequence[float]] = ()) -> StepPrediction:
+                          setpoint_biquads: Sequence[Sequence[float]] = (),
+                          friction: tuple[float, float] | None = None) -> StepPrediction:
     """Predicted response of the drive's loop, with its filters (and set-point filter), on a
     fitted model num/den that includes the resonances (:class:`StateSpacePlant`): what the
-    drive will do, ringing included, as far as the model is right."""
+    drive will do, ringing included, as far as the model is right. ``friction``: (Kf, load
+    torque) Nm in front of the model (:class:`CoulombFriction`)."""
     if duration_s is None:
         duration_s = max(0.2, 10.0 * ti_s)
     n = int(round(duration_s / sample_time_s))
     loop = DriveLoop(kp, ti_s, biquads, torque_limit_nm, sample_time_s, setpoint_biquads)
     plant = StateSpacePlant(num_s, den_s, sample_time_s)
-    t, v, u = closed_loop_step(loop, plant.step, step_rad_s, n)
+    step = plant.step if friction is None else CoulombFriction(plant.step, *friction).step
+    t, v, u = closed_loop_step(loop, step, step_rad_s, n)
     tc, os_ = step_metrics(t, v, step_rad_s)
     return StepPrediction(step_rad_s, t, v, u, tc, os_, float(np.max(np.abs(u))))
 
