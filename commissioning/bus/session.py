@@ -66,7 +66,7 @@ from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
 from .power import Cia402Power, safe_stop_objects
 from .sdo import SdoAccess, abort_text, od_name
-from .tuning import TUNING_OBJECTS, ProfileTuningWriter, TuningWriter
+from .tuning import TuningWriter
 from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
@@ -247,7 +247,6 @@ class DriveSession:
         self.pd = None
         self.units = None
         self.pdo_setup: PdoSetup | None = None
-        self.tuning = TuningWriter(self.sdo)
         self.torque_cap = TorqueCap(self.sdo)
         self.travel_cap = TravelCap(self.sdo)
         #: Set by :meth:`close` when it could not write back the drive's own limits: what it holds.
@@ -646,9 +645,10 @@ class DriveSession:
         return_s : float or None
             Time at zero set-point after the step, s.
         offset_nm : float
-            A torque offset (the fine torque 0x2010 of RPDO1, which CSV adds to the loop's
-            output) from ``offset_from_s`` after the step until the step ends: a load-torque
-            disturbance, Nm.
+            A torque offset (the profile's fine torque, the sim's 0x2010 of RPDO1, else the
+            torque offset 0x60B2 where the profile maps it: what CSV adds to the loop's output)
+            from ``offset_from_s`` after the step until the step ends: a load-torque
+            disturbance, Nm (in whole counts of that object).
         offset_from_s : float or None
             When the offset starts, s after the step (None: no offset).
 
@@ -685,10 +685,16 @@ class DriveSession:
         n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
         if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
             raise UsageError(f"offset_nm must be a finite number, got {offset_nm!r}")
-        offset_raw = cyclic.torque_counts(offset_nm) if n_offset < n_step else 0
+        # the offset rides in the fine torque (which CSV adds), else in the mapped 0x60B2
+        via_command = self.profile.torque.fine_target is not None
+        if n_offset < n_step and not (via_command or cyclic.has_torque_offset):
+            raise UsageError(f"the drive profile {self.profile.name!r} maps no torque that CSV adds to "
+                             "its loop (a fine torque or 0x60B2): no load-torque step on this drive")
+        offset_scale = cyclic.torque_scale if via_command else cyclic.torque_offset_scale
+        offset_raw = round(offset_nm / offset_scale) if n_offset < n_step else 0
         if not -2**31 <= offset_raw < 2**31:  # the fine torque is an INTEGER32
             raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO")
-        offset_applied = offset_raw * cyclic.torque_scale
+        offset_applied = offset_raw * offset_scale if offset_raw else 0.0
         off = np.zeros(n_total)
         vel = np.empty(n_total)
         tq = np.empty(n_total)
@@ -708,8 +714,14 @@ class DriveSession:
                 target = step_raw if n_hold <= k < n_step else 0
                 cyclic.set_target_velocity(target)
                 if k == n_offset or (k == n_step and n_offset < n_step):
-                    on = k < n_step
-                    cyclic.set_command(Command.ENABLE_OPERATION, mode, offset_raw if on else 0)
+                    raw = offset_raw if k < n_step else 0
+                    try:
+                        if via_command:
+                            cyclic.set_command(Command.ENABLE_OPERATION, mode, raw)
+                        else:
+                            cyclic.set_torque_offset(raw)
+                    except struct.error:
+                        raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO") from None
                 off[k] = offset_applied if n_offset <= k < n_step else 0.0
                 self._cycle(mode, True)
                 vel[k] = cyclic.velocity_rad_s
@@ -719,28 +731,32 @@ class DriveSession:
             k = n_total
         except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
             e.record = _step_record(vel, tq, sp, pos, k, ts, off)
+            cyclic.set_torque_offset(0)  # no offset left in the RPDO for a later torque mode
             self.safe_stop()
             raise
         self.safe_stop()
         return _step_record(vel, tq, sp, pos, n_total, ts, off)
 
     # ------------------------------------------------------------------ tuning
-    def read_tuning(self) -> dict:
-        """PI and biquads from the drive by SDO: ``dict(kp=, ti=, biquads=[(b0, b1, b2, a1, a2)] * 4)``."""
+    def read_tuning(self, setpoint: bool = False) -> dict:
+        """The loop the drive runs, read by SDO, in SI: ``dict(kp=, ti=, biquads=[(b0, b1, b2,
+        a1, a2)] per forward slot)``, with ``setpoint`` also ``setpoint_biquads``
+        (:meth:`.tuning.TuningWriter.loop`)."""
         self._ensure_connected()
-        return self.tuning.read()
+        return self._tuning_writer().loop(setpoint)
 
-    def write_tuning(self, kp: float, ti: float, biquads, setpoint_biquads=None, *, filters=None,
+    def write_tuning(self, kp: float, ti: float, biquads=None, setpoint_biquads=None, *, filters=None,
                      setpoint_filters=None) -> dict:
-        """Write PI and biquads by SDO and read each back; nothing is stored.
+        """Write PI and filters by SDO, as the drive profile maps them, and read each back;
+        nothing is stored (:meth:`.tuning.TuningWriter.write`).
 
-        The ``sim`` profile's objects (0x2100..0x2106) take ``biquads``/``setpoint_biquads``
-        (b0, b1, b2, a1, a2) and compare bit for bit (:meth:`.tuning.TuningWriter.write`); a
-        vendor profile's tuning map takes the designed ``filters``/``setpoint_filters``
-        (:class:`~commissioning.method.resonance.Biquad`, placed into its slots) in the drive's
-        own units (:meth:`.tuning.ProfileTuningWriter.write`). Refused (UsageError) while the
-        drive is enabled. Store with :meth:`store_tuning` once the new loop is checked, or put
-        the previous parameters back with :meth:`restore_tuning`.
+        ``filters``/``setpoint_filters`` are the designed filters
+        (:class:`~commissioning.method.resonance.Biquad`, placed into the profile's slots);
+        ``biquads``/``setpoint_biquads`` (b0, b1, b2, a1, a2) stand for them where the slots
+        take coefficients (the ``sim`` profile). ``setpoint_*`` None leaves the speed set-point
+        filter's objects alone. Refused (UsageError) while the drive is enabled. Store with
+        :meth:`store_tuning` once the new loop is checked, or put the previous parameters back
+        with :meth:`restore_tuning`.
 
         Returns
         -------
@@ -753,48 +769,39 @@ class DriveSession:
         if self.power.mode is not None:
             raise UsageError("the drive is enabled (a torque axis or a velocity step runs): "
                              "safe_stop() before writing the tuning")
-        if isinstance(writer, ProfileTuningWriter):
-            if filters is None:
-                raise UsageError(f"the drive profile {self.profile.name!r} needs the designed filters "
-                                 "(filters=, setpoint_filters=), not coefficients")
-            return writer.write(kp, ti, filters, setpoint_filters or ())
-        return writer.write(kp, ti, biquads, setpoint_biquads)
+        return writer.write(kp, ti, filters if filters is not None else biquads,
+                            setpoint_filters if setpoint_filters is not None else setpoint_biquads)
 
     @property
     def csv_takes_torque_offset(self) -> bool:
-        """Whether the torque the RPDOs carry is added to the loop's output in cyclic synchronous
-        velocity: the profile's fine torque (the sim profile's 0x2010) is; the target torque
-        0x6071 is not (CiA 402), so a load-torque step cannot be sent with it."""
-        t = self.profile.torque
-        return t.fine_target is not None
+        """Whether the RPDOs carry a torque that cyclic synchronous velocity adds to the loop's
+        output: the profile's fine torque (the sim profile's 0x2010) or the torque offset 0x60B2
+        where the profile maps it; the target torque 0x6071 is not added (CiA 402), so a
+        load-torque step cannot be sent with it."""
+        if self.profile.torque.fine_target is not None:
+            return True
+        return self.cyclic is not None and self.cyclic.has_torque_offset
 
-    def _tuning_writer(self):
-        profile = self.profile
-        if not profile.has_tuning_objects:
-            raise UsageError(f"the drive profile {profile.name!r} has no tuning objects: nothing "
-                             "vendor-specific is written")
-        if profile.tuning_objects() == TUNING_OBJECTS:
-            return self.tuning
-        return ProfileTuningWriter(self.sdo, profile, self.units, self.sample_time_s)
+    def _tuning_writer(self) -> TuningWriter:
+        """The profile's tuning writer (UsageError for a profile without tuning objects)."""
+        return TuningWriter(self.sdo, self.profile, self.units, self.sample_time_s)
 
     def restore_tuning(self, previous: dict) -> None:
-        """Write back what :meth:`write_tuning` returned, read back; nothing is stored."""
+        """Write back what :meth:`write_tuning` returned, read back; nothing is stored
+        (ParameterWriteError when that fails: the drive may hold a partial set)."""
         self._check_open()
-        self._writer_of(previous).restore(previous)
+        self._tuning_writer().restore(previous)
+
+    def roll_back_tuning(self, previous: dict) -> str:
+        """:meth:`restore_tuning` after another failure: never raises; says what the drive holds."""
+        self._check_open()
+        return self._tuning_writer().roll_back(previous)
 
     def store_tuning(self, previous: dict | None = None) -> None:
         """Store the parameters the drive holds (the profile's store, 0x1010:1 'save'); on failure
         ``previous`` is written back."""
         self._check_open()
-        if previous is None:
-            self._tuning_writer().store(None)
-        else:
-            self._writer_of(previous).store(previous)
-
-    def _writer_of(self, previous: dict):
-        if "profile_values" in previous:
-            return ProfileTuningWriter(self.sdo, self.profile, self.units, self.sample_time_s)
-        return self.tuning
+        self._tuning_writer().store(previous)
 
     # ------------------------------------------------------------------ session torque limit
     def limit_torque(self, torque_nm: float) -> float:
