@@ -336,10 +336,12 @@ def refine_friction(segs: Segments, ts: float, fr: Friction, k: float, tp: float
     if excitation.FRICTION_POS not in segs or excitation.FRICTION_NEG not in segs:
         return None
     b = {}
+    hold = holding_torque(segs)  # the staircases start from it (an overhauling load)
     for label, guess in ((excitation.FRICTION_POS, fr.kf_positive), (excitation.FRICTION_NEG, fr.kf_negative)):
         s = segs[label]
-        b[label] = friction.model_breakaway(s["torque_nm"], s["velocity_rad_s"], ts, k, tp, guess)
+        b[label] = friction.model_breakaway(s["torque_nm"] - hold, s["velocity_rad_s"], ts, k, tp, guess)
     kf, load = friction.separate_load(b[excitation.FRICTION_POS], b[excitation.FRICTION_NEG])
+    load += hold
     if not (kf > 0) or max(abs(kf - fr.kf), abs(load - fr.load_torque_nm)) <= FRICTION_REFIT_CHANGE * fr.kf:
         return None
     return dataclasses.replace(fr, kf=kf, kf_positive=b[excitation.FRICTION_POS],
