@@ -27,6 +27,7 @@ from typing import Any
 from . import outputs, result_check, trace_io
 from .commands._common import (
     Connection,
+    check_drive_modes,
     check_same_model,
     check_verification_step,
     compare_results,
@@ -101,6 +102,11 @@ def _prepare_out(out: str | Path | None, console: Any, log_file: str | Path | No
     out_dir = Path(out)
     prepare_out(out_dir, console, Path(log_file) if log_file is not None else None, names["log_file"])
     return out_dir
+
+
+def _dry_run_name(names: Mapping[str, str]) -> str:
+    """How the caller says "write nothing": --dry-run on the command line, else write=False."""
+    return "--dry-run" if names.get("write", "").startswith("--dry-run") else "write=False"
 
 
 def _decide(write: WriteDecision, result: Result, console: Any, names: Mapping[str, str] = API_NAMES) -> bool:
@@ -235,6 +241,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             if out_dir is not None:
                 drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, opened.info)
+            check_drive_modes(opened.info, write is not False and drive.profile.has_tuning_objects,
+                              _dry_run_name(names))
             got.limits = limits = merge_limits(given, opened.info.limits, opened.plant_motor_inertia,
                                                SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
             if given.get("motor_inertia_kg_m2") is None and opened.plant_motor_inertia is not None:
@@ -612,6 +620,7 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
     with open_drive(conn, console) as opened:
         show_drive(console, opened.info)
         check_same_model(typed, opened.info)
+        check_drive_modes(opened.info, write is not False, _dry_run_name(names))
         typed.drive = drive_record(opened.info, conn.node_id)
         limits = merge_limits(designed, opened.info.limits, opened.plant_motor_inertia,
                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)

@@ -118,6 +118,11 @@ def supported_modes(od: ObjectDictionary, modes: tuple[int, ...] | None = None) 
     return (0, MODE_CSV, MODE_CST)
 
 
+def mode_bits(modes: tuple[int, ...]) -> int:
+    """0x6502 for the modes the drive runs (bits 8 and 9 of :data:`_MODE_BITS`)."""
+    return sum(b for m, b in _MODE_BITS.items() if m in modes)
+
+
 def stored_keys(profile: DriveProfile, values: dict) -> tuple[tuple[int, int], ...]:
     """What 0x1010 "save" keeps: the tuning objects, the limits, the cycle, the heartbeat and
     the PDO parameters, those the drive has."""

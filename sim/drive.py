@@ -178,6 +178,8 @@ class SimulatedDrive(ProcessDataExchange):
         self._defaults = dictionary.power_on_values(self.od)
         self._present = set(self._defaults)
         self._modes = dictionary.supported_modes(self.od, supported_modes)
+        if (0x6502, 0) in self._defaults and not self._defaults[(0x6502, 0)]:
+            self._defaults[(0x6502, 0)] = dictionary.mode_bits(self._modes)  # the file gives none (Elmo)
         self._cycle_keys = set(dictionary.cycle_keys(self.profile, self.od))
         fixed = self.profile.cycle.fixed_us
         self._fixed_cycle_s = (fixed or dictionary.DEFAULT_CYCLE_US) * 1e-6

@@ -189,3 +189,22 @@ def test_commission_exits_as_for_a_drive_fault_when_an_answer_does_not_fit_the_e
     errors = [line for line in r.output.splitlines() if line.startswith("commission: error:")]
     assert len(errors) == 1 and "answered 0x6072" in errors[0] and "UNSIGNED16 (2 bytes)" in errors[0], r.output
     assert "Traceback" not in r.output
+
+
+def test_a_drive_whose_0x6502_names_no_cyclic_synchronous_torque_is_refused_before_it_moves(channel, peer, tmp_path):
+    """CiA 402 0x6502: bit 7 CSP, bit 8 CSV, bit 9 CST. 0x65 (profile position and velocity,
+    homing, interpolated position: an older drive) has none of the cyclic synchronous modes."""
+    from click.testing import CliRunner
+
+    from commissioning.cli import main
+
+    peer.objects[(0x6502, 0)] = struct.pack("<I", 0x65)
+    r = CliRunner().invoke(main, ["run", "--interface", "virtual", "--channel", channel, "--profile", "sim",
+                                  "--dry-run", "--motor-inertia", "2.8e-4", "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2, r.output
+    errors = [line for line in r.output.splitlines() if line.startswith("commission: error:")]
+    assert errors == ["commission: error: 0x6502 = 0x00000065: the drive names no cyclic synchronous torque "
+                      "(bit 9), the mode the experiment runs in; it cannot be commissioned with this tool"]
+    controlwords = [struct.unpack("<H", v)[0] for i, _, v in peer.sdo_writes if i == 0x6040]
+    assert all(cw & 0x0F != 0x0F for cw in controlwords), controlwords  # at most "disable voltage"
+    assert all(cw & 0x0F != 0x0F for cw, _mode, _torque in peer.rpdo1)  # never enabled

@@ -191,6 +191,8 @@ def test_elmo_dcf_takes_its_configured_values(channel):
             assert m.read(0x608F, 1) == 1 << 16  # 1/1 in the file: no encoder, the default
             assert m.read(0x1400, 2) == 1 and m.read(0x1600, 0) == 2  # ParameterValue, not default
             assert drive.sample_time_s == pytest.approx(1e-3)  # 0x1006 = 0: the default cycle
+            # no 0x6502 value in the file: the drive names the modes it runs (bit 8 CSV, bit 9 CST)
+            assert m.read(0x6502) == (1 << 8) | (1 << 9)
             m.node.nmt.state = "OPERATIONAL"
             while bus.recv(0.05) is not None:
                 pass

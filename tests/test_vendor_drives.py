@@ -108,3 +108,21 @@ def test_epos4_has_no_max_torque_and_says_so(tmp_path):
     assert r.exit_code == 2, r.output
     assert "commission: error: the drive has no max torque (0x6072 absent): give --torque-limit" in r.output
     assert "0x1017 = 0: the drive sends no heartbeat" in r.output  # found by SDO all the same
+
+
+def test_a_drive_without_csv_is_not_written_when_nothing_could_check_it(tmp_path):
+    """The EPOS4 file's 0x6502 = 0x225 (bits 0, 2, 5, 9: no cyclic synchronous velocity): the
+    verification step could not run, so the tool refuses to write before the axis moves (it
+    used to write, fail to enter mode 9 and write the old values back: exit 6)."""
+    channel = f"vendor-{uuid.uuid4().hex[:8]}"
+    r = CliRunner().invoke(main, ["run", "--simulate", "--plant", "elastic", "--channel", channel, "--yes",
+                                  "--out", str(tmp_path / "out"), "--eds", str(EPOS4), "--profile", "epos4",
+                                  *LIMITS, "--increments-per-rev", "65536", "--rated-torque", "10",
+                                  "--torque-constant", "1"])
+    assert r.exit_code == 2, r.output
+    error = [x for x in r.output.splitlines() if x.startswith("commission: error:")]
+    assert error == ["commission: error: 0x6502 = 0x00000225: the drive names no cyclic synchronous velocity "
+                     "(bit 8), the mode the verification step runs in, so nothing written could be checked: "
+                     "give --dry-run (the parameters are in the outputs)"], r.output
+    assert not (tmp_path / "out" / "result.json").exists()  # nothing ran
+    assert "Written" not in r.output

@@ -98,6 +98,9 @@ class DriveInfo:
     resolutions : dict
         SI per count of the torque the tool commands, the velocity and the position
         (``torque_nm``, ``velocity_rad_s``, ``position_rad``).
+    supported_modes : int or None
+        0x6502 as the drive answers it (CiA 402: bit 7 cyclic synchronous position, bit 8
+        velocity, bit 9 torque); None where the dictionary has none or the drive refuses it.
     """
 
     identity: dict
@@ -108,6 +111,7 @@ class DriveInfo:
     sample_time_s: float
     profile: str = ""
     resolutions: dict = field(default_factory=dict)
+    supported_modes: int | None = None
 
 
 class CanTorqueAxis(Axis):
@@ -451,8 +455,10 @@ class DriveSession:
             self.pdo_setup.apply()
             self.cyclic.subscribe(self.network)
         self._connected = True
+        modes = sdo.read_optional(0x6502) if sdo.has(0x6502) else None
         return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s,
-                         profile=profile.name, resolutions=self.units.resolutions())
+                         profile=profile.name, resolutions=self.units.resolutions(),
+                         supported_modes=modes if isinstance(modes, int) else None)
 
     def read_state(self) -> State:
         """The CiA 402 state, from the statusword 0x6041 read by SDO."""

@@ -252,6 +252,29 @@ def show_drive(console: Console, info: Any) -> None:
         console.say(f"  not a limit    {why}")
 
 
+#: CiA 402 0x6502 "supported drive modes": bit 7 cyclic synchronous position, bit 8 velocity,
+#: bit 9 torque (bit k is mode k + 1 of 0x6060).
+CSV_MODE_BIT, CST_MODE_BIT = 1 << 8, 1 << 9
+
+
+def check_drive_modes(info: Any, verifies: bool, dry_run: str = "--dry-run") -> None:
+    """Refuse, before anything moves or is written, a drive whose 0x6502 names no cyclic
+    synchronous torque (the experiment's mode) or, when the tuning is to be written and checked
+    (``verifies``), no cyclic synchronous velocity (the verification step's). A drive that
+    gives no 0x6502 (or 0: a CiA 402 drive that names no mode at all says nothing) is taken
+    at its profile's word."""
+    modes = getattr(info, "supported_modes", None)
+    if not modes:
+        return
+    if not modes & CST_MODE_BIT:
+        raise UsageError(f"0x6502 = 0x{modes:08X}: the drive names no cyclic synchronous torque (bit 9), "
+                         "the mode the experiment runs in; it cannot be commissioned with this tool")
+    if verifies and not modes & CSV_MODE_BIT:
+        raise UsageError(f"0x6502 = 0x{modes:08X}: the drive names no cyclic synchronous velocity (bit 8), "
+                         "the mode the verification step runs in, so nothing written could be checked: "
+                         f"give {dry_run} (the parameters are in the outputs)")
+
+
 def _step_text(step_rad_s: float | None) -> str:
     return "what the axis can do" if step_rad_s is None else f"{step_rad_s:g} rad/s"
 
