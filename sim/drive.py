@@ -48,7 +48,7 @@ from .presentation import (
     DEFAULT_TORQUE_CONSTANT_NM_PER_A,
     Presentation,
 )
-from .process_data import ProcessDataExchange
+from .process_data import DatedVirtualBus, ProcessDataExchange
 from .store import ParameterStore
 
 logger = logging.getLogger(__name__)
@@ -200,6 +200,10 @@ class SimulatedDrive(ProcessDataExchange):
         self.state = DeviceState.NOT_READY_TO_SWITCH_ON
         self._power_on()
 
+        #: The epoch clock less perf_counter: the frames' timestamps on this process's clock.
+        self._epoch_offset_s = time.time() - time.perf_counter()
+        if bus is None and clock == "realtime" and interface == "virtual":
+            bus = DatedVirtualBus(channel=channel, **bus_kwargs)  # the TPDOs dated by the timer
         if bus is None:
             bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
         self.network = canopen.Network(bus)

@@ -1,18 +1,40 @@
 """The drive's process data on the bus, a part of :class:`sim.drive.SimulatedDrive`: the RPDOs
 it listens to (those valid in its PDO engine now), taken at the next SYNC or, when event-driven,
 on arrival; on SYNC one cycle, then the TPDOs due (:mod:`sim.pdo`). Only in NMT OPERATIONAL.
-On its own clock (``clock="realtime"``, :mod:`sim.clock`) the SYNC only latches the RPDOs and
-asks for the TPDOs; the next tick applies them, runs the cycle and sends the TPDOs.
+On its own clock (``clock="realtime"``, :mod:`sim.clock`) the SYNC, by the bus's date of it, only
+latches the RPDOs and asks for the TPDOs; the SYNC's cycle applies them, runs the physics and sends
+the TPDOs, dated by the drive's timer (:class:`DatedVirtualBus` on the virtual bus).
 """
 
 from __future__ import annotations
 
+import copy
 import time
+
+import can
+from can.interfaces.virtual import VirtualBus
 
 from .pdo import EVENT_TYPES, PdoLengthError
 
 EMCY_PDO_LENGTH = 0x8210
 ERROR_REGISTER_COMMUNICATION = 0x10
+
+
+class DatedVirtualBus(VirtualBus):
+    """python-can's virtual bus on which a frame sent with a timestamp keeps it: the drive on
+    its own clock dates its TPDOs by its timer (when a real drive would have sent them), not by
+    when this process got round to sending them. Frames without one are stamped now, as on
+    :class:`~can.interfaces.virtual.VirtualBus`."""
+
+    def __init__(self, channel=None, **kwargs):
+        kwargs["preserve_timestamps"] = True
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not msg.timestamp:
+            msg = copy.copy(msg)
+            msg.timestamp = time.time()
+        super().send(msg, timeout)
 
 
 class ProcessDataExchange:
@@ -50,7 +72,7 @@ class ProcessDataExchange:
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
         if self.clock is not None:
-            self._latch_at_sync()
+            self.clock.sync(self._frame_date(timestamp), self._latch_at_sync)
             return
         with self._lock:
             operational = self.nmt_state == "OPERATIONAL"
@@ -63,32 +85,46 @@ class ProcessDataExchange:
         for cob_id, payload in frames:
             self.network.send_message(cob_id, payload)
 
-    def _latch_at_sync(self) -> None:
-        """Own clock: latch the synchronous RPDOs for the next tick, which sends the TPDOs."""
+    def _frame_date(self, timestamp: float) -> float:
+        """A received frame's date on this process's perf_counter: the bus's timestamp (the
+        epoch clock, python-can's virtual bus and SocketCAN) when it is one, else now."""
         now = time.perf_counter()
+        date = timestamp - self._epoch_offset_s
+        return date if now - 1.0 < date <= now else now
+
+    def _latch_at_sync(self) -> None:
+        """Own clock, at a SYNC (:meth:`sim.clock.DriveClock.sync`): the synchronous RPDOs
+        received so far become the next cycle's, which sends the TPDOs."""
         with self._lock:
             if self.nmt_state == "OPERATIONAL":
                 self._latched.update(self._pending)
                 self._pending = {}
                 self._syncs += 1
                 self._tpdo_due = self._syncs
-            self._last_cycle = time.monotonic()  # the watchdog counts SYNCs, not ticks
-        self.clock.sync(now)
+            self._last_cycle = time.monotonic()  # the watchdog counts SYNCs, not cycles
 
-    def _tick(self) -> None:
-        """Own clock: one tick: the latched RPDOs, the cycle, the TPDOs a SYNC asked for."""
+    def _tick(self, sync: bool, date: float) -> None:
+        """Own clock: one cycle; a SYNC's applies the latched RPDOs and sends the TPDOs it asked
+        for, dated ``date`` (perf_counter s: when the drive's timer ran it)."""
         with self._lock:
             if self._closed:
                 return
             operational = self.nmt_state == "OPERATIONAL"
-            if operational and self._latched:
+            if sync and operational and self._latched:
                 latched, self._latched = self._latched, {}
                 self._apply_process_data(latched)
             self.cycle()
-            due, self._tpdo_due = self._tpdo_due, None
+            due = None
+            if sync:
+                due, self._tpdo_due = self._tpdo_due, None
             frames = self.pdo.tpdo_frames(due) if operational and due is not None else []
-        for cob_id, payload in frames:
-            self.network.send_message(cob_id, payload)
+        if frames:
+            network = self.network
+            stamp = date + self._epoch_offset_s
+            with network.send_lock:
+                for cob_id, payload in frames:
+                    network.bus.send(can.Message(arbitration_id=cob_id, data=payload, is_extended_id=False,
+                                                 timestamp=stamp))
 
     def _apply_process_data(self, values: dict) -> None:
         values = dict(values)

@@ -21,6 +21,7 @@ for the cycle timeout still fails the cycle.
 
 from __future__ import annotations
 
+import gc
 import struct
 import threading
 import time
@@ -46,6 +47,31 @@ LOST_TPDO_CYCLES = 3
 #: cycles (the grid's origin is the earliest answer less this; a set answers the last SYNC of
 #: the grid before it).
 ANSWER_DELAY_CYCLES = 0.15
+
+
+class CollectorPause:
+    """The garbage collector kept out of the cyclic phase: :meth:`pause` freezes every object
+    made so far (``gc.freeze``: no later collection scans them) and stops the automatic
+    collections (``gc.disable``); :meth:`resume` puts back what was. A full collection of a
+    process that has loaded numpy, scipy and canopen takes tens of ms (27 ms measured here): in
+    realtime that many lost cycles, in lockstep that much longer. The cycles allocate little
+    that is cyclic garbage, so memory does not grow meanwhile. Pausing twice is pausing once."""
+
+    def __init__(self) -> None:
+        self._was_enabled: bool | None = None
+
+    def pause(self) -> None:
+        if self._was_enabled is None:
+            self._was_enabled = gc.isenabled()
+            gc.freeze()
+            gc.disable()
+
+    def resume(self) -> None:
+        was, self._was_enabled = self._was_enabled, None
+        if was is not None:
+            gc.unfreeze()
+            if was:
+                gc.enable()
 
 
 class NoTpdo(Exception):
@@ -146,6 +172,10 @@ class CyclicExchange:
         # set (a bare Lock is cheaper than an Event here)
         self._rx_done = threading.Lock()
         self._rx_done.acquire()
+        #: The bus's timestamp of the frame that completed the last TPDO set (epoch s), and the
+        #: epoch clock less perf_counter: when the set came, not when this thread woke up.
+        self._set_stamp = 0.0
+        self._epoch_offset_s = time.time() - time.perf_counter()
         self._callbacks = [self._tpdo_callback(k, c) for k, c in enumerate(pd.tpdos)]
 
     # ------------------------------------------------------------------ frames
@@ -241,6 +271,7 @@ class CyclicExchange:
                 want &= ~bit
                 self._want = want
                 if not want:
+                    self._set_stamp = timestamp
                     self._release()
             else:
                 stats["unexpected_tpdo"] += 1
@@ -349,7 +380,7 @@ class CyclicExchange:
             self.lost = True
             self.rpdo_late = self.sync_late = False
             return True
-        got = time.perf_counter()
+        got = self._arrival()
         if self._sync_start is None:
             self._sync_start = got - ANSWER_DELAY_CYCLES * ts
         n = max(int((got - self._sync_start) // ts), self._last_sync_n + 1)
@@ -366,6 +397,15 @@ class CyclicExchange:
         self.lost = self._lost_since is not None
         self._lost_since = None
         return True
+
+    def _arrival(self) -> float:
+        """When the last TPDO set came (perf_counter s): the bus's timestamp of its last frame
+        when it is one (python-can's virtual bus and SocketCAN stamp on the epoch clock), so
+        that the Notifier's or this thread's late wake-up does not move it to a later SYNC;
+        else now."""
+        now = time.perf_counter()
+        date = self._set_stamp - self._epoch_offset_s
+        return date if now - 1.0 < date <= now else now
 
     def _realtime_exchange(self, frames, timeout_s: float) -> None:
         """RPDOs now (the window after the last TPDOs), SYNC at its date, the TPDOs within

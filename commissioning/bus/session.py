@@ -59,7 +59,7 @@ from ..errors import (
 )
 from . import parameters
 from .cia402 import Command, Mode, State
-from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
+from .cyclic import PACINGS, CollectorPause, CycleFailure, CyclicExchange, cycle_error
 from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
@@ -220,6 +220,7 @@ class DriveSession:
         self.bus = bus
         self.node_id = node_id
         self.pacing = pacing
+        self._collector = CollectorPause()  # no garbage collection while cyclic
         self._periodic_sync = bool(periodic_sync)
         self.tpdo_timeout_s = float(tpdo_timeout_s)
         self.sdo_timeout_s = float(sdo_timeout_s)
@@ -342,6 +343,7 @@ class DriveSession:
                 logger.exception("NMT enter pre-operational of node %d failed", self.node_id)
         finally:
             self._closed = True
+            self._collector.resume()
             if self.power is not None:
                 self.power.closed = True
             for step in (self.network.stop_notifier, self._detach):
@@ -556,6 +558,7 @@ class DriveSession:
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         self.power.enable(mode, cycle_timeout_s=self.cycle_timeout_s, enable_timeout_s=self.enable_timeout_s,
                           nmt_wait_s=nmt_wait)
+        self._collector.pause()  # until the safe stop
         # heartbeat supervision while cyclic: only for a drive seen producing one
         self.cyclic.heartbeat_timeout_s = (
             max(self.heartbeat_timeout_periods * self.heartbeat_period_s, self.heartbeat_timeout_min_s)
@@ -587,6 +590,7 @@ class DriveSession:
         """
         if self.power is not None:
             self.power.safe_stop(self.tpdo_timeout_s)
+        self._collector.resume()
 
     # ------------------------------------------------------------------ torque axis
     def torque_axis(self) -> CanTorqueAxis:
