@@ -77,6 +77,11 @@ class DriveClock:
         self._thread = threading.Thread(target=self._run, daemon=True, name=name)
         self._thread.start()
 
+    @property
+    def thread(self) -> threading.Thread:
+        """The clock's thread (the drive raises its priority)."""
+        return self._thread
+
     def sync(self, date: float, latch: Callable[[], None]) -> None:
         """A SYNC dated ``date`` (perf_counter s): the cycles it missed, ``latch()``, its cycle.
 

@@ -33,6 +33,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError
 
+from commissioning.bus.timing import ThreadPriority
 from commissioning.profiles import DriveProfile
 
 from . import dictionary
@@ -128,7 +129,10 @@ class SimulatedDrive(ProcessDataExchange):
         ``"lockstep"``: one cycle per SYNC (the master's timing does not show). ``"realtime"``:
         the drive's own timer runs the cycle every Ts, locked to the SYNC (:mod:`sim.clock`):
         synchronous RPDOs latched at a SYNC take effect at the next tick, the TPDOs carry that
-        tick's measurement, and a late RPDO or SYNC holds the old command another cycle.
+        tick's measurement, and a late RPDO or SYNC holds the old command another cycle. Its
+        threads (the timer's, its bus's) run at real-time priority where the process may
+        (:class:`commissioning.bus.timing.ThreadPriority`), as a drive's own controller does
+        not wait for the master's machine.
     **bus_kwargs
         Passed to :class:`can.Bus` (bitrate, receive_own_messages, ...).
 
@@ -220,9 +224,15 @@ class SimulatedDrive(ProcessDataExchange):
         # Boot-up frame, then PRE-OPERATIONAL, which starts the heartbeat (0x1017).
         self.node.nmt.send_command(NMT_RESET_NODE)
         self.node.nmt.send_command(NMT_ENTER_PRE_OPERATIONAL)
+        self._priority = ThreadPriority()
         if clock == "realtime":
             self.clock = DriveClock(self._tick, lambda: self.sample_time_s,
                                     name=f"sim-drive-{self.node_id}-clock")
+            # a real drive's timer and its bus controller are not delayed by the master's
+            # machine: the drive's own threads at real-time priority where the process may
+            readers = getattr(self.network.notifier, "_readers", ())
+            self._priority.raise_threads([self.clock.thread,
+                                          *(r for r in readers if isinstance(r, threading.Thread))])
         if self._sync_watchdog_s is not None:
             self._watchdog = threading.Thread(target=self._watch_sync, daemon=True,
                                               name=f"sim-drive-{self.node_id}-sync-watchdog")
@@ -255,6 +265,7 @@ class SimulatedDrive(ProcessDataExchange):
             self._watchdog.join()
         if self.clock is not None:
             self.clock.stop()
+        self._priority.restore()
         self.node.nmt.stop_heartbeat()
         self.network.disconnect()
 

@@ -34,7 +34,7 @@ from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, Drive
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
 from .pdo import TPDO_ROLES, ProcessData
-from .timing import LATE_SYNC_FRACTION, CycleTiming
+from .timing import LATE_SYNC_FRACTION, CycleTiming, ThreadPriority
 from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
 
 logger = logging.getLogger(__name__)
@@ -127,6 +127,9 @@ class CyclicExchange:
         #: (late/duplicate) or with a wrong length.
         self.stats = {"sync": 0, **{c.name.lower(): 0 for c in pd.tpdos}, "unexpected_tpdo": 0, "bad_tpdo": 0}
         self.timing = CycleTiming()
+        #: Realtime: the process's threads (this one, the Notifier's, the periodic SYNC's, ...)
+        #: at real-time priority while the SYNC grid runs (:class:`~.timing.ThreadPriority`).
+        self.priority = ThreadPriority()
         #: Whether the last realtime cycle's RPDOs went out after its SYNC date, its SYNC more
         #: than half a cycle after it, its TPDOs were lost (see :mod:`.timing`).
         self.rpdo_late = self.sync_late = self.lost = False
@@ -309,8 +312,15 @@ class CyclicExchange:
         self._next_sync = None
         self.stop_sync()
 
+    def _raise_priority(self) -> None:
+        """The process's threads to real-time priority while the SYNC grid runs (see
+        :attr:`priority`; the periodic SYNC's thread, started after, inherits it)."""
+        self.priority.raise_process()
+        self.timing.priority = self.priority.state
+
     def stop_sync(self) -> None:
-        """Stop the periodic SYNC, if one runs."""
+        """Stop the periodic SYNC, if one runs; the cycle's threads back to their priority."""
+        self.priority.restore()
         task, self._sync_task = self._sync_task, None
         if task is not None:
             try:
@@ -358,6 +368,7 @@ class CyclicExchange:
             send(msg)
         sent = time.perf_counter()
         if self._sync_task is None:
+            self._raise_priority()
             try:
                 self._sync_task = self._bus.send_periodic(self.sync, ts)
             except (NotImplementedError, can.CanError) as e:
@@ -389,7 +400,11 @@ class CyclicExchange:
         self.stats["sync"] = n + 1
         timing.sync_dates_s.append(got)
         self.rpdo_late = n < belongs  # answers a SYNC before the one the RPDOs belong to
-        self.sync_late = n > self._last_sync_n + 1 and self._last_sync_n >= 0
+        # late: SYNCs answered unseen since the last set, or this set came so late in its cycle
+        # that its SYNC was more than half a cycle late (the drive ran that cycle without it)
+        phase = (got - self._sync_start) / ts - n
+        self.sync_late = ((n > self._last_sync_n + 1 and self._last_sync_n >= 0)
+                          or phase > ANSWER_DELAY_CYCLES + LATE_SYNC_FRACTION)
         timing.late_rpdos += self.rpdo_late
         timing.late_syncs += self.sync_late
         timing.overruns += max(0, n - self._last_sync_n - 1) if self._last_sync_n >= 0 else 0
@@ -417,6 +432,7 @@ class CyclicExchange:
         send = self.send
         now = time.perf_counter()
         if self._next_sync is None:
+            self._raise_priority()
             self._next_sync = now + ts
         date = self._next_sync
         for msg, _, _ in frames:
