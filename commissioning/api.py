@@ -361,10 +361,11 @@ def _refuse_missing_cycles(trace: Any, sample_time_s: float, result: Result, dri
     """Realtime pacing: refuse a record that lacks cycles of the drive (a SYNC the drive answered
     and the master did not see: every later sample is a cycle off its command, and no flag shows
     it). The refusal keeps the result and the timing, as an identification refusal does."""
+    from .method.procedure import flagged_cycles
     from .method.sections import Refusal
     from .method.validation import missing_cycles
 
-    cols = trace.arrays()
+    cols = flagged_cycles(trace, []).arrays()  # the lost rows' holes filled, as the analysis did
     resolution = float(drive.units.position_rad_per_count) if drive.units is not None else 0.0
     holes = missing_cycles(cols["velocity_rad_s"], cols["position_rad"], sample_time_s, resolution)
     if holes.size:

@@ -93,6 +93,10 @@ class Axis(abc.ABC):
         if not math.isfinite(torque_nm):
             raise CommissioningError(f"refusing a non-finite torque command {torque_nm!r}")
         velocity, position = self._apply(float(torque_nm))
+        for held in self._unrecorded(float(torque_nm)):  # cycles the drive ran unseen: holes, on the time axis
+            self._cycles += 1
+            self.trace.append(AxisSample(self._cycles * self.sample_time_s, held, float(velocity),
+                                         float(position)), self.phase, CYCLE_LOST)
         self._cycles += 1
         sample = AxisSample(self._cycles * self.sample_time_s, float(torque_nm),
                             float(velocity), float(position))
@@ -103,6 +107,12 @@ class Axis(abc.ABC):
             self.trace.append(AxisSample(sample.time_s, applied, sample.velocity_rad_s, sample.position_rad),
                               self.phase, cycle)
         return sample
+
+    def _unrecorded(self, torque_nm: float) -> list[float]:
+        """The torques (``torque_nm`` the one commanded now) of the cycles the drive ran since the last one whose measurement the
+        back end never saw (a real-time bus: SYNCs answered unseen); each gets a row, flagged
+        :data:`CYCLE_LOST` (its measurement a hole), so the time axis keeps every cycle."""
+        return []
 
     def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
         """What the trace records of the last cycle: the torque applied and its ``cycle`` flag.

@@ -40,9 +40,11 @@ CLOCKS = ("lockstep", "realtime")
 
 #: Where a SYNC puts its cycle, in cycles after it (the drive's latch-to-apply delay).
 TICK_AFTER_SYNC = 0.1
-#: A SYNC this much of a cycle after its date is missed: the drive ran that cycle on its own.
-#: (The master counts a SYNC this late as late: ``commissioning.bus.timing.LATE_SYNC_FRACTION``.)
-SYNC_WINDOW = 0.5
+#: A SYNC this much of a cycle after its date (a cycle after the last SYNC) is missed: the drive
+#: ran that cycle on its own. A little more than the half cycle after which the master counts a
+#: SYNC late (``commissioning.bus.timing.LATE_SYNC_FRACTION``), so that every cycle the drive
+#: runs without its SYNC is one the master flagged.
+SYNC_WINDOW = 0.6
 #: Without SYNC, the timer's own cycles run this far behind the clock, s.
 FREE_RUN_LAG_S = 0.02
 

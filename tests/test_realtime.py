@@ -100,13 +100,14 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
                 s.connect()
                 axis = s.torque_axis()
                 commands = [0.2 * (k % 7) for k in range(300)]
-                late, held = [], []
+                late, held, rows = [], [], []
                 for k, tau in enumerate(commands):
                     if k == 150:
                         time.sleep(0.005)  # the master stalls: this SYNC goes out late
                     axis.apply(tau)
                     late.append(s.cyclic.sync_late or s.cyclic.rpdo_late)
                     held.append(s.cyclic.rpdo_late)
+                    rows.append(len(axis.trace))  # this command's row is the last
                 timing = s.timing
         finally:
             bus.shutdown()
@@ -116,14 +117,22 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     assert timing["sync_period_ms"]["p50"] >= 0.9  # never faster than the grid
     assert timing["sync_period_ms"]["max"] >= 5.0  # the stall
     assert late[150]
-    assert len(t) == 300
+    assert len(t) == rows[-1] >= 300
     flags = t.cycle_flags()
-    torque = [0.0] + t.torque_nm  # the axis is enabled at zero torque
+    previous = 0.0  # the axis is enabled at zero torque
     for k, tau in enumerate(commands):
-        if flags[k] == CYCLE_LOST:
-            continue
-        assert (flags[k] == CYCLE_LATE) == late[k]
-        assert torque[k + 1] == (torque[k] if held[k] else tau)
+        first, own = rows[k - 1] if k else 0, rows[k] - 1
+        # SYNCs the drive answered unseen (the periodic SYNC ran on through a stall): a row each,
+        # a hole, holding the old torque or, from the SYNC the RPDO belonged to, this one
+        for r in range(first, own):
+            assert flags[r] == CYCLE_LOST and t.torque_nm[r] in (previous, tau)
+        if periodic_sync and k == 150:
+            assert own > first  # the 5 ms stall: rows for the SYNCs it missed, the time axis whole
+        if flags[own] != CYCLE_LOST:
+            assert (flags[own] == CYCLE_LATE) == late[k]
+            assert t.torque_nm[own] == (previous if held[k] else tau)
+        previous = t.torque_nm[own]
+    assert t.time_s == pytest.approx([(r + 1) * 1e-3 for r in range(len(t))])
 
 
 def _trace(n, flags):
@@ -150,3 +159,112 @@ def test_the_analysis_fills_lost_cycles_and_refuses_too_many():
 def test_sim_drive_refuses_an_unknown_clock(channel):
     with pytest.raises(ValueError, match="clock"):
         SimulatedDrive(load_plant("rigid"), channel, interface="virtual", clock="wall")
+
+
+def test_a_sync_the_drive_gets_round_to_late_runs_its_cycle_at_its_date(channel):
+    """The simulated drive's own lateness (its process busy: here its lock held 20 ms) is not
+    the bus's: the SYNC's cycle runs by the SYNC's date and its TPDOs carry that date, as a real
+    drive's would, although they went out 20 ms later."""
+    import can
+
+    with _drive(channel, sync_watchdog_s=None) as drive:
+        bus = open_bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
+                s.connect()
+                axis = s.torque_axis()
+                for _ in range(5):
+                    axis.apply(0.5)
+                cyclic = s.cyclic
+                s.cyclic.unsubscribe(s.network)  # read the TPDOs ourselves, with their stamps
+                late = can.Bus(interface="virtual", channel=channel)
+                try:
+                    before = drive.cycles
+                    with drive._lock:  # the drive's process is busy when the SYNC comes
+                        sent = time.time()
+                        late.send(cyclic.sync)
+                        time.sleep(0.02)
+                    tpdo = None
+                    while tpdo is None or tpdo.arbitration_id not in {c.cob_id for c in s.pd.tpdos}:
+                        tpdo = late.recv(0.5)
+                        assert tpdo is not None, "no TPDO"
+                    got = time.time()
+                finally:
+                    late.shutdown()
+                    s.cyclic.subscribe(s.network)
+                assert got - sent >= 0.02
+                assert 0 <= tpdo.timestamp - sent < 0.5e-3  # dated by the drive's timer: 0.1 Ts on
+                assert drive.cycles - before == 1  # no cycle of its own: the SYNC was on time
+        finally:
+            bus.shutdown()
+
+
+def _until(date_s: float) -> None:
+    while time.perf_counter() < date_s:
+        pass
+
+
+def test_a_sync_more_than_half_a_cycle_late_lets_the_drive_run_a_cycle_without_it(channel):
+    """By the SYNC's date: late by more than half a cycle, the drive ran that cycle on its own
+    (the old command, no TPDO) before the SYNC's; a little late, it did not."""
+    with _drive(channel, sync_watchdog_s=None) as drive:
+        bus = open_bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
+                s.connect()
+                axis = s.torque_axis()
+                for _ in range(5):
+                    axis.apply(0.5)
+                cyclic = s.cyclic
+                ticks = drive.clock.ticks
+                free = drive.clock.free_ticks
+                _until(cyclic._next_sync + 0.3e-3)  # the master 0.3 of a cycle late: within the window
+                axis.apply(0.5)
+                assert not cyclic.sync_late and drive.clock.free_ticks == free
+                for _ in range(3):
+                    axis.apply(0.5)
+                assert drive.clock.free_ticks == free and drive.clock.ticks == ticks + 4
+                _until(cyclic._next_sync + 0.8e-3)  # 0.8 of a cycle late: the drive ran one without it
+                axis.apply(0.5)
+                assert cyclic.sync_late and axis.trace.cycle_flags()[-1] == CYCLE_LATE
+                assert drive.clock.free_ticks == free + 1
+                assert drive.clock.ticks == ticks + 6
+        finally:
+            bus.shutdown()
+
+
+def test_the_cycle_threads_run_at_real_time_priority_and_the_collector_waits(channel):
+    """While the realtime grid runs the process's threads are at SCHED_FIFO (where the process
+    may) and the garbage collector is paused; the safe stop puts both back, and result.json's
+    timing says what the cycle ran at."""
+    import gc
+    import os
+    import threading
+
+    from commissioning.bus.timing import REALTIME_PRIORITY
+
+    me = threading.get_native_id()
+    policy = os.sched_getscheduler(me)
+    assert policy != os.SCHED_FIFO and gc.isenabled()
+    with _drive(channel, sync_watchdog_s=None):
+        bus = open_bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="realtime") as s:
+                s.connect()
+                axis = s.torque_axis()
+                for _ in range(20):
+                    axis.apply(0.1)
+                state = s.cyclic.priority.state
+                assert not gc.isenabled()
+                if state.startswith("SCHED_FIFO"):
+                    assert os.sched_getscheduler(me) == os.SCHED_FIFO
+                    assert os.sched_getparam(me).sched_priority == REALTIME_PRIORITY
+                    sync_thread = s.cyclic._sync_task.thread
+                    assert os.sched_getscheduler(sync_thread.native_id) == os.SCHED_FIFO
+                else:  # not permitted here: said so, nothing changed
+                    assert state.startswith("normal (") and os.sched_getscheduler(me) == policy
+                s.safe_stop()
+                assert os.sched_getscheduler(me) == policy and gc.isenabled()
+                assert s.timing["priority"] == state
+        finally:
+            bus.shutdown()

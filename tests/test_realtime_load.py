@@ -1,7 +1,8 @@
 """Realtime at 1 ms against the simulated drive on its own clock, with a CPU-bound process on
 the other core: the identification targets of issue 3 hold (k 0.3 %, tp 0.5 %, dip and peak
-1 %) with the late and lost cycles reported, or the tool refuses (exit 8) with the timing in the
-result. Never a worse model quietly.
+1 %) with the late and lost cycles reported and the timing in the result, or the tool refuses
+(exit 8) with the timing in the refused result. Never a worse model quietly. (The cycle runs at
+real-time priority where the process may: result.json's ``timing.priority``.)
 
 The hog is a subprocess that spins for at most :data:`HOG_S` seconds (and is killed when the
 run ends)."""
@@ -49,6 +50,9 @@ def test_realtime_1ms_under_load_meets_the_targets_or_refuses(preset, cpu_hog, t
             t = exc.result.timing
             assert t["pacing"] == "realtime" and t["sample_time_ms"] == pytest.approx(1.0)
             assert t["cycles"] > 0 and t["sync_period_ms"]["max"] is not None
+            assert t["priority"]
+            print(f"\n{preset}: refused ({exc}); timing {t}; drive clock: {drive.clock.late} late, "
+                  f"{drive.clock.free_ticks} on its own")
             return
     finally:
         bus.shutdown()
@@ -57,6 +61,9 @@ def test_realtime_1ms_under_load_meets_the_targets_or_refuses(preset, cpu_hog, t
     t = r.timing
     assert t["pacing"] == "realtime" and t["cycles"] > 1000
     assert t["sync_period_ms"]["p50"] == pytest.approx(1.0, rel=0.1)
+    print(f"\n{preset}: timing {t}; k {r.model.k / dc_gain(plant) - 1:+.3%}, "
+          f"tp {r.model.tp / time_constant(plant) - 1:+.3%}; drive clock: {drive.clock.late} late, "
+          f"{drive.clock.free_ticks} on its own")
     flagged = sum(f != "" for f in r.trace.cycle_flags())
     if flagged:  # reported, and said in the warnings
         assert any("late cycle" in w for w in r.warnings)

@@ -133,6 +133,11 @@ class CyclicExchange:
         #: Whether the last realtime cycle's RPDOs went out after its SYNC date, its SYNC more
         #: than half a cycle after it, its TPDOs were lost (see :mod:`.timing`).
         self.rpdo_late = self.sync_late = self.lost = False
+        #: Periodic SYNC: the SYNCs the drive answered before the last set's, since the set
+        #: before, that no cycle of ours took (a stall), as (before the SYNC the RPDOs belonged
+        #: to: the torque held, from it: the new one); the trace gives each a row (a hole).
+        self.unseen = (0, 0)
+        self._lost_rows = 0  # cycles recorded lost since the last set taken
         self._lost_since: float | None = None
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
@@ -377,6 +382,7 @@ class CyclicExchange:
                 return False
             self._sync_start = None  # the grid's origin: from the first answer
             self._last_sync_n = -1
+            self._lost_rows = 0
             belongs = 0
         elif self._sync_start is None:  # no answer yet since the task started: no grid yet
             belongs = 0
@@ -390,6 +396,8 @@ class CyclicExchange:
             timing.lost_tpdos += 1
             self.lost = True
             self.rpdo_late = self.sync_late = False
+            self.unseen = (0, 0)
+            self._lost_rows += 1
             return True
         got = self._arrival()
         if self._sync_start is None:
@@ -408,6 +416,12 @@ class CyclicExchange:
         timing.late_rpdos += self.rpdo_late
         timing.late_syncs += self.sync_late
         timing.overruns += max(0, n - self._last_sync_n - 1) if self._last_sync_n >= 0 else 0
+        # the SYNCs between the last set taken and this one that no row has (a lost cycle's row
+        # stands for one of them): rows for them keep the time axis whole
+        unseen = max(0, n - self._last_sync_n - 1 - self._lost_rows) if self._last_sync_n >= 0 else 0
+        new = min(unseen, max(0, n - belongs))  # those from the SYNC the RPDOs belonged to
+        self.unseen = (unseen - new, new)
+        self._lost_rows = 0
         self._last_sync_n = n
         self.lost = self._lost_since is not None
         self._lost_since = None

@@ -128,6 +128,16 @@ class CanTorqueAxis(Axis):
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)
 
+    def _unrecorded(self, torque_nm: float) -> list[float]:
+        """Realtime: the SYNCs the drive answered since the last set we took, that no row has
+        (a stall longer than a cycle): the torque each held, the previous one before the SYNC
+        the RPDOs belonged to, ``torque_nm`` from it (:attr:`.cyclic.CyclicExchange.unseen`)."""
+        s = self._session
+        if s.pacing != "realtime" or s.cyclic.unseen == (0, 0):
+            return []
+        before, after = s.cyclic.unseen
+        return [self._previous_nm] * before + [torque_nm] * after
+
     def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
         """In realtime the cycle's flag (see :mod:`.timing`): lost when its TPDOs were; late when
         its RPDO went out after the SYNC date (the drive held the previous torque, which the
