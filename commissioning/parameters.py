@@ -49,8 +49,8 @@ def write_parameter_list(path: Path, result: Any) -> None:
     result cannot fill, gives the SI values under a comment saying why."""
     profile = _profile_of(result)
     ts_us = round(float(result.sample_time_s) * 1e6)
-    lines = [f"# tuned velocity loop; index:sub name value unit (drive profile {profile.name!r}, "
-             "the drive's own units)"]
+    lines = [(f"# tuned velocity loop; index:sub name value unit (drive profile {profile.name!r}, "
+              "the drive's own units)")]
     try:
         listed = tuned_parameters(result, profile)
     except UsageError as e:

@@ -4,8 +4,8 @@ The peer (tests/support/scripted_drive.py) is written from CiA 301 (NMT, heartbe
 expedited and segmented transfers), CiA 402 (the power state machine on the controlword) and
 the frame layouts of docs/drive-interface.md, packed with struct: it shares no code with the
 simulator (no canopen LocalNode, no EDS, no DBC), so a misunderstanding the simulator and the
-session share cannot hide here. Frames from a candump of the VM run are not used (the VM is
-not run in these tests); the frames are the standards'.
+session share cannot hide here. The frames are the standards'; the drive's frames of a candump
+of the VM run are replayed to the session in tests/test_bus_candump_replay.py.
 """
 
 from __future__ import annotations
