@@ -105,6 +105,12 @@ def power_on_values(od: ObjectDictionary) -> dict[tuple[int, int], Any]:
     return values
 
 
+def unset_keys(od: ObjectDictionary) -> set[tuple[int, int]]:
+    """The numeric objects the file gives neither a value nor a default (the drive fills them)."""
+    return {(var.index, var.subindex) for var in variables(od)
+            if getattr(var, "value", None) is None and var.default is None and var.data_type in var.STRUCT_TYPES}
+
+
 def supported_modes(od: ObjectDictionary, modes: tuple[int, ...] | None = None) -> tuple[int, ...]:
     """The modes of operation the drive takes: 0 and those 0x6502 names among 9 (CSV) and 10
     (CST); where the file gives no 0x6502 value (the Elmo DCF), both; ``modes`` overrides."""

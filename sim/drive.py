@@ -181,6 +181,7 @@ class SimulatedDrive(ProcessDataExchange):
                                          float(torque_constant_nm_per_a))
         self._defaults = dictionary.power_on_values(self.od)
         self._present = set(self._defaults)
+        self._unset = dictionary.unset_keys(self.od)
         self._modes = dictionary.supported_modes(self.od, supported_modes)
         if (0x6502, 0) in self._defaults and not self._defaults[(0x6502, 0)]:
             self._defaults[(0x6502, 0)] = dictionary.mode_bits(self._modes)  # the file gives none (Elmo)
@@ -252,7 +253,7 @@ class SimulatedDrive(ProcessDataExchange):
         od = dictionary.load_dictionary(eds, p, 1)
         values = dictionary.power_on_values(od)
         pres = Presentation(p, float(rated_torque_nm), int(increments_per_rev), float(torque_constant_nm_per_a))
-        pres.fill_defaults(values, set(values))
+        pres.fill_defaults(values, set(values), dictionary.unset_keys(od))
         pres.units(values)
 
     # --- life cycle ----------------------------------------------------------------------
@@ -286,7 +287,7 @@ class SimulatedDrive(ProcessDataExchange):
         self._values.clear()
         self._values.update(self._defaults)
         self._values.update(self._store.saved)
-        self.presentation.fill_defaults(self._values, self._present)
+        self.presentation.fill_defaults(self._values, self._present, self._unset)
         if self._power_on_cycle_s is not None:
             self._fixed_cycle_s = self._power_on_cycle_s
             dictionary.set_cycle(self.profile, self._values, self._power_on_cycle_s)

@@ -29,6 +29,7 @@ DEFAULT_RATED_TORQUE_NM = 10.0  # the paper's torque limit
 DEFAULT_INCREMENTS_PER_REV = 1 << 16
 DEFAULT_TORQUE_CONSTANT_NM_PER_A = 1.0
 DEFAULT_MAX_TORQUE_PERMILLE = 1000  # where the drive has no 0x6072
+DEFAULT_MAX_SPEED_RAD_S = 3000 * 2 * math.pi / 60  # 0x6080 where the file gives no value (ZeroErr)
 
 
 def clip_int(value: float, bounds: tuple[int, int]) -> int:
@@ -60,8 +61,18 @@ class Presentation:
     torque_constant_nm_per_a: float = DEFAULT_TORQUE_CONSTANT_NM_PER_A
     max_torque_permille: int = DEFAULT_MAX_TORQUE_PERMILLE
 
-    def fill_defaults(self, values: dict, present: set[tuple[int, int]]) -> None:
-        """Fill what the file leaves zero: 0x6076 (mNm), 0x608F:01/:02 (increments per rev)."""
+    def fill_defaults(self, values: dict, present: set[tuple[int, int]],
+                      unset: set[tuple[int, int]] = frozenset()) -> None:
+        """Fill what the file leaves zero: 0x6076 (mNm), 0x608F:01/:02 (increments per rev);
+        and the max speed 0x6080 where it gives no value at all (``unset``: keys without a value
+        or default in the file), :data:`DEFAULT_MAX_SPEED_RAD_S` in the object's unit (a 0
+        written later stays 0: the drive then trips at any speed)."""
+        self._fill_units(values, present)
+        vmax = self.profile.velocity.max
+        if vmax is not None and vmax.key in unset:
+            values[vmax.key] = round(DEFAULT_MAX_SPEED_RAD_S / self.units(values).max_speed_rad_s_per_count)
+
+    def _fill_units(self, values: dict, present: set[tuple[int, int]]) -> None:
         t = self.profile.torque
         if t.rated_torque is not None and t.rated_torque.key in present and not values.get(t.rated_torque.key):
             values[t.rated_torque.key] = round(self.rated_torque_nm * 1e3)
@@ -142,8 +153,8 @@ class Presentation:
 
     def over_speed(self, values: dict, units: DriveUnits, velocity_rad_s: float) -> bool:
         ref = self.profile.velocity.max
-        if ref is None or not values.get(ref.key):
-            return False  # none, or 0 (an EDS without a default, the ZeroErr one): not supervised
+        if ref is None or ref.key not in values:
+            return False
         return abs(velocity_rad_s) > values[ref.key] * units.max_speed_rad_s_per_count
 
     def outside_position_limit(self, values: dict, units: DriveUnits, position_rad: float) -> bool:

@@ -26,6 +26,7 @@ EDS_DIR = Path(__file__).parent / "data" / "eds"
 EPOS4 = EDS_DIR / "maxon_EPOS4_0110h_6551h.eds"
 ELMO = EDS_DIR / "Elmo_Gold.dcf"
 SCHUNK = EDS_DIR / "Schunk.eds"
+ZEROERR = EDS_DIR / "ZeroErr_eDriver_V1.5.eds"
 RPM = 2 * math.pi / 60
 SDO_TIMEOUT_S = 2.0
 _channels = itertools.count()
@@ -291,3 +292,17 @@ def test_written_tuning_objects_read_back_in_drive_units_and_run_the_designed_lo
         assert len(ran.biquads) == len(designed.biquads)
         a, b = _step(designed, plant), _step(ran, plant)
         assert np.max(np.abs(a - b)) <= 0.02 * 10.0  # within 2 % of the step, all along
+
+
+def test_values_the_file_leaves_without_a_value_take_the_documented_defaults(channel):
+    """The ZeroErr EDS gives 0x6076 and 0x6080 no value: the drive fills them as a real one does
+    from its motor data (10 Nm, 3000 rpm); a 0x6080 of 0 written later trips at any speed."""
+    with _drive(channel, ZEROERR, "cia402"):
+        m = Master(channel, ZEROERR, 2)
+        try:
+            assert m.read(0x6076) == 10_000  # mNm
+            assert m.read(0x6080) == 3000  # rpm
+            assert m.read(0x6502) == 909  # the file's: bits 7, 8, 9 (CSP, CSV, CST) and pp, pv, tq
+        finally:
+            m.close()
+
