@@ -165,3 +165,31 @@ def test_the_benchmarks_true_margins_take_the_filters():
     assert got.gain_margin_db == pytest.approx(want.gain_margin_db, abs=0.1)
     assert got.sensitivity_peak == pytest.approx(want.sensitivity_peak, abs=0.01)
     assert want.sensitivity_peak != pytest.approx(true_margins("elastic", r).sensitivity_peak, abs=0.01)
+
+
+def _campaign_plant(seed, index):
+    from benchmarks import campaign
+
+    rng = np.random.default_rng(seed)
+    for _ in range(index + 1):
+        plant = campaign.random_plant(rng)
+    return plant
+
+
+@pytest.mark.parametrize("seed, index", [(12345, 14), (12345, 89)])
+def test_the_margins_hold_on_random_plants_once_unstable(seed, index):
+    """Two random plants of the campaign's class whose stiff PI lost its margins on the true
+    plant: #14 (a resonance above the grid, the FRF 20-40 % low there: true GM 8.7 dB, Ms 1.70
+    where the FRF said 11.6 dB) and #89 (a three-mass axis whose loop phase touched -179.9 deg
+    at a gain of 6.6 below its first mode: true GM -16.2 dB where the FRF said 10.7 dB). Judged
+    on the exact sampled plant, independently of the tool's figures."""
+    from benchmarks import campaign
+    from benchmarks.alternatives.ours import _tuning
+    from benchmarks.closed_loop import true_margins as bench_margins
+
+    plant = _campaign_plant(seed, index)
+    r = run_procedure(SimulatedAxis(plant, campaign.SAMPLE_TIME_S, seed=1000 * seed + index),
+                      campaign.limits_for(plant), TuningOptions())
+    assert r.pi.rule == "stiff"
+    mg = bench_margins(plant, _tuning(r.to_dict()), campaign.SAMPLE_TIME_S)
+    assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg

@@ -37,6 +37,15 @@ MAX_FIT_ERROR = 0.05
 # the stiff PI is designed to margins this much stricter than asked (dB, deg, Ms), for the
 # measured FRF's error: the asked margins must hold on the true plant
 STIFF_GUARD = (0.7, 2.0, 0.04)
+# the FRF is trusted up to the first frequency, from this fraction of the grid's top on (the
+# excitation's weakest octave and the extension above the grid), where its coherence falls
+# below the asked one; above it the stiff PI keeps the loop's gain below the gain margin
+# whatever the phase, on the upper envelope of the measured magnitude over a window of this
+# factor either way. A random plant with its resonance above the grid (peak 1294 rad/s, grid
+# top 628 rad/s, coherence 0.1-0.9 from 600 rad/s on) measured 20-40 % low there: its true
+# gain margin was 8.7 dB where the FRF said 11.6
+ENVELOPE_FROM = 0.5
+ENVELOPE_FACTOR = 1.3
 # with the stiff PI, filters are kept when they cut the predicted peak speed drop under a load
 # torque by this fraction, or leave it no larger and raise the integral gain by this one
 MIN_DROP_GAIN = 0.01
@@ -223,14 +232,36 @@ def measured_loop(omega_rad_s: np.ndarray, h: np.ndarray, sample_time_s: float,
     return wm, hm * np.exp(-1j * wm * sample_time_s)
 
 
+def upper_envelope(omega_rad_s: np.ndarray, loop: np.ndarray, from_rad_s: float,
+                   factor: float = ENVELOPE_FACTOR) -> np.ndarray:
+    """``loop`` with its magnitude, from ``from_rad_s`` on, raised to the largest within a
+    factor ``factor`` either way in frequency (the phase kept): a bound for the margins where
+    the measured FRF scatters (a point that reads low, the shoulder of a resonance between
+    points)."""
+    w = np.asarray(omega_rad_s, float)
+    x = np.asarray(loop, complex)
+    mag = np.abs(x)
+    out = x.copy()
+    lo = np.searchsorted(w, w / factor, "left")
+    hi = np.searchsorted(w, w * factor, "right")
+    for i in np.flatnonzero(w >= from_rad_s):
+        top = float(np.max(mag[lo[i]:hi[i]]))
+        if mag[i] > 0:
+            out[i] = x[i] * (top / mag[i])
+    return out
+
+
 def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.RationalFit | None,
                  sample_time_s: float, kp_reference: float, ti_reference_s: float,
-                 request: StiffRequest) -> tuple[pi.StiffPI | None, list, dict]:
+                 request: StiffRequest, margin_loop: np.ndarray | None = None,
+                 gain_only: np.ndarray | None = None) -> tuple[pi.StiffPI | None, list, dict]:
     """PI and filters chosen together for the smallest speed drop under a load-torque step: the
     stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
     biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it drops at least
     :data:`MIN_DROP_GAIN` less, or no more and integrates :data:`MIN_STIFFNESS_GAIN` faster.
+    ``margin_loop``, ``gain_only``: the loop the margins are judged on (default
+    ``plant_loop``) and where only its gain is (:func:`.pi.stiff_pi`).
     Returns ``(stiff PI or None, biquads, report)``."""
     w = np.asarray(omega_rad_s, float)
     targets = request.targets.tightened(*STIFF_GUARD)
@@ -238,7 +269,8 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
     def solve(bqs):
         return pi.stiff_pi(w, plant_loop, resonance.cascade_response(bqs, w, sample_time_s),
                            sample_time_s, targets, kp_reference, ti_reference_s,
-                           request.noise_rms_rad_s, request.max_torque_ripple_nm)
+                           request.noise_rms_rad_s, request.max_torque_ripple_nm,
+                           margin_loop=margin_loop, gain_only=gain_only)
 
     def drop(r):
         return None if r is None else r.peak_drop_rad_s_per_nm
@@ -289,7 +321,9 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
                     evaluate: Callable[[np.ndarray], np.ndarray] | None = None,
                     input_power: np.ndarray | None = None,
                     unreliable: np.ndarray | None = None,
-                    stiff: StiffRequest | None = None) -> Design:
+                    stiff: StiffRequest | None = None,
+                    reliability: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+                    ) -> Design:
     """Filters, first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
 
     Paper mode: the biquads of eqs. 6-9 and the -3 dB rule. Default, with resonance pairs:
@@ -359,7 +393,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.band_top_rad_s = 2.0 * wp_raw
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
         if stiff is not None and not paper_mode:
-            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable)
+            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability)
         return d
     top = min(d.pairs[0].omega_a, wp_raw) / 8.0
     try:
@@ -389,7 +423,7 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
     d.biquads = []
     if stiff is not None:
-        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable)
+        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability)
     elif d.fit is not None:
         d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
                                                     sample_time_s, max_step_rad_s, w, h)
@@ -402,15 +436,30 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
 
 
 def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest,
-                 unreliable=None) -> None:
+                 unreliable=None, reliability=None) -> None:
     """PI and filters of :func:`stiff_design` into ``d`` (eq. 13 and no filters kept, with a
-    warning, when no PI keeps the margins). The ``unreliable`` grid points are left out."""
+    warning, when no PI keeps the margins). The ``unreliable`` grid points are left out, and
+    with ``reliability`` (see :func:`design_from_frf`) the spectral zeros above the grid; above
+    the first unreliable point of the top octave only the gain is judged."""
     if unreliable is not None:
         keep = ~np.asarray(unreliable, bool)
         w, h = np.asarray(w)[keep], np.asarray(h)[keep]
     wm, loop0 = measured_loop(w, h, sample_time_s, evaluate, d.fit, d.k, d.tp)
+    margin_loop = gain_only = None
+    trusted_to = None
+    if reliability is not None:
+        reliable, zero = (np.asarray(x, bool) for x in reliability(wm))
+        keep = ~zero
+        wm, loop0, reliable = wm[keep], loop0[keep], reliable[keep]
+        doubtful = np.flatnonzero((wm >= ENVELOPE_FROM * w[-1]) & ~reliable)
+        if doubtful.size:
+            trusted_to = float(wm[doubtful[0]])
+            gain_only = wm >= trusted_to
+            margin_loop = upper_envelope(wm, loop0, trusted_to)
     kp_paper, ti_paper = d.kp, d.ti
-    best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request)
+    best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request,
+                                         margin_loop=margin_loop, gain_only=gain_only)
+    report["frf_trusted_to_rad_s"] = trusted_to  # None: up to 0.98 Nyquist
     d.filter_choice = report
     if best is None:
         d.warnings.append("no PI keeps the asked margins on the measured loop: the paper's rule "

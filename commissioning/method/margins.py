@@ -83,6 +83,20 @@ ROBUSTNESS = {
 }
 
 
+def phase_clearance_deg(loop: np.ndarray, max_gain: float) -> float:
+    """The smallest distance of the loop's phase from -180 deg (mod 360) wherever its gain is
+    between 1 and ``max_gain``; inf where it never is. A loop whose phase touches -180 deg at a
+    gain of a few units keeps its gain margin on paper (no crossing) yet crosses on a plant a
+    degree away: conditionally stable, unstable when the torque saturates the gain down."""
+    x = np.asarray(loop, complex)
+    mag = np.abs(x)
+    sel = (mag >= 1.0) & (mag <= max_gain)
+    if not np.any(sel):
+        return math.inf
+    ph = np.degrees(np.angle(x[sel]))
+    return float(np.min(np.abs((ph % 360.0) - 180.0)))
+
+
 def extension_grid(omega_rad_s: np.ndarray, sample_time_s: float) -> np.ndarray:
     """Frequencies above a log grid, at its spacing, up to 0.98 of Nyquist: the margins need the
     loop up to where the phase crosses -180 deg, often above the identification grid."""

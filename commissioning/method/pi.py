@@ -61,6 +61,12 @@ OBJECTIVES = ("drop", "integral")
 #: the drop is flat in Ti near its optimum: of the PIs within this fraction of the smallest drop,
 #: the one with the largest integral gain (the load torque's error integrated away soonest)
 DROP_TOLERANCE = 0.03
+#: wherever the loop's gain is between 1 and :data:`CLEARANCE_UP_TO_DB`, its phase keeps this
+#: far from -180 deg (:func:`.margins.phase_clearance_deg`): a random three-mass plant got a
+#: loop whose measured phase touched -179.9 deg at a gain of 6.6 below its first mode, the
+#: true one crossed (gain margin -16 dB on the true plant, 10.7 dB on the measured FRF)
+MIN_PHASE_CLEARANCE_DEG = 10.0
+CLEARANCE_UP_TO_DB = 30.0
 #: the load-torque step's response is computed on a uniform grid of this many points (FFT)
 N_FFT = 4096
 
@@ -146,7 +152,9 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
              sample_time_s: float, targets: margins_module.MarginTargets, kp_reference: float,
              ti_reference_s: float, noise_rms_rad_s: float = 0.0,
              max_torque_ripple_nm: float = math.inf, n_ti: int = N_TI,
-             n_kp: int = N_KP, objective: str = "drop") -> StiffPI | None:
+             n_kp: int = N_KP, objective: str = "drop",
+             margin_loop: np.ndarray | None = None,
+             gain_only: np.ndarray | None = None) -> StiffPI | None:
     """The PI with the smallest peak speed drop under a load-torque step (``objective``
     "drop", :class:`LoadStep`; "integral": the largest integral gain Kp/Ti) whose loop keeps
     ``targets`` and whose noise torque (:func:`noise_torque_rms`) stays within
@@ -154,7 +162,13 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
 
     ``plant_loop`` is the loop without the PI and filters on ``omega_rad_s`` (the drive's FRF
     with its zero-order hold and delay, up to near Nyquist), ``filters`` the biquads' response
-    there. Brute force on a grid: for each Ti (from :data:`TI_MIN_CYCLES` cycles to
+    there; ``margin_loop``, when given, the same loop as the margins are judged on (a bound
+    where the measured FRF is not trusted: :func:`.design.upper_envelope`), ``plant_loop``
+    then only giving the drop. ``gain_only`` (a mask on ``omega_rad_s``): points where the FRF
+    is not trusted enough for a phase; there the loop's gain alone must stay below the gain
+    margin (whatever its phase), and the margins are judged on the other points. The phase
+    keeps :data:`MIN_PHASE_CLEARANCE_DEG` from -180 deg wherever the gain is between 1 and
+    :data:`CLEARANCE_UP_TO_DB`. Brute force on a grid: for each Ti (from :data:`TI_MIN_CYCLES` cycles to
     :data:`TI_MAX_TP` times ``ti_reference_s``, at least :data:`TI_MAX_CYCLES` cycles) the
     largest Kp (:data:`KP_SPAN` times ``kp_reference``) of the first feasible run upwards,
     refined by bisection (the drop falls with Kp at a given Ti, the margins bound it); then Ti
@@ -170,18 +184,25 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     if objective not in OBJECTIVES:
         raise ValueError(f"objective {objective!r}: one of {', '.join(OBJECTIVES)}")
     w = np.asarray(omega_rad_s, float)
-    g = np.asarray(plant_loop, complex) * np.asarray(filters, complex)
+    judged = plant_loop if margin_loop is None else margin_loop
+    g = np.asarray(judged, complex) * np.asarray(filters, complex)
     z1 = np.exp(-1j * w * sample_time_s)
     load_step = LoadStep(w, plant_loop, filters, sample_time_s)
+    bound = np.zeros(w.size, bool) if gain_only is None else np.asarray(gain_only, bool)
+    phased = ~bound
+    gain_limit = 10.0 ** (-targets.gain_margin_db / 20.0)
+    clearance_gain = 10.0 ** (CLEARANCE_UP_TO_DB / 20.0)
 
     def evaluate(kp, ti, final=False):
         c = kp * ((1.0 + sample_time_s / ti) - z1) / (1.0 - z1)
         loop = c * g
-        mg = margins_module.margins(w, loop, sample_time_s)
-        ok = mg.meets(targets)
+        mg = margins_module.margins(w[phased], loop[phased], sample_time_s)
+        ok = (mg.meets(targets) and (not bound.any() or float(np.max(np.abs(loop[bound]))) <= gain_limit)
+              and margins_module.phase_clearance_deg(loop[phased], clearance_gain) >= MIN_PHASE_CLEARANCE_DEG)
         ripple = 0.0
         if (ok or final) and noise_rms_rad_s > 0:
-            ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + loop), noise_rms_rad_s, sample_time_s)
+            ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + c * np.asarray(plant_loop) * filters),
+                                      noise_rms_rad_s, sample_time_s)
             ok = ok and ripple <= max_torque_ripple_nm
         return ok, mg, ripple
 

@@ -384,13 +384,20 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
     longest = max(lv.t_tot for lv in plan.levels)
     tp_measurable = TP_MEASURABLE_FRACTION * longest
 
+    def reliability(omega):
+        """The FRF at ``omega``: (coherence at least the asked one and no spectral zero of the
+        excitation, a spectral zero)."""
+        sums = frf.spectral_sums(m.records, np.asarray(omega, float), ts, noise.velocity_rms_rad_s)
+        zero = frf.input_notches(sums.guu)
+        return (frf.coherence(sums) >= options.min_coherence) & ~zero, zero
+
     def design_for(step_rad_s: float):
         """Phases (iii)-(iv) for a step, and which model the data give: k and tp (eq. 10), or,
         where the moves are too short for the viscous friction to show (tp beyond a fraction
         of a move), only the inertia Jtot = tp/k."""
         d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
                                    options.paper_mode, m.evaluate_continuous, unreliable=unreliable,
-                                   stiff=stiff)
+                                   stiff=stiff, reliability=reliability)
         inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                         _inertia_band_top(w, d, tp_measurable))
         # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a
@@ -517,10 +524,13 @@ def pi_gains(d: design.Design, ts: float, limits: Limits, noise: Noise, options:
 def loop_margins(m: FrfMeasurement, ts: float, gains: PiGains, biquads: list) -> margins.Margins:
     """Margins from the measured FRF, the filters, the PI and the delay of one cycle (and the
     same loop without the filters when there are some). The excitation's spectral zeros are left
-    out: there the FRF is what the friction compensation left, and a dip there made a first
-    "crossover" at 3.7 rad/s on a heavy rigid axis."""
+    out, on the grid and above it: there the FRF is what the friction compensation left, and a
+    dip there made a first "crossover" at 3.7 rad/s on a heavy rigid axis (above the grid, the
+    zero at 1109 rad/s of the benchmark's plants read the FRF 30-100 % off)."""
     w = m.grid_rad_s
     ext = margins.extension_grid(w, ts)
+    if ext.size:
+        ext = ext[~frf.input_notches(frf.spectral_sums(m.records, ext, ts).guu)]
     keep = ~frf.input_notches(m.estimate.input_power)
     wm = np.concatenate([w[keep], ext])
     hm = np.concatenate([m.estimate.hv[keep], m.evaluate(ext)]) if ext.size else m.estimate.hv[keep]
