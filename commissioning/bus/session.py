@@ -59,7 +59,7 @@ from ..errors import (
 )
 from . import parameters
 from .cia402 import Command, Mode, State
-from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
+from .cyclic import PACINGS, CollectorPause, CycleFailure, CyclicExchange, cycle_error
 from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
@@ -98,6 +98,9 @@ class DriveInfo:
     resolutions : dict
         SI per count of the torque the tool commands, the velocity and the position
         (``torque_nm``, ``velocity_rad_s``, ``position_rad``).
+    supported_modes : int or None
+        0x6502 as the drive answers it (CiA 402: bit 7 cyclic synchronous position, bit 8
+        velocity, bit 9 torque); None where the dictionary has none or the drive refuses it.
     """
 
     identity: dict
@@ -108,6 +111,7 @@ class DriveInfo:
     sample_time_s: float
     profile: str = ""
     resolutions: dict = field(default_factory=dict)
+    supported_modes: int | None = None
 
 
 class CanTorqueAxis(Axis):
@@ -127,6 +131,16 @@ class CanTorqueAxis(Axis):
 
     def _apply(self, torque_nm: float) -> tuple[float, float]:
         return self._session._torque_cycle(torque_nm)
+
+    def _unrecorded(self, torque_nm: float) -> list[float]:
+        """Realtime: the SYNCs the drive answered since the last set we took, that no row has
+        (a stall longer than a cycle): the torque each held, the previous one before the SYNC
+        the RPDOs belonged to, ``torque_nm`` from it (:attr:`.cyclic.CyclicExchange.unseen`)."""
+        s = self._session
+        if s.pacing != "realtime" or s.cyclic.unseen == (0, 0):
+            return []
+        before, after = s.cyclic.unseen
+        return [self._previous_nm] * before + [torque_nm] * after
 
     def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
         """In realtime the cycle's flag (see :mod:`.timing`): lost when its TPDOs were; late when
@@ -220,6 +234,7 @@ class DriveSession:
         self.bus = bus
         self.node_id = node_id
         self.pacing = pacing
+        self._collector = CollectorPause()  # no garbage collection while cyclic
         self._periodic_sync = bool(periodic_sync)
         self.tpdo_timeout_s = float(tpdo_timeout_s)
         self.sdo_timeout_s = float(sdo_timeout_s)
@@ -341,6 +356,7 @@ class DriveSession:
                 logger.exception("NMT enter pre-operational of node %d failed", self.node_id)
         finally:
             self._closed = True
+            self._collector.resume()
             if self.power is not None:
                 self.power.closed = True
             for step in (self.network.stop_notifier, self._detach):
@@ -451,8 +467,10 @@ class DriveSession:
             self.pdo_setup.apply()
             self.cyclic.subscribe(self.network)
         self._connected = True
+        modes = sdo.read_optional(0x6502) if sdo.has(0x6502) else None
         return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s,
-                         profile=profile.name, resolutions=self.units.resolutions())
+                         profile=profile.name, resolutions=self.units.resolutions(),
+                         supported_modes=modes if isinstance(modes, int) else None)
 
     def read_state(self) -> State:
         """The CiA 402 state, from the statusword 0x6041 read by SDO."""
@@ -555,6 +573,7 @@ class DriveSession:
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         self.power.enable(mode, cycle_timeout_s=self.cycle_timeout_s, enable_timeout_s=self.enable_timeout_s,
                           nmt_wait_s=nmt_wait)
+        self._collector.pause()  # until the safe stop
         # heartbeat supervision while cyclic: only for a drive seen producing one
         self.cyclic.heartbeat_timeout_s = (
             max(self.heartbeat_timeout_periods * self.heartbeat_period_s, self.heartbeat_timeout_min_s)
@@ -586,6 +605,7 @@ class DriveSession:
         """
         if self.power is not None:
             self.power.safe_stop(self.tpdo_timeout_s)
+        self._collector.resume()
 
     # ------------------------------------------------------------------ torque axis
     def torque_axis(self) -> CanTorqueAxis:
