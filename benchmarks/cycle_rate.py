@@ -16,8 +16,10 @@ All is timed in the same benchmark run, on the same machine, and reported as rat
   wall time of the whole process (start-up and imports included); and that wall time against
   the experiment's machine time (its cycles times Ts).
 
-The bare loop runs before and after the others (the machine is shared), and their mean is the
-reference.
+The machine is shared, and a loaded one slows a loop of thread hand-overs by a factor of up to
+three from one second to the next: the bare loop and the cycle loop run alternately
+:data:`REPEATS` times and the best of each (the least disturbed) is the figure; the whole runs
+are compared with the best bare loop too.
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ from pathlib import Path
 
 import can
 
-BARE_CYCLES = 5000
-LOOP_CYCLES = 5000
+BARE_CYCLES = 3000
+LOOP_CYCLES = 3000
+REPEATS = 4
 COMMISSION_TIMEOUT_S = 150.0
 PRESETS = ("rigid", "elastic")
 
@@ -140,24 +143,26 @@ def commission_run(preset: str = "elastic") -> dict:
 
 
 def measure(sample_time_s: float = 1e-3) -> str:
-    """Lines for the README: the rates and their ratios, the wall time per preset, or why one
-    was not measured."""
+    """Lines for the README (a list): the rates and their ratios, the wall time per preset, or
+    why one was not measured."""
+    bares, loops = [], []
     try:
-        before = bare_lockstep_rate()
+        for _ in range(REPEATS):
+            bares.append(bare_lockstep_rate())
+            loops.append(cycle_loop_rate())
     except (can.CanError, OSError, TimeoutError) as exc:  # reported in the README line
-        return f"not measured (bare loop failed: {type(exc).__name__}: {exc})"
-    loop = cycle_loop_rate()
+        return f"- not measured (the loops failed: {type(exc).__name__}: {exc})"
     runs = []
     for preset in PRESETS:
         try:
             runs.append(commission_run(preset))
         except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
             runs.append({"preset": preset, "error": f"{type(exc).__name__}: {exc}"})
-    after = bare_lockstep_rate()
-    bare = 0.5 * (before + after)  # the machine is shared: the bare loop timed on both sides
-    lines = [f"bare python-can lockstep loop {bare:,.0f} cycles/s (timed before and after: "
-             f"{before:,.0f} and {after:,.0f}); the tool's cycle loop against the simulated drive "
-             f"{loop:,.0f} cycles/s: ratio {loop / bare:.2f}."]
+    bare, loop = max(bares), max(loops)
+    lines = [f"bare python-can lockstep loop {bare:,.0f} cycles/s, the tool's cycle loop against the "
+             f"simulated drive {loop:,.0f} cycles/s (best of {REPEATS} alternating runs of "
+             f"{LOOP_CYCLES}; all: {', '.join(f'{x:,.0f}' for x in bares)} and "
+             f"{', '.join(f'{x:,.0f}' for x in loops)}): ratio {loop / bare:.2f}."]
     for r in runs:
         if "error" in r:
             lines.append(f"`commission run --simulate --plant {r['preset']}` not measured ({r['error']})")

@@ -206,7 +206,7 @@ class SimulatedDrive(ProcessDataExchange):
 
         #: The epoch clock less perf_counter: the frames' timestamps on this process's clock.
         self._epoch_offset_s = time.time() - time.perf_counter()
-        if bus is None and clock == "realtime" and interface == "virtual":
+        if bus is None and interface == "virtual":
             bus = DatedVirtualBus(channel=channel, **bus_kwargs)  # the TPDOs dated by the timer
         if bus is None:
             bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)

@@ -8,7 +8,7 @@ the TPDOs, dated by the drive's timer (:class:`DatedVirtualBus` on the virtual b
 
 from __future__ import annotations
 
-import copy
+import queue
 import time
 
 import can
@@ -21,20 +21,50 @@ ERROR_REGISTER_COMMUNICATION = 0x10
 
 
 class DatedVirtualBus(VirtualBus):
-    """python-can's virtual bus on which a frame sent with a timestamp keeps it: the drive on
-    its own clock dates its TPDOs by its timer (when a real drive would have sent them), not by
-    when this process got round to sending them. Frames without one are stamped now, as on
-    :class:`~can.interfaces.virtual.VirtualBus`."""
+    """python-can's virtual bus, as the simulated drive's own: a frame sent with a timestamp
+    keeps it (the drive on its own clock dates its TPDOs by its timer, when a real drive would
+    have sent them, not by when this process got round to sending them; frames without one are
+    stamped now, as on :class:`~can.interfaces.virtual.VirtualBus`), and each receiver gets a new
+    :class:`can.Message` of the frame's fields rather than a ``deepcopy`` (16 us a frame, most of
+    the drive's cost of a cycle in lockstep)."""
 
     def __init__(self, channel=None, **kwargs):
         kwargs["preserve_timestamps"] = True
         super().__init__(channel=channel, **kwargs)
 
+    def send_frame(self, cob_id: int, data: bytes, timestamp: float = 0.0) -> None:
+        """A standard data frame of ``data`` at ``cob_id`` (``timestamp``: its date, epoch s;
+        0: now) to every other bus of the channel."""
+        self._check_if_open()
+        timestamp = timestamp or time.time()
+        data = bytes(data)
+        own, echo = self.queue, self.receive_own_messages
+        for bus_queue in self.channel:
+            if bus_queue is not own or echo:
+                bus_queue.put(can.Message(timestamp=timestamp, arbitration_id=cob_id, is_extended_id=False,
+                                          channel=self.channel_id, data=data, is_rx=bus_queue is not own,
+                                          check=False))
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if not msg.timestamp:
-            msg = copy.copy(msg)
-            msg.timestamp = time.time()
-        super().send(msg, timeout)
+        self._check_if_open()
+        timestamp = msg.timestamp or time.time()
+        data = bytes(msg.data)
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            frame = can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
+                                data=data, is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
+                                bitrate_switch=msg.bitrate_switch,
+                                error_state_indicator=msg.error_state_indicator, check=False)
+            try:
+                bus_queue.put(frame, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
 
 class ProcessDataExchange:
@@ -82,8 +112,21 @@ class ProcessDataExchange:
             self.cycle()
             self._syncs += 1
             frames = self.pdo.tpdo_frames(self._syncs) if operational else []
-        for cob_id, payload in frames:
-            self.network.send_message(cob_id, payload)
+        if frames:
+            self._send_tpdos(frames, 0.0)
+
+    def _send_tpdos(self, frames, stamp: float) -> None:
+        """The TPDOs on the drive's bus (``stamp``: their date on the epoch clock, 0: now)."""
+        network = self.network
+        bus = network.bus
+        send_frame = getattr(bus, "send_frame", None)  # ours: no Message made twice
+        with network.send_lock:
+            for cob_id, payload in frames:
+                if send_frame is not None:
+                    send_frame(cob_id, payload, stamp)
+                else:
+                    bus.send(can.Message(arbitration_id=cob_id, data=payload, is_extended_id=False,
+                                         timestamp=stamp, check=False))
 
     def _frame_date(self, timestamp: float) -> float:
         """A received frame's date on this process's perf_counter: the bus's timestamp (the
@@ -119,12 +162,7 @@ class ProcessDataExchange:
                 due, self._tpdo_due = self._tpdo_due, None
             frames = self.pdo.tpdo_frames(due) if operational and due is not None else []
         if frames:
-            network = self.network
-            stamp = date + self._epoch_offset_s
-            with network.send_lock:
-                for cob_id, payload in frames:
-                    network.bus.send(can.Message(arbitration_id=cob_id, data=payload, is_extended_id=False,
-                                                 timestamp=stamp))
+            self._send_tpdos(frames, date + self._epoch_offset_s)
 
     def _apply_process_data(self, values: dict) -> None:
         values = dict(values)

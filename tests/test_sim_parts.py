@@ -200,3 +200,37 @@ def test_clip_and_anti_windup():
     loop.reset()
     loop.step(1.0, 0.0, 1.0)
     assert loop.integral_nm == pytest.approx(0.05 * 1e-3 / 0.01)
+
+
+def test_the_drives_virtual_bus_delivers_what_python_cans_does():
+    """sim's DatedVirtualBus (no deepcopy per receiver, a frame's own timestamp kept): the frames a
+    plain python-can virtual bus receives are those python-can's own VirtualBus would deliver."""
+    import time
+
+    import can
+
+    from sim.process_data import DatedVirtualBus
+
+    ours = DatedVirtualBus(channel="dated-bus-test")
+    theirs = can.Bus(interface="virtual", channel="dated-bus-test")
+    reference = can.Bus(interface="virtual", channel="dated-bus-test")
+    try:
+        sent = [can.Message(arbitration_id=0x181, data=[1, 2, 3, 4, 5, 6, 7], is_extended_id=False),
+                can.Message(arbitration_id=0x1ABCDEF, data=b"", is_extended_id=True),
+                can.Message(arbitration_id=0x281, data=bytes(8), is_extended_id=False, timestamp=12345.5)]
+        before = time.time()
+        for msg in sent:
+            ours.send(msg)
+        ours.send_frame(0x381, b"\x01\x02", 777.25)
+        got = [theirs.recv(1.0) for _ in range(4)]
+        assert reference.recv(1.0) is not None  # every other bus of the channel gets it
+        for msg, rx in zip(sent, got):
+            assert rx.equals(msg, timestamp_delta=None, check_channel=False)
+            assert rx.is_rx and rx.channel == "dated-bus-test"
+        assert before <= got[0].timestamp <= time.time()  # no timestamp given: now
+        assert got[2].timestamp == 12345.5  # its own date kept
+        assert (got[3].arbitration_id, bytes(got[3].data), got[3].timestamp) == (0x381, b"\x01\x02", 777.25)
+        assert ours.recv(0.01) is None  # not its own frames
+    finally:
+        for bus in (ours, theirs, reference):
+            bus.shutdown()
