@@ -14,6 +14,7 @@ from typing import TextIO
 PHASE_NAMES = {
     "noise": "(i) velocity noise at standstill",
     "hold": "(i) holding the load (it moved at zero torque)",
+    "probe": "(ii) a first short move, for the plan",
     "friction+": "(i) static friction, positive",
     "friction-": "(i) static friction, negative",
     "excitation1+": "(ii) torque steps, full torque, out",

@@ -52,12 +52,18 @@ def assert_true_model(bp, r):
 def test_tuned_despite_the_excitation_notch(name, seed):
     bp, r = tune(name, seed)
     assert_true_model(bp, r)
-    # the point the old gate stopped at is still there, and it is the notch
     w = np.array(r.frf.omega_rad_s)
     c = np.array(r.frf.coherence)
     i = int(np.argmin(np.abs(w - NOTCH_RAD_S)))
     assert abs(w[i] / NOTCH_RAD_S - 1) < 1e-3
-    assert c[i] < 0.9 and np.min(np.delete(c[w <= 2 * NOTCH_RAD_S], i)) > 0.9
+    lv = r.excitation.levels
+    if all(abs(x.t_tot - x.t_a - LIMITS.position_rad / LIMITS.speed_rad_s) < 1e-9 for x in lv):
+        # the paper's plan: the point the old gate stopped at is still there, and it is the notch
+        assert c[i] < 0.9 and np.min(np.delete(c[w <= 2 * NOTCH_RAD_S], i)) > 0.9
+    else:
+        # the measured plan: its two levels' zeros (2 pi v / p each) no longer coincide, each
+        # level fills the other's
+        assert np.min(c[w <= 2 * NOTCH_RAD_S]) > 0.9
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -153,7 +159,9 @@ def test_reference_ignores_unreliable_points_and_weights_by_uncertainty():
 
 def test_input_notches_finds_the_zero_of_the_three_traits_law():
     bp = by_name("rigid")
-    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=0), LIMITS)
+    # the paper's plan (its two levels share their zeros at 2 pi speed / travel)
+    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=0), LIMITS,
+                                 TuningOptions(paper_mode=True))
     r = analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
     w = np.array(r.frf.omega_rad_s)
     # the input power is not in the result: recompute it from the records the way analyze does

@@ -72,3 +72,56 @@ def test_options_validate():
             TuningOptions(**kw)
     d = TuningOptions(paper_mode=True).to_dict()
     assert TuningOptions.from_dict(d) == TuningOptions(paper_mode=True)
+
+
+# --- the adaptive plan (default mode): a first short move measures the axis -------------------
+
+def _run_default(plant_dict, seed=1):
+    from commissioning.method import run_experiment
+    from sim.axis import SimulatedAxis
+    from sim.plant import load_plant
+
+    plant = load_plant(plant_dict)
+    axis = SimulatedAxis(plant, 1e-3, seed=seed)
+    trace, info = run_experiment(axis, Limits(**TABLE1), TuningOptions())
+    return plant, trace, info
+
+
+RIGID = dict(Jm=2.8e-4, JL=0.007, Kf=0.05, Bm=0.032, i=5.0, te=2.5e-4, noise=3e-3)
+#: Jtot 30 Jm, tp 1 s: the paper's plan (2 Jm) reaches 0.07 of the speed limit on it
+HEAVY = dict(RIGID, JL=0.2, Bm=(2.8e-4 + 0.2 / 25))
+
+
+@pytest.mark.parametrize("plant_dict", [RIGID, HEAVY])
+def test_the_probe_measures_the_axis(plant_dict):
+    plant, trace, info = _run_default(plant_dict)
+    assert "probe" in trace.phase
+    assert info["probe"]["inertia_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.05)
+    assert info["probe"]["damping_nm_s"] == pytest.approx(plant.Bm, rel=0.1)
+
+
+def test_the_heavy_axis_uses_the_speed_and_travel_envelope_within_the_limits():
+    plant, trace, info = _run_default(HEAVY)
+    a = trace.arrays()
+    speed = np.max(np.abs(a["velocity_rad_s"])) / TABLE1["speed_rad_s"]
+    travel = np.max(np.abs(a["position_rad"] - a["position_rad"][0])) / TABLE1["position_rad"]
+    assert 0.6 < speed <= 0.9  # the paper's plan: 0.067 (benchmark table), the supervisor keeps 0.9
+    assert 0.2 < travel <= 0.95  # the paper's plan: 0.023
+    assert not info["supervisor"]["acted"]  # the plan alone kept them
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.032, 2e-3])
+def test_measured_plan_stays_within_the_share_of_the_speed_limit(damping):
+    """An axis as light and free as the margin allows reaches at most the share of the speed
+    limit on the measured level; its total time covers the share of the travel frictionless."""
+    fit = excitation.ProbeFit(5.6e-4, damping, 0.05, 100)
+    levels = excitation.plan_levels_measured(10.0, 300.0, 500.0, fit, 2.8e-4)
+    lv = levels[0]
+    j = fit.inertia_kg_m2 / (1 + excitation.PLAN_MARGIN)
+    b = damping / (1 + excitation.PLAN_MARGIN)
+    v = (lv.amplitude_nm / b * (1 - math.exp(-lv.t_a * b / j))) if b else lv.amplitude_nm * lv.t_a / j
+    assert v <= excitation.PLAN_SPEED_SHARE * 300.0 * (1 + 1e-9)
+    if not damping:  # the law's travel (accelerate, coast, decelerate) is the share of the travel
+        assert v * (lv.t_tot - lv.t_a) == pytest.approx(excitation.PLAN_TRAVEL_SHARE * 500.0)
+    # the second level keeps the paper's short push (its higher frequencies)
+    assert levels[1].t_a <= lv.t_a and levels[1].amplitude_nm == lv.amplitude_nm

@@ -170,9 +170,9 @@ def test_experiment_labels_and_reanalysis_from_trace_alone():
     ax = SimulatedAxis(load_plant("elastic"), TS, seed=2)
     trace, info = run_experiment(ax, LIMITS, TuningOptions())
     labels = list(dict.fromkeys(trace.phase))
-    assert labels == ["noise", "friction+", "friction-", "excitation1+", "excitation1-",
+    assert labels == ["noise", "friction+", "friction-", "probe", "excitation1+", "excitation1-",
                       "excitation2+", "excitation2-"]
-    assert 7.0 < len(trace) * TS < 11.0
+    assert 7.0 < len(trace) * TS < 12.0
     a = analyze_trace(trace, TS, LIMITS, TuningOptions(), info)
     # rebuilt from the columns only (as from trace.csv)
     copy = Trace()
@@ -181,6 +181,8 @@ def test_experiment_labels_and_reanalysis_from_trace_alone():
     b = analyze_trace(copy, TS, LIMITS)
     assert b.pi == a.pi and b.biquads == a.biquads and b.model == a.model
     assert b.supervisor.acted is False
+    # the measured plan, re-read from the probe in the trace, is the plan that was run
+    assert [lv.to_dict() for lv in b.excitation.levels] == info["levels"]
 
 
 def test_result_json_round_trip():

@@ -72,10 +72,12 @@ def test_the_plan_alone_breaks_the_speed_limit(name):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("name", PLANTS)
 def test_the_supervisor_keeps_the_limits_on_a_two_mass_axis(name, seed):
+    # the paper's plan (2 Jm), which alone breaks the limit; the default mode's measured plan
+    # stays further from it (test_the_measured_plan_keeps_the_limits_on_a_two_mass_axis)
     plant = PlantParameters(**PLANTS[name])
     axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=seed)
     try:
-        r = method.run_procedure(axis, limits_for(plant), method.TuningOptions())  # no LimitTripError
+        r = method.run_procedure(axis, limits_for(plant), method.TuningOptions(paper_mode=True))
     except IdentificationError as exc:  # the analysis may refuse; the experiment kept the limits
         assert str(exc)
         r = None
@@ -85,6 +87,18 @@ def test_the_supervisor_keeps_the_limits_on_a_two_mass_axis(name, seed):
     if r is not None:
         assert r.supervisor.acted
         assert "speed-brake" in {e["kind"] for e in r.supervisor.events}
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_the_measured_plan_keeps_the_limits_on_a_two_mass_axis(name):
+    plant = PlantParameters(**PLANTS[name])
+    axis = SimulatedAxis(plant, SAMPLE_TIME_S, seed=0)
+    try:
+        method.run_procedure(axis, limits_for(plant), method.TuningOptions())  # no LimitTripError
+    except IdentificationError as exc:
+        assert str(exc)
+    assert_within_limits(axis.trace)
+    assert np.abs(axis.trace.arrays()["velocity_rad_s"]).max() < 0.95 * SPEED_LIMIT_RAD_S
 
 
 def test_a_speed_rising_at_zero_torque_is_braked():

@@ -75,11 +75,21 @@ def test_print_table(capsys):
 
 def test_plan_and_gain_exactly_as_table_1():
     for plant in ("rigid", "elastic"):
+        lv = run(plant, True).excitation.levels  # paper mode: Table 1's plan on 2 Jm
+        assert [round(x.t_tot, 4) for x in lv] == [1.6835, 1.7003]
+        assert [round(x.alpha, 4) for x in lv] == [0.0100, 0.0198]
+        assert "probe" not in run(plant, True).trace.phase
         for mode in (False, True):
-            lv = run(plant, mode).excitation.levels
-            assert [round(x.t_tot, 4) for x in lv] == [1.6835, 1.7003]
-            assert [round(x.alpha, 4) for x in lv] == [0.0100, 0.0198]
             assert round(run(plant, mode, "paper").pi.kp, 3) == 0.050  # eq. 13
+
+
+def test_default_plan_is_sized_on_the_measured_axis():
+    # the default mode plans on the inertia and viscous friction a first short move showed
+    # (excitation.plan_levels_measured): more of the speed limit than Table 1's plan, within it
+    for plant in ("rigid", "elastic"):
+        d, p = run(plant, False), run(plant, True)
+        assert d.excitation.extra["probe"]["inertia_kg_m2"] == pytest.approx(load_plant(plant).total_inertia, rel=0.05)
+        assert p.peaks.speed_rad_s < d.peaks.speed_rad_s <= 0.9 * LIMITS.speed_rad_s
 
 
 def test_paper_mode_numbers():

@@ -135,9 +135,20 @@ class _Runner:
                                           breakaway[excitation.FRICTION_NEG])
         load += self.hold_nm
         self.sup.load_torque_nm = load
-        # (ii) the four moves of the paper, around the holding torque
+        # (ii) the four moves of the paper, around the holding torque; in the default mode
+        # planned on the axis a first short move measures (the paper's assumes 2 Jm)
         levels = excitation.plan_levels(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
                                         lim.position_rad, lim.motor_inertia_kg_m2)
+        fit = None
+        if not opt.paper_mode:
+            fit = self.probe(kf, load - self.hold_nm)
+            if fit is not None:
+                levels = excitation.plan_levels_measured(lim.torque_nm - abs(self.hold_nm),
+                                                         lim.speed_rad_s, lim.position_rad, fit,
+                                                         lim.motor_inertia_kg_m2)
+                excitation.check_plan(levels)
+            else:
+                self.warnings.append("probe: the first move showed no inertia; the paper's plan (2 Jm)")
         phases = iter(excitation.EXCITATION_PHASES)
         for level in levels:
             for sign in (1.0, -1.0):
@@ -159,7 +170,35 @@ class _Runner:
             levels=[lv.to_dict() for lv in levels], warnings=list(self.warnings))
         if self.hold_record is not None:
             info["hold"] = self.hold_record.to_dict()
+        if fit is not None:
+            info["probe"] = fit.to_dict()
         return info
+
+    def probe(self, kf_nm: float, load_nm: float) -> excitation.ProbeFit | None:
+        """The adaptive plan's first short move (phase ``probe``): a push of
+        :data:`~.excitation.PROBE_PUSH_S` (:func:`~.excitation.probe_torque`), the opposite
+        torque until the speed is back at the motion threshold, then rest at the holding
+        torque. Returns what it showed (:func:`~.excitation.probe_fit`), or None."""
+        ax, lim = self.axis, self.limits
+        first = len(ax.trace)
+        ax.phase = excitation.PROBE
+        self.sup.new_move(excitation.PROBE)
+        self.report(ax.phase, 0.0)
+        a = excitation.probe_torque(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
+                                    lim.motor_inertia_kg_m2, kf_nm + abs(load_nm))
+        n_push = max(10, int(round(excitation.PROBE_PUSH_S / self.ts)))
+        for _ in range(n_push):
+            self.cycle(self.hold_nm + a)
+        for _ in range(int(excitation.PROBE_BRAKE_FACTOR * n_push)):
+            if self.velocity <= self.threshold:
+                break
+            self.cycle(self.hold_nm - a)
+        self.wait_rest(excitation.PROBE)
+        self.report(ax.phase, 1.0)
+        rec = ax.trace.arrays()
+        return excitation.probe_fit(rec["torque_nm"][first:], rec["position_rad"][first:],
+                                    rec["position_rad"][first - 1], self.hold_nm,
+                                    kf_nm + load_nm, self.ts)
 
     def _standstill(self, n_noise: int) -> list[float]:
         """The noise window's speeds. When the position leaves its start (a load beyond the

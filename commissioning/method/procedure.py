@@ -322,14 +322,39 @@ def measure_friction(segs: Segments, ts: float, noise: Noise, options: TuningOpt
                     load_torque_nm=load, method=method, kf_paper_negative=paper.get(excitation.FRICTION_NEG))
 
 
-def plan_record(segs: Segments, ts: float, limits: Limits) -> Excitation:
+def probe_record(segs: Segments, ts: float, fr: Friction) -> excitation.ProbeFit | None:
+    """(ii) What the adaptive plan's first move showed (its ``probe`` phase, default mode), as
+    the experiment read it: the same samples, the same fit; None without one."""
+    if excitation.PROBE not in segs:
+        return None
+    a, _ = segs.blocks[excitation.PROBE]
+    if a == 0:
+        return None
+    p = segs[excitation.PROBE]
+    hold = holding_torque(segs)
+    return excitation.probe_fit(p["torque_nm"], p["position_rad"], float(segs.columns["position_rad"][a - 1]),
+                                hold, fr.kf + (fr.load_torque_nm - hold), ts)
+
+
+def plan_record(segs: Segments, ts: float, limits: Limits, fr: Friction | None = None) -> Excitation:
     """(ii) The three-trait plan of eq. 2 for the limits (the torque left beside a holding
-    torque), and the phases recorded."""
-    levels = excitation.plan_levels(limits.torque_nm - abs(holding_torque(segs)), limits.speed_rad_s,
-                                    limits.position_rad,
-                                    limits.motor_inertia_kg_m2)
+    torque): the paper's on 2 Jm, or (default mode, a ``probe`` phase) on the axis the probe
+    showed (:func:`.excitation.plan_levels_measured`); and the phases recorded."""
+    torque = limits.torque_nm - abs(holding_torque(segs))
+    fit = probe_record(segs, ts, fr) if fr is not None else None
+    extra = {}
+    if fit is not None:
+        levels = excitation.plan_levels_measured(torque, limits.speed_rad_s, limits.position_rad, fit,
+                                                 limits.motor_inertia_kg_m2)
+        extra = dict(plan=(f"measured: on the probe's axis less {excitation.PLAN_MARGIN:.0%}, for "
+                           f"{excitation.PLAN_SPEED_SHARE:g} of the speed and "
+                           f"{excitation.PLAN_TRAVEL_SHARE:g} of the travel limit"), probe=fit.to_dict())
+    else:
+        levels = excitation.plan_levels(torque, limits.speed_rad_s, limits.position_rad,
+                                        limits.motor_inertia_kg_m2)
+        extra = dict(plan="paper: on 2 Jm")
     return Excitation(levels=list(levels), duration_s=float(len(segs.trace) * ts),
-                      phases=[p for p in excitation.EXCITATION_PHASES if p in segs])
+                      phases=[p for p in excitation.EXCITATION_PHASES if p in segs], extra=extra)
 
 
 def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: TuningOptions,
@@ -653,7 +678,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     res.noise = noise = measure_noise(segs)
     res.hold = hold_record(segs, experiment_info)
     res.friction = fr = measure_friction(segs, ts, noise, options, warnings)
-    res.excitation = plan = plan_record(segs, ts, limits)
+    res.excitation = plan = plan_record(segs, ts, limits, fr)
     m = measure_frf(segs, ts, noise, fr, options, warnings)
     res.frf = m.record()
     given_step = limits.max_step_rad_s
