@@ -21,6 +21,7 @@ for the cycle timeout still fails the cycle.
 
 from __future__ import annotations
 
+import gc
 import struct
 import threading
 import time
@@ -33,7 +34,7 @@ from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, Drive
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
 from .pdo import TPDO_ROLES, ProcessData
-from .timing import LATE_SYNC_FRACTION, CycleTiming
+from .timing import LATE_SYNC_FRACTION, CycleTiming, ThreadPriority
 from .watch import NMT_OPERATIONAL, NodeWatch, describe_emcy, nmt_state_name
 
 logger = logging.getLogger(__name__)
@@ -46,6 +47,31 @@ LOST_TPDO_CYCLES = 3
 #: cycles (the grid's origin is the earliest answer less this; a set answers the last SYNC of
 #: the grid before it).
 ANSWER_DELAY_CYCLES = 0.15
+
+
+class CollectorPause:
+    """The garbage collector kept out of the cyclic phase: :meth:`pause` freezes every object
+    made so far (``gc.freeze``: no later collection scans them) and stops the automatic
+    collections (``gc.disable``); :meth:`resume` puts back what was. A full collection of a
+    process that has loaded numpy, scipy and canopen takes tens of ms (27 ms measured here): in
+    realtime that many lost cycles, in lockstep that much longer. The cycles allocate little
+    that is cyclic garbage, so memory does not grow meanwhile. Pausing twice is pausing once."""
+
+    def __init__(self) -> None:
+        self._was_enabled: bool | None = None
+
+    def pause(self) -> None:
+        if self._was_enabled is None:
+            self._was_enabled = gc.isenabled()
+            gc.freeze()
+            gc.disable()
+
+    def resume(self) -> None:
+        was, self._was_enabled = self._was_enabled, None
+        if was is not None:
+            gc.unfreeze()
+            if was:
+                gc.enable()
 
 
 class NoTpdo(Exception):
@@ -101,9 +127,17 @@ class CyclicExchange:
         #: (late/duplicate) or with a wrong length.
         self.stats = {"sync": 0, **{c.name.lower(): 0 for c in pd.tpdos}, "unexpected_tpdo": 0, "bad_tpdo": 0}
         self.timing = CycleTiming()
+        #: Realtime: the process's threads (this one, the Notifier's, the periodic SYNC's, ...)
+        #: at real-time priority while the SYNC grid runs (:class:`~.timing.ThreadPriority`).
+        self.priority = ThreadPriority()
         #: Whether the last realtime cycle's RPDOs went out after its SYNC date, its SYNC more
         #: than half a cycle after it, its TPDOs were lost (see :mod:`.timing`).
         self.rpdo_late = self.sync_late = self.lost = False
+        #: Periodic SYNC: the SYNCs the drive answered before the last set's, since the set
+        #: before, that no cycle of ours took (a stall), as (before the SYNC the RPDOs belonged
+        #: to: the torque held, from it: the new one); the trace gives each a row (a hole).
+        self.unseen = (0, 0)
+        self._lost_rows = 0  # cycles recorded lost since the last set taken
         self._lost_since: float | None = None
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
@@ -146,6 +180,10 @@ class CyclicExchange:
         # set (a bare Lock is cheaper than an Event here)
         self._rx_done = threading.Lock()
         self._rx_done.acquire()
+        #: The bus's timestamp of the frame that completed the last TPDO set (epoch s), and the
+        #: epoch clock less perf_counter: when the set came, not when this thread woke up.
+        self._set_stamp = 0.0
+        self._epoch_offset_s = time.time() - time.perf_counter()
         self._callbacks = [self._tpdo_callback(k, c) for k, c in enumerate(pd.tpdos)]
 
     # ------------------------------------------------------------------ frames
@@ -241,6 +279,7 @@ class CyclicExchange:
                 want &= ~bit
                 self._want = want
                 if not want:
+                    self._set_stamp = timestamp
                     self._release()
             else:
                 stats["unexpected_tpdo"] += 1
@@ -278,8 +317,15 @@ class CyclicExchange:
         self._next_sync = None
         self.stop_sync()
 
+    def _raise_priority(self) -> None:
+        """The process's threads to real-time priority while the SYNC grid runs (see
+        :attr:`priority`; the periodic SYNC's thread, started after, inherits it)."""
+        self.priority.raise_process()
+        self.timing.priority = self.priority.state
+
     def stop_sync(self) -> None:
-        """Stop the periodic SYNC, if one runs."""
+        """Stop the periodic SYNC, if one runs; the cycle's threads back to their priority."""
+        self.priority.restore()
         task, self._sync_task = self._sync_task, None
         if task is not None:
             try:
@@ -327,6 +373,7 @@ class CyclicExchange:
             send(msg)
         sent = time.perf_counter()
         if self._sync_task is None:
+            self._raise_priority()
             try:
                 self._sync_task = self._bus.send_periodic(self.sync, ts)
             except (NotImplementedError, can.CanError) as e:
@@ -335,6 +382,7 @@ class CyclicExchange:
                 return False
             self._sync_start = None  # the grid's origin: from the first answer
             self._last_sync_n = -1
+            self._lost_rows = 0
             belongs = 0
         elif self._sync_start is None:  # no answer yet since the task started: no grid yet
             belongs = 0
@@ -348,8 +396,10 @@ class CyclicExchange:
             timing.lost_tpdos += 1
             self.lost = True
             self.rpdo_late = self.sync_late = False
+            self.unseen = (0, 0)
+            self._lost_rows += 1
             return True
-        got = time.perf_counter()
+        got = self._arrival()
         if self._sync_start is None:
             self._sync_start = got - ANSWER_DELAY_CYCLES * ts
         n = max(int((got - self._sync_start) // ts), self._last_sync_n + 1)
@@ -358,14 +408,33 @@ class CyclicExchange:
         self.stats["sync"] = n + 1
         timing.sync_dates_s.append(got)
         self.rpdo_late = n < belongs  # answers a SYNC before the one the RPDOs belong to
-        self.sync_late = n > self._last_sync_n + 1 and self._last_sync_n >= 0
+        # late: SYNCs answered unseen since the last set, or this set came so late in its cycle
+        # that its SYNC was more than half a cycle late (the drive ran that cycle without it)
+        phase = (got - self._sync_start) / ts - n
+        self.sync_late = ((n > self._last_sync_n + 1 and self._last_sync_n >= 0)
+                          or phase > ANSWER_DELAY_CYCLES + LATE_SYNC_FRACTION)
         timing.late_rpdos += self.rpdo_late
         timing.late_syncs += self.sync_late
         timing.overruns += max(0, n - self._last_sync_n - 1) if self._last_sync_n >= 0 else 0
+        # the SYNCs between the last set taken and this one that no row has (a lost cycle's row
+        # stands for one of them): rows for them keep the time axis whole
+        unseen = max(0, n - self._last_sync_n - 1 - self._lost_rows) if self._last_sync_n >= 0 else 0
+        new = min(unseen, max(0, n - belongs))  # those from the SYNC the RPDOs belonged to
+        self.unseen = (unseen - new, new)
+        self._lost_rows = 0
         self._last_sync_n = n
         self.lost = self._lost_since is not None
         self._lost_since = None
         return True
+
+    def _arrival(self) -> float:
+        """When the last TPDO set came (perf_counter s): the bus's timestamp of its last frame
+        when it is one (python-can's virtual bus and SocketCAN stamp on the epoch clock), so
+        that the Notifier's or this thread's late wake-up does not move it to a later SYNC;
+        else now."""
+        now = time.perf_counter()
+        date = self._set_stamp - self._epoch_offset_s
+        return date if now - 1.0 < date <= now else now
 
     def _realtime_exchange(self, frames, timeout_s: float) -> None:
         """RPDOs now (the window after the last TPDOs), SYNC at its date, the TPDOs within
@@ -377,6 +446,7 @@ class CyclicExchange:
         send = self.send
         now = time.perf_counter()
         if self._next_sync is None:
+            self._raise_priority()
             self._next_sync = now + ts
         date = self._next_sync
         for msg, _, _ in frames:
