@@ -4,8 +4,11 @@ Knows nothing of the bus: it only calls ``axis.apply(torque_nm)`` and sets ``axi
 label recorded with every sample, so the analysis can re-split the trace from the labels alone:
 
 ``noise`` (zero torque), ``friction+`` and ``friction-`` (staircase, then zero torque until
-rest), ``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
-each, then zero torque until rest). Every cycle goes through the :class:`Supervisor`.
+rest), ``probe`` (default mode: the first short move the plan is sized on, :mod:`.excitation`),
+``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
+each, then zero torque until rest). Every cycle after the noise goes through the
+:class:`Supervisor`. A load beyond the stiction, which falls at zero torque, is held first
+(``hold``, :mod:`.hold`): every phase then runs around its holding torque instead of zero.
 """
 
 from __future__ import annotations
