@@ -78,7 +78,7 @@ def test_a_step_beyond_the_torque_limit_is_refused_with_the_figure():
 
 
 def test_a_step_beyond_the_travel_is_refused_with_the_figure():
-    with pytest.raises(IdentificationError, match=r"needs \d+ rad of travel .* beyond the 500 rad"):
+    with pytest.raises(IdentificationError, match=r"needs [\d.]+ rad of travel .* beyond the 500 rad"):
         run_with_step(HEAVY_LONG, 200.0)
 
 
