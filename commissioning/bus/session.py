@@ -7,6 +7,10 @@ The session puts together the protocol's parts, each in its own module:
 * :mod:`.cyclic`: the process data of ``dbc/drive.dbc`` (:mod:`.pdo`) per SYNC cycle, and the
   one per-cycle check;
 * :mod:`.power`: CiA 402 enable into a cyclic mode and the safe stop;
+* :mod:`.identify`: the first answer, the identity 0x1018 and the profile it chooses;
+* :mod:`.cycle_time`: the cycle object (0x1006, 0x60C2 or the profile's fixed cycle);
+* :mod:`.torque_axis`: the method's axis in cyclic synchronous torque;
+* :mod:`.velocity_step`: the closed-loop step in cyclic synchronous velocity;
 * :mod:`.tuning`: the tuning writer; :mod:`.limits`: the drive's limits and the session's
   lowered max torque; :mod:`.parameters`: the parameter list and DCF.
 
@@ -37,9 +41,7 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -47,106 +49,31 @@ import canopen
 import numpy as np
 from canopen.sdo.exceptions import SdoAbortedError
 
-from ..axis import CYCLE_LATE, CYCLE_LOST, CYCLE_OK, Axis
-from ..profiles.model import ObjectRef
 from ..errors import (
     BusError,
     CommissioningError,
-    CommunicationTimeoutError,
-    DriveFaultError,
-    DriveNotFoundError,
     UsageError,
 )
 from . import parameters
-from .cia402 import Command, Mode, State
+from .cia402 import Mode, State
+from .cycle_time import cycle_spec, read_sample_time, write_sample_time
 from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
+from .identify import DriveInfo, choose_profile, read_identity, wait_for_node
 from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
 from .pdo_setup import PdoSetup
 from .power import Cia402Power, safe_stop_objects
-from .sdo import SdoAccess, abort_text, od_name
+from .sdo import SdoAccess
+from .torque_axis import CanTorqueAxis
 from .tuning import TuningWriter
+from .velocity_step import StepPlan, check_step, run_velocity_step
 from .watch import EMCY_LIMIT_TRIPS, NodeWatch, describe_emcy
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["EMCY_LIMIT_TRIPS", "PACINGS", "CanTorqueAxis", "DriveInfo", "DriveLimits", "DriveSession",
            "describe_emcy"]
-
-
-@dataclass(frozen=True)
-class DriveInfo:
-    """What :meth:`DriveSession.connect` found.
-
-    Attributes
-    ----------
-    identity : dict
-        0x1018: ``vendor_id``, ``product_code``, ``revision``, ``serial`` (ints; absent when the
-        drive refuses the sub-index).
-    device_name : str
-        0x1008 ("" when the drive has none).
-    nmt_state : str
-        From the heartbeat ("PRE-OPERATIONAL", "OPERATIONAL", ...; "UNKNOWN" without heartbeat).
-    state : str
-        CiA 402 state from 0x6041 (:class:`~commissioning.bus.cia402.State` value).
-    limits : DriveLimits
-    sample_time_s : float
-        The cycle (0x1006, or 0x60C2 where the profile says) in s.
-    profile : str
-        Name of the drive profile in use.
-    resolutions : dict
-        SI per count of the torque the tool commands, the velocity and the position
-        (``torque_nm``, ``velocity_rad_s``, ``position_rad``).
-    """
-
-    identity: dict
-    device_name: str
-    nmt_state: str
-    state: str
-    limits: DriveLimits
-    sample_time_s: float
-    profile: str = ""
-    resolutions: dict = field(default_factory=dict)
-
-
-class CanTorqueAxis(Axis):
-    """The drive in cyclic synchronous torque over CAN: one :meth:`apply` is one SYNC cycle.
-
-    Made by :meth:`DriveSession.torque_axis`. A failure inside :meth:`apply` has already
-    stopped the drive safely when it is raised; :attr:`trace` keeps every completed cycle.
-    """
-
-    def __init__(self, session: DriveSession):
-        super().__init__(session.sample_time_s)
-        self._session = session
-        self._previous_nm = 0.0  # the torque the drive holds (enabled at zero torque)
-        #: SI per count of the torque commanded, the velocity and the position (the method
-        #: keeps its torque steps whole counts and takes a finer velocity from the position).
-        self.resolutions = dict(session.units.resolutions()) if session.units is not None else {}
-
-    def _apply(self, torque_nm: float) -> tuple[float, float]:
-        return self._session._torque_cycle(torque_nm)
-
-    def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
-        """In realtime the cycle's flag (see :mod:`.timing`): lost when its TPDOs were; late when
-        its RPDO went out after the SYNC date (the drive held the previous torque, which the
-        trace then records) or its SYNC came late (the drive ticked once more unrecorded)."""
-        s = self._session
-        cyclic = s.cyclic
-        previous = self._previous_nm
-        self._previous_nm = torque_nm
-        if s.pacing != "realtime":
-            return torque_nm, CYCLE_OK
-        if cyclic.lost:
-            return torque_nm, CYCLE_LOST
-        if cyclic.rpdo_late:
-            self._previous_nm = previous  # still held
-            return previous, CYCLE_LATE
-        return torque_nm, CYCLE_LATE if cyclic.sync_late else CYCLE_OK
-
-    def safe_stop(self) -> None:
-        self._session.safe_stop()
 
 
 class DriveSession:
@@ -384,34 +311,14 @@ class DriveSession:
             No object dictionary (the profile ships none and no EDS was given), a unit the
             drive does not give, or a PDO the profile maps that the dictionary cannot carry.
         """
-        from ..profiles import find_profile, load_profile, objects_to_read, resolve_units
+        from ..profiles import objects_to_read, resolve_units
 
         self._check_open()
         sdo = self.sdo
-        deadline = time.monotonic() + timeout_s
-        answered = False
-        while not answered:
-            try:
-                sdo.upload(0x1000, 0)  # raw: the dictionary may not be known yet
-                answered = True
-            except SdoAbortedError:
-                answered = True  # an abort is an answer
-            except CommunicationTimeoutError:
-                if time.monotonic() >= deadline:
-                    what = "a heartbeat but no SDO answer" if self.watch.seen else "no heartbeat, no SDO answer"
-                    raise DriveNotFoundError(
-                        f"no drive at node {self.node_id} ({what} within {timeout_s:g} s)") from None
-        identity = {}
-        for sub, key in ((1, "vendor_id"), (2, "product_code"), (3, "revision"), (4, "serial")):
-            try:
-                identity[key] = int.from_bytes(sdo.upload(0x1018, sub)[:4], "little")
-            except SdoAbortedError:
-                pass
+        deadline = wait_for_node(sdo, lambda: self.watch.seen, timeout_s)
+        identity = read_identity(sdo)
         if self.profile is None:
-            self.profile = find_profile(identity)
-            self.profile_source = "identity"
-            if self.profile is None:
-                self.profile, self.profile_source = load_profile("cia402"), "default"
+            self.profile, self.profile_source = choose_profile(identity)
         profile = self.profile
         if self.eds_path is None:
             if profile.eds is None:
@@ -444,7 +351,7 @@ class DriveSession:
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         state = self.read_state()
         self.limits = self.read_limits()
-        self.sample_time_s = self._read_sample_time()
+        self.sample_time_s = read_sample_time(self.sdo, self.cycle_spec())
         self.cyclic.sample_time_s = self.sample_time_s
         if first:
             self.pdo_setup = PdoSetup(sdo, self.pd)
@@ -471,34 +378,8 @@ class DriveSession:
         return write_dbc(self.pd, path)
 
     def cycle_spec(self):
-        """The profile's cycle object, as this drive's dictionary has it: a profile that names
-        0x1006 uses 0x60C2 (the interpolation period) on a drive that has only that, and the
-        profile's ``fixed_us`` on a drive with neither."""
-        from ..profiles import CycleSpec
-
-        spec = self.profile.cycle
-        if spec.kind != "fixed" and not self.sdo.has_ref(ObjectRef(spec.object.index, 0 if spec.kind == "period_us" else 1)):
-            if spec.kind == "period_us" and self.sdo.has(0x60C2, 1) and self.sdo.has(0x60C2, 2):
-                return CycleSpec(ObjectRef(0x60C2), "interpolation", spec.index_exponent, spec.fixed_us)
-            if spec.fixed_us is not None:  # the profile says the cycle of a drive without the object
-                return CycleSpec(None, "fixed", spec.index_exponent, spec.fixed_us)
-            raise UsageError(f"the drive has no cycle object ({spec.object} and 0x60C2 absent): its drive "
-                             f"profile must give the cycle (fixed_us), not {self.profile.name!r}")
-        return spec
-
-    def _read_sample_time(self) -> float:
-        from ..profiles import cycle_time_s
-
-        spec = self.cycle_spec()
-        if spec.kind == "fixed":  # no cycle object (EPOS4 0x0110): the drive follows the SYNC
-            return cycle_time_s(spec, {})
-        i = spec.object.index
-        subs = (0,) if spec.kind == "period_us" else (1, 2)
-        values = {(i, sub): self.sdo.read_ref(ObjectRef(i, sub), required=True) for sub in subs}
-        ts = cycle_time_s(spec, values)
-        if not ts > 0:
-            raise DriveFaultError(f"the drive reports a communication cycle {spec.object} of 0")
-        return ts
+        """The profile's cycle object as this drive's dictionary has it (:func:`.cycle_time.cycle_spec`)."""
+        return cycle_spec(self.profile, self.sdo)
 
     def _ensure_connected(self) -> None:
         self._check_open()
@@ -511,32 +392,16 @@ class DriveSession:
 
     # ------------------------------------------------------------------ sample time
     def set_sample_time(self, sample_time_s: float) -> None:
-        """Write the communication cycle 0x1006 (whole microseconds).
+        """Write the communication cycle 0x1006 (whole microseconds; :func:`.cycle_time.write_sample_time`).
 
         Raises
         ------
         UsageError
-            Not a whole number of microseconds, or the drive refused it (SDO abort).
+            Not a positive whole number of microseconds, or the drive refused it (SDO abort).
         """
-        self._check_open()
-        if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
-            raise UsageError(f"sample time must be a positive number of seconds, got {sample_time_s!r}")
-        from ..profiles import cycle_values
-
         self._ensure_connected()
-        us = round(sample_time_s * 1e6)
-        if us < 1 or abs(us * 1e-6 - sample_time_s) > 1e-12 + 1e-9 * sample_time_s:
-            raise UsageError(f"sample time {sample_time_s!r} s is not a whole number of microseconds")
-        writes = cycle_values(self.cycle_spec(), sample_time_s)
-        try:
-            with self.sdo.patient(self.sample_time_sdo_timeout_s):
-                for index, sub, value in writes:
-                    self.sdo.write(index, sub or None, value)
-        except SdoAbortedError as e:
-            what = ", ".join(f"{od_name(i, sub or None)} = {v}" for i, sub, v in writes)
-            raise UsageError(f"the drive refuses a sample time of {sample_time_s * 1e3:g} ms "
-                             f"({what}; SDO abort 0x{e.code:08X}: {abort_text(e)})") from e
-        self.sample_time_s = us * 1e-6
+        self.sample_time_s = write_sample_time(self.sdo, self.cycle_spec(), sample_time_s,
+                                               self.sample_time_sdo_timeout_s)
         self.cyclic.sample_time_s = self.sample_time_s
 
     # ------------------------------------------------------------------ cyclic
@@ -607,20 +472,6 @@ class DriveSession:
         self._enable(Mode.CYCLIC_SYNCHRONOUS_TORQUE)
         return CanTorqueAxis(self)
 
-    def _torque_cycle(self, torque_nm: float) -> tuple[float, float]:
-        """Hot path of :class:`CanTorqueAxis`: one CST cycle; returns (rad/s, rad)."""
-        if self.power.mode is not Mode.CYCLIC_SYNCHRONOUS_TORQUE:
-            raise UsageError("the torque axis is no longer enabled (safe stop, fault or another mode since)")
-        cyclic = self.cyclic
-        try:
-            cyclic.set_command(Command.ENABLE_OPERATION, Mode.CYCLIC_SYNCHRONOUS_TORQUE,
-                               cyclic.torque_counts(torque_nm))
-        except struct.error:
-            self.safe_stop()
-            raise CommissioningError(f"torque command {torque_nm!r} Nm does not fit the PDO") from None
-        self._cycle(Mode.CYCLIC_SYNCHRONOUS_TORQUE, False)
-        return cyclic.velocity_rad_s, cyclic.position_rad
-
     # ------------------------------------------------------------------ velocity step
     def velocity_step(self, step_rad_s: float, duration_s: float, sample_time_s: float | None = None, *,
                       hold_s: float | None = None, return_s: float | None = None,
@@ -666,76 +517,12 @@ class DriveSession:
             After a safe stop; the exception's ``record`` attribute holds the arrays so far.
         """
         self._ensure_connected()
-        for name, value in (("step_rad_s", step_rad_s), ("duration_s", duration_s)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise UsageError(f"{name} must be a finite number, got {value!r}")
-        if duration_s <= 0:
-            raise UsageError(f"duration_s must be positive, got {duration_s!r}")
+        check_step(step_rad_s, duration_s)
         if sample_time_s is not None and abs(sample_time_s - self.sample_time_s) > 1e-12:
             self.set_sample_time(sample_time_s)
-        ts = self.sample_time_s
-        n_hold = max(1, round((0.1 * duration_s if hold_s is None else hold_s) / ts))
-        n_step = n_hold + max(1, round(duration_s / ts))
-        n_total = n_step + max(0, round((duration_s if return_s is None else return_s) / ts))
-        cyclic = self.cyclic
-        if not cyclic.has_target_velocity:
-            raise UsageError(f"the drive profile {self.profile.name!r} maps no target velocity: no "
-                             "closed-loop velocity step on this drive")
-        step_raw = cyclic.velocity_counts(step_rad_s)
-        n_offset = n_step if offset_from_s is None else min(n_step, n_hold + max(0, round(offset_from_s / ts)))
-        if not (isinstance(offset_nm, (int, float)) and math.isfinite(offset_nm)):
-            raise UsageError(f"offset_nm must be a finite number, got {offset_nm!r}")
-        # the offset rides in the fine torque (which CSV adds), else in the mapped 0x60B2
-        via_command = self.profile.torque.fine_target is not None
-        if n_offset < n_step and not (via_command or cyclic.has_torque_offset):
-            raise UsageError(f"the drive profile {self.profile.name!r} maps no torque that CSV adds to "
-                             "its loop (a fine torque or 0x60B2): no load-torque step on this drive")
-        offset_scale = cyclic.torque_scale if via_command else cyclic.torque_offset_scale
-        offset_raw = round(offset_nm / offset_scale) if n_offset < n_step else 0
-        if not -2**31 <= offset_raw < 2**31:  # the fine torque is an INTEGER32
-            raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO")
-        offset_applied = offset_raw * offset_scale if offset_raw else 0.0
-        off = np.zeros(n_total)
-        vel = np.empty(n_total)
-        tq = np.empty(n_total)
-        sp = np.empty(n_total)
-        pos = np.empty(n_total)
-        k = 0
-        mode = Mode.CYCLIC_SYNCHRONOUS_VELOCITY
-        try:
-            try:
-                cyclic.set_target_velocity(step_raw)
-            except struct.error:
-                raise UsageError(f"velocity step {step_rad_s!r} rad/s does not fit the PDO") from None
-            self._enable(mode)
-            cyclic.set_command(Command.ENABLE_OPERATION, mode, 0)
-            scale = cyclic.velocity_target_scale
-            for k in range(n_total):
-                target = step_raw if n_hold <= k < n_step else 0
-                cyclic.set_target_velocity(target)
-                if k == n_offset or (k == n_step and n_offset < n_step):
-                    raw = offset_raw if k < n_step else 0
-                    try:
-                        if via_command:
-                            cyclic.set_command(Command.ENABLE_OPERATION, mode, raw)
-                        else:
-                            cyclic.set_torque_offset(raw)
-                    except struct.error:
-                        raise UsageError(f"torque offset {offset_nm!r} Nm does not fit the PDO") from None
-                off[k] = offset_applied if n_offset <= k < n_step else 0.0
-                self._cycle(mode, True)
-                vel[k] = cyclic.velocity_rad_s
-                tq[k] = cyclic.torque_actual_nm
-                sp[k] = target * scale
-                pos[k] = cyclic.position_rad
-            k = n_total
-        except BaseException as e:  # a fault, or Ctrl-C: the drive is stopped, the data kept
-            e.record = _step_record(vel, tq, sp, pos, k, ts, off)
-            cyclic.set_torque_offset(0)  # no offset left in the RPDO for a later torque mode
-            self.safe_stop()
-            raise
-        self.safe_stop()
-        return _step_record(vel, tq, sp, pos, n_total, ts, off)
+        plan = StepPlan.make(self, step_rad_s, duration_s, hold_s=hold_s, return_s=return_s,
+                             offset_nm=offset_nm, offset_from_s=offset_from_s)
+        return run_velocity_step(self, plan)
 
     # ------------------------------------------------------------------ tuning
     def read_tuning(self, setpoint: bool = False) -> dict:
@@ -842,11 +629,3 @@ class DriveSession:
         self._check_open()
         self._ensure_connected()
         return parameters.export_dcf(self.sdo, self.eds_path, self.node_id, path)
-
-
-def _step_record(vel, tq, sp, pos, n, ts, off=None) -> dict[str, np.ndarray]:
-    out = {"time_s": np.arange(1, n + 1) * ts, "velocity_rad_s": vel[:n].copy(),
-           "torque_nm": tq[:n].copy(), "setpoint_rad_s": sp[:n].copy(), "position_rad": pos[:n].copy()}
-    if off is not None and np.any(off[:n]):
-        out["offset_nm"] = off[:n].copy()
-    return out
