@@ -27,6 +27,7 @@ from typing import Any
 from . import outputs, result_check, trace_io
 from .commands._common import (
     Connection,
+    check_drive_modes,
     check_same_model,
     check_verification_step,
     compare_results,
@@ -101,6 +102,11 @@ def _prepare_out(out: str | Path | None, console: Any, log_file: str | Path | No
     out_dir = Path(out)
     prepare_out(out_dir, console, Path(log_file) if log_file is not None else None, names["log_file"])
     return out_dir
+
+
+def _dry_run_name(names: Mapping[str, str]) -> str:
+    """How the caller says "write nothing": --dry-run on the command line, else write=False."""
+    return "--dry-run" if names.get("write", "").startswith("--dry-run") else "write=False"
 
 
 def _decide(write: WriteDecision, result: Result, console: Any, names: Mapping[str, str] = API_NAMES) -> bool:
@@ -235,6 +241,8 @@ def run_commissioning(conn: Connection, given: Mapping[str, float | None], optio
             if out_dir is not None:
                 drive.write_dbc(out_dir / outputs.PROCESS_DATA_DBC)
             show_drive(console, opened.info)
+            check_drive_modes(opened.info, write is not False and drive.profile.has_tuning_objects,
+                              _dry_run_name(names))
             got.limits = limits = merge_limits(given, opened.info.limits, opened.plant_motor_inertia,
                                                SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
             if given.get("motor_inertia_kg_m2") is None and opened.plant_motor_inertia is not None:
@@ -361,10 +369,11 @@ def _refuse_missing_cycles(trace: Any, sample_time_s: float, result: Result, dri
     """Realtime pacing: refuse a record that lacks cycles of the drive (a SYNC the drive answered
     and the master did not see: every later sample is a cycle off its command, and no flag shows
     it). The refusal keeps the result and the timing, as an identification refusal does."""
+    from .method.procedure import flagged_cycles
     from .method.sections import Refusal
     from .method.validation import missing_cycles
 
-    cols = trace.arrays()
+    cols = flagged_cycles(trace, []).arrays()  # the lost rows' holes filled, as the analysis did
     resolution = float(drive.units.position_rad_per_count) if drive.units is not None else 0.0
     holes = missing_cycles(cols["velocity_rad_s"], cols["position_rad"], sample_time_s, resolution)
     if holes.size:
@@ -612,6 +621,7 @@ def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str,
     with open_drive(conn, console) as opened:
         show_drive(console, opened.info)
         check_same_model(typed, opened.info)
+        check_drive_modes(opened.info, write is not False, _dry_run_name(names))
         typed.drive = drive_record(opened.info, conn.node_id)
         limits = merge_limits(designed, opened.info.limits, opened.plant_motor_inertia,
                               SIMULATED_TRAVEL_RAD if conn.simulated else None, names)

@@ -39,6 +39,9 @@ class DriveInfo:
     resolutions : dict
         SI per count of the torque the tool commands, the velocity and the position
         (``torque_nm``, ``velocity_rad_s``, ``position_rad``).
+    supported_modes : int or None
+        0x6502 as the drive answers it (CiA 402: bit 7 cyclic synchronous position, bit 8
+        velocity, bit 9 torque); None where the dictionary has none or the drive refuses it.
     """
 
     identity: dict
@@ -49,6 +52,7 @@ class DriveInfo:
     sample_time_s: float
     profile: str = ""
     resolutions: dict = field(default_factory=dict)
+    supported_modes: int | None = None
 
 
 def wait_for_node(sdo: SdoAccess, heartbeat_seen, timeout_s: float) -> float:

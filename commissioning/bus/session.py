@@ -57,7 +57,7 @@ from ..errors import (
 from . import parameters
 from .cia402 import Mode, State
 from .cycle_time import cycle_spec, read_sample_time, write_sample_time
-from .cyclic import PACINGS, CycleFailure, CyclicExchange, cycle_error
+from .cyclic import PACINGS, CollectorPause, CycleFailure, CyclicExchange, cycle_error
 from .identify import DriveInfo, choose_profile, read_identity, wait_for_node
 from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
@@ -147,6 +147,7 @@ class DriveSession:
         self.bus = bus
         self.node_id = node_id
         self.pacing = pacing
+        self._collector = CollectorPause()  # no garbage collection while cyclic
         self._periodic_sync = bool(periodic_sync)
         self.tpdo_timeout_s = float(tpdo_timeout_s)
         self.sdo_timeout_s = float(sdo_timeout_s)
@@ -268,6 +269,7 @@ class DriveSession:
                 logger.exception("NMT enter pre-operational of node %d failed", self.node_id)
         finally:
             self._closed = True
+            self._collector.resume()
             if self.power is not None:
                 self.power.closed = True
             for step in (self.network.stop_notifier, self._detach):
@@ -358,8 +360,10 @@ class DriveSession:
             self.pdo_setup.apply()
             self.cyclic.subscribe(self.network)
         self._connected = True
+        modes = sdo.read_optional(0x6502) if sdo.has(0x6502) else None
         return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s,
-                         profile=profile.name, resolutions=self.units.resolutions())
+                         profile=profile.name, resolutions=self.units.resolutions(),
+                         supported_modes=modes if isinstance(modes, int) else None)
 
     def read_state(self) -> State:
         """The CiA 402 state, from the statusword 0x6041 read by SDO."""
@@ -420,6 +424,7 @@ class DriveSession:
         self.power.tpdo_timeout_s = self.tpdo_timeout_s
         self.power.enable(mode, cycle_timeout_s=self.cycle_timeout_s, enable_timeout_s=self.enable_timeout_s,
                           nmt_wait_s=nmt_wait)
+        self._collector.pause()  # until the safe stop
         # heartbeat supervision while cyclic: only for a drive seen producing one
         self.cyclic.heartbeat_timeout_s = (
             max(self.heartbeat_timeout_periods * self.heartbeat_period_s, self.heartbeat_timeout_min_s)
@@ -451,6 +456,7 @@ class DriveSession:
         """
         if self.power is not None:
             self.power.safe_stop(self.tpdo_timeout_s)
+        self._collector.resume()
 
     # ------------------------------------------------------------------ torque axis
     def torque_axis(self) -> CanTorqueAxis:
