@@ -33,6 +33,10 @@ NODE = 1
 #: enable and the start at rest, and a window with torque (the friction ramps and a step);
 #: the safe stop's cycles at the experiment's end are always kept.
 KEPT = (range(120), range(495, 800))
+#: SDO requests the tool makes now that it did not make in the logged run, with the answer of
+#: the same drive (tests/data/candump/SOURCE.md): the supported drive modes 0x6502 at connect
+#: (0x300: CSV and CST), read since 72b8eb7. Empty once the log is taken again.
+INSERTED = {(0x600 + NODE, bytes.fromhex("4002650000000000")): bytes.fromhex("4302650000030000")}
 #: The run's commands (tests/data/candump/commission.txt): the limits it lowered the drive's to.
 TORQUE_LIMIT_NM, TRAVEL_RAD, SAMPLE_TIME_S = 10.0, 500.0, 1e-3
 
@@ -69,12 +73,13 @@ def result() -> Result:
 def test_the_session_sends_what_the_vm_run_sent(capture, result, tmp_path):
     capture, torque_cycles = capture
     channel = f"replay-{uuid.uuid4().hex[:10]}"
-    with ReplayDrive(capture, channel) as peer:
+    with ReplayDrive(capture, channel, INSERTED) as peer:
         bus = can.Bus(interface="virtual", channel=channel)
         session = DriveSession(bus, node_id=NODE, tpdo_timeout_s=2.0, sdo_timeout_s=2.0)
         try:
             info = session.connect()  # the profile by the identity the log's drive gives
             assert (info.profile, info.sample_time_s, info.device_name) == ("sim", SAMPLE_TIME_S, "sim-drive")
+            assert info.supported_modes == 0x300  # the inserted answer, decoded
             session.limit_torque(TORQUE_LIMIT_NM)
             session.limit_travel(TRAVEL_RAD)
             axis = session.torque_axis()
@@ -97,6 +102,7 @@ def test_the_session_sends_what_the_vm_run_sent(capture, result, tmp_path):
             session.close()
             bus.shutdown()
         assert peer.mismatch is None and peer.received == capture.master, peer.difference()
+        assert peer.inserted == list(INSERTED)  # each once, and nothing else the log lacks
 
     sent = capture.master
     # what the frames were, by protocol: NMT start and pre-operational on close

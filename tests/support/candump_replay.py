@@ -129,11 +129,18 @@ class Capture:
 
 class ReplayDrive(can.Listener):
     """The drive of a :class:`Capture` on ``channel`` of python-can's virtual bus; a context
-    manager. :attr:`received` is every frame the master sent it; :attr:`mismatch` the index of
-    the first one that differs from the capture (the drive then stops answering)."""
+    manager. :attr:`received` is every frame the master sent it (but the inserted ones);
+    :attr:`mismatch` the index of the first one that differs from the capture (the drive then
+    stops answering).
 
-    def __init__(self, capture: Capture, channel: str):
+    ``inserted`` maps SDO requests the master makes now and did not make when the log was taken
+    (``(cob_id, data)``) to the drive's answer (data): such a request, where the capture has
+    another frame, is answered so and listed in :attr:`inserted`, and the replay goes on."""
+
+    def __init__(self, capture: Capture, channel: str, inserted: dict[tuple[int, bytes], bytes] | None = None):
         self.capture = capture
+        self._insertable = dict(inserted or {})
+        self.inserted: list[tuple[int, bytes]] = []
         n = capture.node_id
         self._master_ids = {NMT_ID, SYNC_ID, 0x600 + n, 0x200 + n, 0x300 + n, 0x400 + n, 0x500 + n}
         self.received: list[tuple[int, bytes]] = []
@@ -179,10 +186,15 @@ class ReplayDrive(can.Listener):
             return
         with self._lock:
             k = len(self.received)
+            expected = self.capture.master[k] if k < len(self.capture.master) else None
+            if self.mismatch is None and expected != (cob, data) and (cob, data) in self._insertable:
+                self.inserted.append((cob, data))
+                self._send(0x580 + self.capture.node_id, self._insertable[(cob, data)])
+                return
             self.received.append((cob, data))
             if self.mismatch is not None:
                 return
-            if k >= len(self.capture.master) or self.capture.master[k] != (cob, data):
+            if expected != (cob, data):
                 self.mismatch = k
                 return
             if cob == 0x600 + self.capture.node_id:
