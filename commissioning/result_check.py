@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import CommissioningError, UsageError
 
 #: The result.json schema this version reads and writes.
 SCHEMA = 1
@@ -51,10 +51,6 @@ MAX_BIQUAD_COEFFICIENT = 1e3
 #: The drive's filters have unit static gain (notch, pole shift, eqs. 6-9): tolerance.
 BIQUAD_STATIC_GAIN_RTOL = 1e-3
 
-#: Slots of biquads the drive has (0x2101..0x2104, docs/drive-interface.md).
-MAX_BIQUADS = 4
-#: Slots of the speed set-point filter (0x2105, 0x2106).
-MAX_SETPOINT_BIQUADS = 2
 
 #: The recomputed loop must keep at least these margins, else apply refuses. The design itself
 #: keeps 12 dB and 45 deg for its filters; below these floors a loop is close to instability.
@@ -246,11 +242,28 @@ def _pi(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[
     return kp, ti
 
 
+def _slots(d: Mapping[str, Any], place: str) -> int | None:
+    """How many filter slots at ``place`` the result's drive profile has (``drive.profile``,
+    default ``sim``); None when the profile writes no filters (``cia402``) or is not known here
+    (the writer of the drive the result is applied to places them, or says why not)."""
+    from .profiles import load_profile
+
+    drv = d.get("drive") if isinstance(d.get("drive"), dict) else {}
+    name = drv.get("profile") or "sim"
+    try:
+        profile = load_profile(name) if isinstance(name, str) else None
+    except CommissioningError:
+        return None
+    if profile is None or not profile.has_tuning_objects:
+        return None
+    return len(profile.slots(place))
+
+
 def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str = "biquads",
-             slots: int = MAX_BIQUADS) -> list[tuple[float, float, float, float, float]]:
+             slots: int | None = None) -> list[tuple[float, float, float, float, float]]:
     quads = f.array(d, key, where, required=False) or []
-    if len(quads) > slots:
-        raise f.fail(where, f"has {len(quads)} filters; the drive has {slots} slots")
+    if slots is not None and len(quads) > slots:
+        raise f.fail(where, f"has {len(quads)} filters; the drive has {slots} slots (its profile's)")
     out = []
     for n, bq in enumerate(quads):
         path = f"{where}[{n}]"
@@ -275,10 +288,10 @@ def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str 
 
 def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
     """The speed set-point filter (optional): stable, unit static gain, at most the drive's
-    :data:`MAX_SETPOINT_BIQUADS` slots."""
+    command slots of the result's drive profile."""
     sec = f.section(d, "setpoint_filter", "setpoint_filter", required=False)
     if sec:
-        quads = _biquads(f, sec, "biquads", "setpoint_filter.biquads", MAX_SETPOINT_BIQUADS)
+        quads = _biquads(f, sec, "biquads", "setpoint_filter.biquads", _slots(d, "command"))
         for k in ("lag_s", "peak_torque_nm", "overshoot"):  # the report shows them
             f.number(sec, k, f"setpoint_filter.{k}", lo=0.0, required=bool(quads))
         mode = f.section(sec, "notch_mode", "setpoint_filter.notch_mode", required=False)
@@ -478,7 +491,7 @@ def check_result(d: Any, where: str = "result.json") -> None:
     ts = _sample_time(f, d)
     limits = _limits(f, d)
     kp, ti = _pi(f, d, limits)
-    _biquads(f, d)
+    _biquads(f, d, slots=_slots(d, "forward"))
     _setpoint_filter(f, d)
     _prediction(f, d, limits)
     _disturbance(f, d, limits)
