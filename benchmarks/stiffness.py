@@ -14,7 +14,9 @@ the true plant), each judged on the plant, independently of the tool's own figur
   the step (time constant, overshoot, peak torque) and the load-torque step (drop, recovery),
   measured against predicted: the largest relative difference.
 
-Options: ``--seeds 1,2,3``, ``--plants``, ``--write`` (the table into benchmarks/README.md).
+Options: ``--seeds 1,2,3``, ``--plants``, ``--write`` (the table into benchmarks/README.md),
+``--bound``: instead, the smallest peak drop any PI (and any PI with one lead biquad) reaches
+under the same margins on the true plant, by brute force (:func:`drop_bound`), against eq. 13's.
 """
 
 from __future__ import annotations
@@ -130,6 +132,46 @@ def run(plants, seeds, verbose=True) -> list[dict]:
     return rows
 
 
+#: :func:`drop_bound`'s lead biquads (zero, pole) rad/s, as multiples of the Nyquist frequency
+LEADS = [(z, z * r) for z in (0.06, 0.13, 0.22, 0.32, 0.48) for r in (1.5, 2.0, 3.0, 5.0) if z * r < 0.9]
+
+
+def lead_biquad(zero_rad_s: float, pole_rad_s: float, sample_time_s: float) -> tuple:
+    """(s/zero + 1)/(s/pole + 1), unit static gain, bilinear at Ts: (b0, b1, b2, a1, a2)."""
+    from scipy import signal
+
+    b, a = signal.bilinear([1.0 / zero_rad_s, 1.0], [1.0 / pole_rad_s, 1.0], 1.0 / sample_time_s)
+    return (b[0] / a[0], b[1] / a[0], 0.0, a[1] / a[0], 0.0)
+
+
+def drop_bound(bp) -> dict:
+    """The smallest peak drop (measured speed per Nm of a load-torque step,
+    :class:`commissioning.method.pi.LoadStep`) on the true sampled plant of any PI keeping
+    GM 10 dB, PM 45 deg, Ms 1.6 (:func:`commissioning.method.pi.stiff_pi`, no guard band, a
+    grid twice as fine), of any such PI behind one lead biquad of :data:`LEADS`, and eq. 13's."""
+    from commissioning.method import margins, pi, resonance
+    from sim.plant import time_constant
+
+    from .closed_loop import sampled_frf
+
+    ts = bp.sample_time_s
+    w = np.geomspace(0.1, 0.98 * math.pi / ts, 1500)
+    loop0 = sampled_frf(bp.plant, w, ts) * np.exp(-1j * w * ts)
+    tp = time_constant(bp.plant)
+    kp_ref = LIMITS.torque_nm / LIMITS.max_step_rad_s
+    paper = pi.LoadStep(w, loop0, np.ones(w.size), ts).peak_drop(kp_ref, tp)
+
+    def best(quads):
+        r = pi.stiff_pi(w, loop0, resonance.cascade_response(quads, w, ts) if quads else np.ones(w.size), ts,
+                        margins.ROBUSTNESS["normal"], kp_ref, tp, n_ti=2 * pi.N_TI, n_kp=2 * pi.N_KP)
+        return math.inf if r is None else r.peak_drop_rad_s_per_nm
+
+    nyq = math.pi / ts
+    pi_only = best([])
+    lead = min(best([lead_biquad(z * nyq, p * nyq, ts)]) for z, p in LEADS)
+    return dict(plant=bp.name, paper=paper, pi=pi_only, lead=min(lead, pi_only))
+
+
 def _ok(flag: bool) -> str:
     return "yes" if flag else "**no**"
 
@@ -184,8 +226,17 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--plants", help="comma-separated subset of: " + ", ".join(p.name for p in PLANTS))
     ap.add_argument("--write", action="store_true", help="write the table into benchmarks/README.md")
+    ap.add_argument("--bound", action="store_true", help="the smallest drop any PI (with a lead) reaches")
     args = ap.parse_args(argv)
     plants = [p for p in PLANTS if not args.plants or p.name in args.plants.split(",")]
+    if args.bound:
+        print("| plant | eq. 13's drop (rad/s per Nm) | best PI | best PI + lead biquad |")
+        print("|---|---|---|---|")
+        for bp in plants:
+            b = drop_bound(bp)
+            print(f"| {b['plant']} | {b['paper']:.2f} | {b['pi']:.2f} ({b['pi'] / b['paper']:.2f}) | "
+                  f"{b['lead']:.2f} ({b['lead'] / b['paper']:.2f}) |", flush=True)
+        return 0
     seeds = [int(s) for s in args.seeds.split(",")]
     t0 = time.perf_counter()
     rows = run(plants, seeds)
