@@ -73,6 +73,14 @@ def test_hoist_beyond_the_stiction_is_held_and_tuned(tmp_path):
     # the experiment ran around the holding torque: the standstill was held there
     noise = np.array([p == "noise" for p in trace.phase])
     assert np.all(a["torque_nm"][noise] == pytest.approx(hold["holding_torque_nm"]))
+    # `commission analyze` reads the holding torque and the plan back from the trace alone
+    again = CliRunner().invoke(main, ["analyze", str(out), "--out", str(tmp_path / "again")])
+    assert again.exit_code == 0, again.output
+    after = json.loads((tmp_path / "again" / "result.json").read_text())
+    assert after["hold"]["holding_torque_nm"] == pytest.approx(hold["holding_torque_nm"], rel=1e-12)
+    assert after["excitation"]["levels"] == result["excitation"]["levels"]
+    for part, key in (("pi", "kp"), ("pi", "ti"), ("model", "k"), ("friction", "load_torque_nm")):
+        assert after[part][key] == pytest.approx(result[part][key], rel=1e-9), (part, key)
 
 
 def test_hoist_too_heavy_for_the_torque_limit_is_refused_early(tmp_path):
