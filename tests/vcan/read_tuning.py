@@ -9,6 +9,7 @@ import json
 import can
 import canopen
 
+from commissioning.profiles import load_profile
 from sim import EDS_PATH
 
 
@@ -23,11 +24,17 @@ def main() -> None:
     try:
         node = canopen.RemoteNode(args.node_id, str(EDS_PATH))
         network.add_node(node)
+        profile = load_profile("sim")  # the objects are the profile's (commissioning/profiles/sim.toml)
+
+        def read(ref):
+            return node.sdo[ref.index][ref.subindex].raw
+
+        loop = profile.velocity_loop
         tuning = {
-            "kp": node.sdo[0x2100][1].raw,
-            "ti": node.sdo[0x2100][2].raw,
-            "biquads": [[node.sdo[index][sub].raw for sub in range(1, 6)]
-                        for index in range(0x2101, 0x2105)],
+            "kp": read(loop.kp.object),
+            "ti": read(loop.ti.object),
+            "biquads": [[read(slot.objects[f]) for f in ("b0", "b1", "b2", "a1", "a2")]
+                        for slot in profile.slots("forward")],
             "statusword": node.sdo[0x6041].raw,
         }
     finally:
