@@ -6,6 +6,9 @@ errors (python-can, canopen, cantools) are wrapped with ``raise ... from``.
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 
 class CommissioningError(Exception):
     """Root of every error the tool reports to its user."""
@@ -79,3 +82,11 @@ class InterruptedByOperator(CommissioningError):
     """SIGINT or SIGTERM: the axis was brought to a safe state."""
 
     exit_code = 130
+
+
+def require_positive(name: str, value: Any, unit: str) -> float:
+    """``value`` as a float when it is a positive finite number (not a bool), else a
+    :class:`UsageError` of one line naming ``name`` and its ``unit``."""
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise UsageError(f"{name} must be a positive finite number of {unit}, got {value!r}")
+    return float(value)

@@ -16,7 +16,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from .errors import UsageError
+from .errors import UsageError, require_positive
 
 #: Fields of :class:`commissioning.method.Limits`, in its order.
 LIMIT_FIELDS = ("torque_nm", "speed_rad_s", "position_rad", "max_step_rad_s", "motor_inertia_kg_m2")
@@ -69,10 +69,8 @@ def given_limits(limits: Any, names: Mapping[str, str] = API_NAMES) -> dict[str,
 
 def check_positive(name: str, value: Any, unit: str) -> None:
     """``value`` is None or a positive finite number, else a UsageError naming ``name``."""
-    if value is None:
-        return
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise UsageError(f"{name} must be a positive finite number of {unit}, got {value!r}")
+    if value is not None:
+        require_positive(name, value, unit)
 
 
 def drive_travel_rad(position_min_rad: float | None, position_max_rad: float | None) -> float | None:

@@ -3,11 +3,10 @@ the profile's fixed cycle), reading it and writing it by SDO."""
 
 from __future__ import annotations
 
-import math
 
 from canopen.sdo.exceptions import SdoAbortedError
 
-from ..errors import DriveFaultError, UsageError
+from ..errors import DriveFaultError, UsageError, require_positive
 from ..profiles.model import ObjectRef
 from .sdo import SdoAccess, abort_text, od_name
 
@@ -55,8 +54,7 @@ def write_sample_time(sdo: SdoAccess, spec, sample_time_s: float, timeout_s: flo
     """
     from ..profiles import cycle_values
 
-    if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
-        raise UsageError(f"sample time must be a positive number of seconds, got {sample_time_s!r}")
+    require_positive("sample time", sample_time_s, "seconds")
     us = round(sample_time_s * 1e6)
     if us < 1 or abs(us * 1e-6 - sample_time_s) > 1e-12 + 1e-9 * sample_time_s:
         raise UsageError(f"sample time {sample_time_s!r} s is not a whole number of microseconds")

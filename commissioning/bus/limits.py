@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from canopen.sdo.exceptions import SdoAbortedError
 
-from ..errors import CommissioningError, ParameterWriteError, UsageError
+from ..errors import CommissioningError, ParameterWriteError, UsageError, require_positive
 from ..profiles.model import ObjectRef
 from .sdo import SdoAccess, abort_text
 
@@ -138,8 +138,7 @@ class TorqueCap:
         ParameterWriteError
             The drive refused the write, or it does not read back.
         """
-        if not (isinstance(torque_nm, (int, float)) and math.isfinite(torque_nm) and torque_nm > 0):
-            raise UsageError(f"torque limit must be a positive number of Nm, got {torque_nm!r}")
+        require_positive("torque limit", torque_nm, "Nm")
         if self.ref is None:
             logger.warning("the drive has no max torque object: its own loop is not capped at %g Nm", torque_nm)
             return float(torque_nm)
@@ -228,8 +227,7 @@ class TravelCap:
         ParameterWriteError
             The drive refused a write, or it does not read back.
         """
-        if not (isinstance(travel_rad, (int, float)) and math.isfinite(travel_rad) and travel_rad > 0):
-            raise UsageError(f"travel limit must be a positive number of rad, got {travel_rad!r}")
+        require_positive("travel limit", travel_rad, "rad")
         if self.limits_ref is None:
             return None
         own = self.own

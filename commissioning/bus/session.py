@@ -40,7 +40,6 @@ raises the matching :mod:`commissioning.errors` exception.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from pathlib import Path
 
@@ -53,6 +52,7 @@ from ..errors import (
     BusError,
     CommissioningError,
     UsageError,
+    require_positive,
 )
 from . import parameters
 from .cia402 import Mode, State
@@ -142,8 +142,7 @@ class DriveSession:
         if pacing not in PACINGS:
             raise UsageError(f"pacing must be one of {', '.join(PACINGS)}, got {pacing!r}")
         for name, value in (("tpdo_timeout_s", tpdo_timeout_s), ("sdo_timeout_s", sdo_timeout_s)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise UsageError(f"{name} must be a positive number of seconds, got {value!r}")
+            require_positive(name, value, "seconds")
         self.bus = bus
         self.node_id = node_id
         self.pacing = pacing
