@@ -14,27 +14,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from ..errors import UsageError
-from .model import (
-    DISCRETIZATIONS,
-    FILTER_FORMS,
-    FILTER_PLACES,
-    FORM_FIELDS,
-    KI_UNITS,
-    KP_UNITS,
-    TI_UNITS,
-    CycleSpec,
-    DriveProfile,
-    FilterSlot,
-    FineTorque,
-    Gain,
-    ObjectRef,
-    PdoMap,
-    PositionSpec,
-    StoreSpec,
-    TorqueSpec,
-    VelocityLoopSpec,
-    VelocitySpec,
-)
+from . import model
 
 #: Where the shipped profiles live (package data).
 PROFILE_DIR = Path(__file__).parent
@@ -72,11 +52,11 @@ class _Section:
             self.fail(key, f"must be {names}, got {value!r}")
         return value
 
-    def obj(self, key: str, default: Any = ...) -> ObjectRef | None:
+    def obj(self, key: str, default: Any = ...) -> model.ObjectRef | None:
         text = self.get(key, default, (str, type(None)) if default is None else str)
         return None if text is None else self.parse_ref(key, text)
 
-    def parse_ref(self, key: str, text: Any) -> ObjectRef:
+    def parse_ref(self, key: str, text: Any) -> model.ObjectRef:
         if not isinstance(text, str):
             self.fail(key, f"an object is written \"0xINDEX\" or \"0xINDEX:SUB\", got {text!r}")
         head, _, sub = text.partition(":")
@@ -89,7 +69,7 @@ class _Section:
             self.fail(key, f"an object is written \"0xINDEX\" or \"0xINDEX:SUB\" (hex), got {text!r}")
         if not (0 <= index <= 0xFFFF and 0 <= subindex <= 0xFF):
             self.fail(key, f"object {text!r} out of range")
-        return ObjectRef(index, subindex)
+        return model.ObjectRef(index, subindex)
 
     def choice(self, key: str, choices: tuple, default: Any = ...) -> Any:
         value = self.get(key, default)
@@ -118,7 +98,7 @@ def shipped_profiles() -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
 
 
-def load_profile(name_or_path: str | Path) -> DriveProfile:
+def load_profile(name_or_path: str | Path) -> model.DriveProfile:
     """A shipped profile by name (``"sim"``, ``"cia402"``, ...) or a TOML file by path.
 
     Raises
@@ -145,7 +125,7 @@ def load_profile(name_or_path: str | Path) -> DriveProfile:
     return parse_profile(data, path)
 
 
-def find_profile(identity: dict[str, int]) -> DriveProfile | None:
+def find_profile(identity: dict[str, int]) -> model.DriveProfile | None:
     """The shipped profile whose ``match`` fits the 0x1018 ``identity`` (vendor_id,
     product_code, revision, serial), or None (the caller then uses ``cia402``)."""
     for name in shipped_profiles():
@@ -155,8 +135,8 @@ def find_profile(identity: dict[str, int]) -> DriveProfile | None:
     return None
 
 
-def parse_profile(data: dict, path: Path) -> DriveProfile:
-    """Build a :class:`DriveProfile` from parsed TOML ``data`` (``path`` names it in errors)."""
+def parse_profile(data: dict, path: Path) -> model.DriveProfile:
+    """Build a :class:`~.model.DriveProfile` from parsed TOML ``data`` (``path`` names it in errors)."""
     where = str(path)
     top = _Section(where, data, "")
     top.name = "file"
@@ -188,7 +168,7 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
 
     t = top.sub("torque")
     reference = t.choice("reference", ("rated_torque", "rated_current"))
-    torque = TorqueSpec(
+    torque = model.TorqueSpec(
         target=t.obj("target"), actual=t.obj("actual"), max=t.obj("max", None),
         reference=reference,
         rated_torque=t.obj("rated_torque", "0x6076" if reference == "rated_torque" else None),
@@ -221,7 +201,7 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
         signature = st.get("signature", kind=str)
         if len(signature) != 4 or not signature.isascii():
             st.fail("signature", f"must be four ASCII characters, got {signature!r}")
-        store = StoreSpec(st.obj("object"), signature)
+        store = model.StoreSpec(st.obj("object"), signature)
         st.done()
     em = top.sub("emcy", None)
     trips: dict[int, str] = {}
@@ -239,9 +219,9 @@ def parse_profile(data: dict, path: Path) -> DriveProfile:
         vl.done()
     filters = tuple(_filter(top, i, f) for i, f in enumerate(top.get("filters", [], list)))
     top.done()
-    return DriveProfile(
+    return model.DriveProfile(
         name=name, title=title, hardware_verified=verified, note=note, match=match,
-        cycle=CycleSpec(cycle_obj, kind, exponent, fixed_us), torque=torque, velocity=velocity,
+        cycle=model.CycleSpec(cycle_obj, kind, exponent, fixed_us), torque=torque, velocity=velocity,
         position=position, rpdo=rpdo, tpdo=tpdo, heartbeat=heartbeat, store=store,
         emcy_trips=trips, velocity_loop=loop, filters=filters, torque_constant_nm_per_a=kt,
         eds=(path.parent / eds) if eds else None, path=path)
@@ -257,49 +237,48 @@ def _match(p: _Section, m: Any) -> dict[str, int]:
     return out
 
 
-def _fine(t: _Section, key: str) -> FineTorque | None:
+def _fine(t: _Section, key: str) -> model.FineTorque | None:
     s = t.sub(key, None)
     if s is None:
         return None
-    out = FineTorque(s.obj("object"), s.positive("scale_nm"))
+    out = model.FineTorque(s.obj("object"), s.positive("scale_nm"))
     s.done()
     return out
 
 
-def _velocity(v: _Section) -> VelocitySpec:
-    unit = v.get("unit", kind=(str, dict))
-    scale = None
+def _unit(sec: _Section, named: tuple[str, ...], scale_key: str) -> tuple[str, float | None]:
+    """A section's ``unit``: one of the ``named`` units, or ``{ <scale_key> = x }`` (then
+    ``("scale", x)``)."""
+    unit = sec.get("unit", kind=(str, dict))
     if isinstance(unit, dict):
-        s = _Section(v.where, unit, "velocity.unit")
-        scale = s.positive("scale_rad_s")
+        s = _Section(sec.where, unit, f"{sec.name}.unit")
+        scale = s.positive(scale_key)
         s.done()
-        unit = "scale"
-    elif unit not in ("rpm", "si_unit", "increments_per_s"):
-        v.fail("unit", f"must be \"rpm\", \"si_unit\", \"increments_per_s\" or {{ scale_rad_s = ... }}, got {unit!r}")
-    return VelocitySpec(actual=v.obj("actual"), target=v.obj("target", None), max=v.obj("max", None),
+        return "scale", scale
+    if unit not in named:
+        choices = ", ".join(f'"{n}"' for n in named)
+        sec.fail("unit", f"must be {choices} or {{ {scale_key} = ... }}, got {unit!r}")
+    return unit, None
+
+
+def _velocity(v: _Section) -> model.VelocitySpec:
+    unit, scale = _unit(v, ("rpm", "si_unit", "increments_per_s"), "scale_rad_s")
+    return model.VelocitySpec(actual=v.obj("actual"), target=v.obj("target", None), max=v.obj("max", None),
                         unit=unit, scale_rad_s=scale, si_unit=v.obj("si_unit", "0x60A9"),
                         max_unit=v.choice("max_unit", ("rpm", "velocity"), "rpm"))
 
 
-def _position(x: _Section) -> PositionSpec:
-    unit = x.get("unit", kind=(str, dict))
-    scale = None
-    if isinstance(unit, dict):
-        s = _Section(x.where, unit, "position.unit")
-        scale = s.positive("scale_rad")
-        s.done()
-        unit = "scale"
-    elif unit != "increments":
-        x.fail("unit", f"must be \"increments\" or {{ scale_rad = ... }}, got {unit!r}")
+def _position(x: _Section) -> model.PositionSpec:
+    unit, scale = _unit(x, ("increments",), "scale_rad")
     per_rev = x.get("increments_per_rev", None, (int, type(None)))
     if per_rev is not None and per_rev <= 0:
         x.fail("increments_per_rev", f"must be a positive integer, got {per_rev!r}")
-    return PositionSpec(actual=x.obj("actual"), limits=x.obj("limits", None), unit=unit,
+    return model.PositionSpec(actual=x.obj("actual"), limits=x.obj("limits", None), unit=unit,
                         scale_rad=scale, increments_per_rev=per_rev,
                         encoder=x.obj("encoder", "0x608F" if unit == "increments" else None))
 
 
-def _pdo(pdo: _Section, kind: str, m: Any) -> PdoMap:
+def _pdo(pdo: _Section, kind: str, m: Any) -> model.PdoMap:
     s = _Section(pdo.where, m, f"pdo.{kind}")
     number = s.get("number", kind=int)
     if not 1 <= number <= 512:
@@ -307,38 +286,38 @@ def _pdo(pdo: _Section, kind: str, m: Any) -> PdoMap:
     entries = s.get("map", kind=list)
     if not entries:
         s.fail("map", "maps at least one object")
-    out = PdoMap(number, tuple(s.parse_ref("map", e) for e in entries))
+    out = model.PdoMap(number, tuple(s.parse_ref("map", e) for e in entries))
     s.done()
     return out
 
 
-def _gain(vl: _Section, key: str, units: tuple[str, ...]) -> Gain | None:
+def _gain(vl: _Section, key: str, units: tuple[str, ...]) -> model.Gain | None:
     s = vl.sub(key, None)
     if s is None:
         return None
-    out = Gain(s.obj("object"), s.choice("unit", units), s.positive("scale", 1.0),
+    out = model.Gain(s.obj("object"), s.choice("unit", units), s.positive("scale", 1.0),
                s.get("integer", False, bool))
     s.done()
     return out
 
 
-def _velocity_loop(vl: _Section) -> VelocityLoopSpec:
-    kp = _gain(vl, "kp", KP_UNITS)
+def _velocity_loop(vl: _Section) -> model.VelocityLoopSpec:
+    kp = _gain(vl, "kp", model.KP_UNITS)
     if kp is None:
         vl.fail("kp", "missing")
-    ti, ki = _gain(vl, "ti", TI_UNITS), _gain(vl, "ki", KI_UNITS)
+    ti, ki = _gain(vl, "ti", model.TI_UNITS), _gain(vl, "ki", model.KI_UNITS)
     if (ti is None) == (ki is None):
         vl.fail("ti", "give exactly one of ti (the drive takes an integral time) or ki (a gain)")
-    return VelocityLoopSpec(kp, ti, ki)
+    return model.VelocityLoopSpec(kp, ti, ki)
 
 
-def _filter(top: _Section, i: int, f: Any) -> FilterSlot:
+def _filter(top: _Section, i: int, f: Any) -> model.FilterSlot:
     s = _Section(top.where, f, f"filters {i + 1}")
     name = s.get("name", kind=str)
     s.name = f"filters {name!r}"
-    where = s.choice("where", FILTER_PLACES)
-    form = s.choice("form", FILTER_FORMS)
-    fields = FORM_FIELDS[form]
+    where = s.choice("where", model.FILTER_PLACES)
+    form = s.choice("form", model.FILTER_FORMS)
+    fields = model.FORM_FIELDS[form]
     o = s.sub("objects")
     objects = {k: o.obj(k) for k in fields}
     o.done()
@@ -362,9 +341,9 @@ def _filter(top: _Section, i: int, f: Any) -> FilterSlot:
     order = s.get("order", 2, int)
     if order not in (1, 2):
         s.fail("order", f"must be 1 or 2, got {order}")
-    out = FilterSlot(name=name, where=where, form=form, objects=objects, off=off, type=type_obj,
+    out = model.FilterSlot(name=name, where=where, form=form, objects=objects, off=off, type=type_obj,
                      type_on=type_on, type_off=type_off, denominator_sign=sign,
-                     discretization=s.choice("discretization", DISCRETIZATIONS, "tustin_prewarp_fz"),
+                     discretization=s.choice("discretization", model.DISCRETIZATIONS, "tustin_prewarp_fz"),
                      min_hz=s.positive("min_hz", None), max_hz=s.positive("max_hz", None),
                      order=order)
     s.done()
