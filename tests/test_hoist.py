@@ -116,3 +116,23 @@ def test_no_hold_when_the_stiction_holds_the_load():
     axis = SimulatedAxis(load_plant("rigid").replace(tau_load=0.04), 1e-3, seed=1)
     trace, info = run_experiment(axis, LIMITS, TuningOptions())
     assert "hold" not in info and "hold" not in trace.phase
+
+
+#: A three-mass hoist of the campaign's class (load 7 x its Coulomb friction): its catch once
+#: stopped growing on a spring's swing (the fall then passed its bound), and once held, the
+#: load swinging on its springs slipped the motor in the standstill
+THREE_MASS_HOIST = dict(Jm=0.0008056276048198997, JL=0.03216139726953344, Kf=0.010682524123109587,
+                        Bm=0.0651129608478071, i=4.0, te=0.00016392947764199241, K=66.1897916614192,
+                        C=0.05799505121328, J2=0.023634068396143702, K2=1859.6819830865286,
+                        C2=2.393103768834481, noise=0.009964358755396705, tau_load=0.07703307284286583)
+
+
+def test_a_three_mass_hoist_is_held_and_settled_again_when_it_slips():
+    p = load_plant(THREE_MASS_HOIST)
+    axis = SimulatedAxis(p, 1e-3, seed=4)
+    trace, info = run_experiment(axis, Limits(10.0, 300.0, 500.0, None, p.Jm), TuningOptions())
+    hold = info["hold"]
+    assert abs(hold["holding_torque_nm"] - p.tau_load) <= p.Kf
+    assert hold["fall_travel_rad"] <= hold["bound"]["travel_rad"]
+    assert hold["fall_speed_rad_s"] <= hold["bound"]["speed_rad_s"]
+    assert {"noise", "excitation2-"} <= set(trace.phase)

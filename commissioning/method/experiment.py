@@ -214,10 +214,22 @@ class _Runner:
         positions: list[float] = []
         vs: list[float] = []
         k = 0
+        holder = None
         while k < n_noise:
             self.cycle(self.hold_nm)
             vs.append(self.velocity)
             k += 1
+            if holder is not None and k == n_noise and friction.moving_at_rest(np.array(vs)) \
+                    and self.hold_record.settled <= hold.MAX_SETTLES:
+                # it slipped at the holding torque: these samples are the hold's, settle again
+                start = len(ax.trace) - n_noise
+                for i in range(start, len(ax.trace)):
+                    ax.trace.phase[i] = excitation.HOLD
+                ax.phase = excitation.HOLD
+                self.hold_record = holder.settle_again(ax.trace.position_rad[start:], self.hold_record)
+                self.hold_nm = self.hold_record.holding_torque_nm
+                ax.phase = excitation.NOISE
+                vs, k = [], 0
             if self.hold_record is not None:
                 continue
             positions.append(self.last.position_rad)

@@ -58,6 +58,8 @@ ACCEL_FACTOR = 2.0
 SETTLE_CYCLES = 4
 #: Still this many cycles: at rest.
 REST_CYCLES = 20
+#: Settled again at most this many times when the axis slips in the standstill after the hold.
+MAX_SETTLES = 3
 #: Longest hold phase, s of machine time.
 MAX_HOLD_S = 30.0
 
@@ -131,7 +133,8 @@ class HoldRecord:
     """What holding the load found (result.json ``hold``): the holding torque (Nm, signed as
     commanded), the stiction band scanned (``band_low_nm``, ``band_high_nm``), the fall's fit
     (``fall_t0_nm``: load minus Coulomb friction, ``inertia_kg_m2``), the bound and the fall
-    measured (speed rad/s, travel rad from the start), the phase's duration (s)."""
+    measured (speed rad/s, travel rad from the start), the phase's duration (s), and how many
+    times the axis was settled (``settled``)."""
 
     holding_torque_nm: float
     band_low_nm: float
@@ -142,6 +145,7 @@ class HoldRecord:
     fall_speed_rad_s: float
     fall_travel_rad: float
     duration_s: float
+    settled: int = 1  # times the settling PI brought it to rest (more: it slipped in the standstill)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -253,16 +257,28 @@ class Holder:
         lo = self._scan(hi, -1.0)
         # the middle of the band, where the settling PI brings the axis to rest once more
         hold = self._settle(0.5 * (lo + hi), inertia)
+        self._inertia, self._hold = inertia, hold
         return HoldRecord(holding_torque_nm=float(-self.s * hold), band_low_nm=float(-self.s * lo),
                           band_high_nm=float(-self.s * hi), fall_t0_nm=float(-self.s * t0_nm),
                           inertia_kg_m2=inertia, bound=self.bound,
                           fall_speed_rad_s=float(self.fall_speed), fall_travel_rad=float(self.fall_travel),
                           duration_s=float((len(self.x) - 1) * self.ts))
 
+    def settle_again(self, positions_rad: list[float], record: HoldRecord) -> HoldRecord:
+        """The axis moved again at the holding torque (the samples since, ``positions_rad``: a
+        load swinging on its springs slipped the motor): the settling PI once more from there;
+        the record with the torque it ends at."""
+        self.x.extend(float(p) for p in positions_rad)
+        self.u.extend([self._hold] * len(positions_rad))
+        self._hold = self._settle(self._hold, self._inertia)
+        return dataclasses.replace(record, holding_torque_nm=float(-self.s * self._hold),
+                                   settled=record.settled + 1,
+                                   duration_s=float((len(self.x) - 1) * self.ts))
+
     def _catch(self) -> None:
         u = self.jm * self.a0 / ACCEL_FACTOR
         v_prev = self._speed(-1)
-        growing = True
+        growing, v_top = True, math.inf
         while True:
             u = min(self.tau_bar, u * (CATCH_GROWTH if growing else STOP_GROWTH))
             self._cycle(u)
@@ -273,7 +289,9 @@ class Holder:
             if growing:
                 self._follow_acceleration((v - v_prev) / self.ts)
             if growing and v < v_prev:
-                growing = False
+                growing, v_top = False, v_prev
+            elif not growing and v > v_top:
+                growing = True  # it fell faster again: the slowing was a spring's swing, not the load held
             if u >= self.tau_bar and self._at_limit_cycles() > LATENCY_CYCLES:
                 self._check_heavy(v, v_prev)
             v_prev = v
