@@ -125,10 +125,12 @@ def commission_run(preset: str = "elastic") -> dict:
         cmd = [sys.executable, "-m", "commissioning.cli", "run", "--simulate", "--plant", preset,
                "--yes", "--out", str(out)]
         env = dict(os.environ, MPLBACKEND="Agg")
+        cpu0 = _children_cpu_s()
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMMISSION_TIMEOUT_S,
                               env=env, check=False)
         wall = time.perf_counter() - t0
+        cpu = _children_cpu_s() - cpu0
         ending = "exit 0"
         if proc.returncode != 0:
             last = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-1:] or ["?"]
@@ -139,7 +141,15 @@ def commission_run(preset: str = "elastic") -> dict:
     if cycles == 0:
         raise RuntimeError(f"commission wrote no trace ({ending})")
     return {"preset": preset, "cycles": cycles, "experiment_cycles": experiment, "wall_s": wall,
-            "ending": ending, "figures": figures}
+            "cpu_s": cpu, "ending": ending, "figures": figures}
+
+
+def _children_cpu_s() -> float:
+    """CPU time (user + system) of the ended child processes so far, theirs included, s."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def measure(sample_time_s: float = 1e-3) -> str:
@@ -174,7 +184,9 @@ def measure(sample_time_s: float = 1e-3) -> str:
             f"{r['wall_s']:.2f} s, the whole process ({r['ending']}; figures "
             f"{', '.join(r['figures']) or 'none'}): {rate:,.0f} cycles/s, ratio {rate / bare:.2f} "
             f"to the bare loop; wall time {r['wall_s'] / machine:.2f} of the experiment's "
-            f"{machine:.2f} s of machine time.")
+            f"{machine:.2f} s of machine time; CPU {r['cpu_s']:.2f} s (the plot worker's included).")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines.append(f"Machine: {os.cpu_count()} cores, load average {load:.1f} at the end.")
     return "\n".join(f"- {line}" for line in lines)
 
 
