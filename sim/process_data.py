@@ -119,7 +119,8 @@ class ProcessDataExchange:
         """The TPDOs on the drive's bus (``stamp``: their date on the epoch clock, 0: now)."""
         network = self.network
         bus = network.bus
-        send_frame = getattr(bus, "send_frame", None)  # ours: no Message made twice
+        # ours: no Message made twice (a wrapper around it, a test's fault layer, gets send)
+        send_frame = bus.send_frame if isinstance(bus, DatedVirtualBus) else None
         with network.send_lock:
             for cob_id, payload in frames:
                 if send_frame is not None:

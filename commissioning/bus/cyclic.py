@@ -399,7 +399,7 @@ class CyclicExchange:
             self.unseen = (0, 0)
             self._lost_rows += 1
             return True
-        got = self._arrival()
+        got = self._arrival(sent - (LOST_TPDO_CYCLES + 2) * ts)
         if self._sync_start is None:
             self._sync_start = got - ANSWER_DELAY_CYCLES * ts
         n = max(int((got - self._sync_start) // ts), self._last_sync_n + 1)
@@ -427,14 +427,14 @@ class CyclicExchange:
         self._lost_since = None
         return True
 
-    def _arrival(self) -> float:
+    def _arrival(self, earliest: float) -> float:
         """When the last TPDO set came (perf_counter s): the bus's timestamp of its last frame
-        when it is one (python-can's virtual bus and SocketCAN stamp on the epoch clock), so
-        that the Notifier's or this thread's late wake-up does not move it to a later SYNC;
-        else now."""
+        when it is one (python-can's virtual bus and SocketCAN stamp on the epoch clock) and
+        falls between ``earliest`` and now, so that the Notifier's or this thread's late wake-up
+        does not move it to a later SYNC; else (another clock: a hardware timestamp) now."""
         now = time.perf_counter()
         date = self._set_stamp - self._epoch_offset_s
-        return date if now - 1.0 < date <= now else now
+        return date if earliest <= date <= now else now
 
     def _realtime_exchange(self, frames, timeout_s: float) -> None:
         """RPDOs now (the window after the last TPDOs), SYNC at its date, the TPDOs within
