@@ -3,6 +3,7 @@ figures, the late and lost cycles flagged in the trace and accounted for by the 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 
@@ -29,6 +30,20 @@ def _drive(channel, **kw):
     return SimulatedDrive(load_plant("rigid"), channel, interface="virtual", seed=3, clock="realtime", **kw)
 
 
+@contextlib.contextmanager
+def _connected(channel, periodic_sync=False, **drive_kw):
+    """A simulated drive on its own clock and a realtime session connected to it over a virtual
+    bus: yields (drive, session, torque axis)."""
+    with _drive(channel, **drive_kw) as drive:
+        bus = open_bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="realtime", periodic_sync=periodic_sync) as s:
+                s.connect()
+                yield drive, s, s.torque_axis()
+        finally:
+            bus.shutdown()
+
+
 def _wait_tpdo(cyclic, timeout_s=0.5):
     assert cyclic._rx_done.acquire(True, timeout_s), "no TPDO"
 
@@ -36,56 +51,42 @@ def _wait_tpdo(cyclic, timeout_s=0.5):
 def test_own_clock_ticks_without_sync_and_the_watchdog_counts_syncs(channel):
     """The drive's physics run on its timer; no SYNC for longer than the watchdog faults it
     although it keeps ticking (EMCY 0x8130, zero torque)."""
-    with _drive(channel, sync_watchdog_s=0.3) as drive:
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(20):
-                    axis.apply(0.5)
-                before = drive.cycles
-                time.sleep(0.1)  # no SYNC: the drive ticks by itself, the old torque held
-                assert drive.cycles - before >= 20
-                assert drive.state is DeviceState.OPERATION_ENABLED
-                assert drive.torque_demand_nm == pytest.approx(0.5, abs=1e-3)
-                time.sleep(0.5)
-                assert drive.state is DeviceState.FAULT
-                assert drive.value(0x603F) == 0x8130
-                assert drive.torque_demand_nm == 0.0
-        finally:
-            bus.shutdown()
+    with _connected(channel, sync_watchdog_s=0.3) as (drive, s, axis):
+        for _ in range(20):
+            axis.apply(0.5)
+        before = drive.cycles
+        time.sleep(0.1)  # no SYNC: the drive ticks by itself, the old torque held
+        assert drive.cycles - before >= 20
+        assert drive.state is DeviceState.OPERATION_ENABLED
+        assert drive.torque_demand_nm == pytest.approx(0.5, abs=1e-3)
+        time.sleep(0.5)
+        assert drive.state is DeviceState.FAULT
+        assert drive.value(0x603F) == 0x8130
+        assert drive.torque_demand_nm == 0.0
 
 
 def test_a_late_rpdo_holds_the_old_torque_another_cycle(channel):
     """An RPDO sent after its SYNC takes effect one SYNC later; the TPDO reports the torque held."""
-    with _drive(channel, sync_watchdog_s=None) as drive:
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(5):
-                    axis.apply(1.0)
-                cyclic = s.cyclic
-                cyclic.set_command(Command.ENABLE_OPERATION, Mode.CYCLIC_SYNCHRONOUS_TORQUE,
-                                   cyclic.torque_counts(2.0))
-                cyclic._rx_done.acquire(False)
-                cyclic._want = cyclic._all
-                cyclic.send(cyclic.sync)  # SYNC first ...
-                _wait_tpdo(cyclic)
-                for msg, _, _ in cyclic._rx_every:  # ... its RPDO after it: late
-                    cyclic.send(msg)
-                assert cyclic.torque_actual_nm == pytest.approx(1.0, abs=1e-3)
-                time.sleep(0.01)
-                assert drive.torque_demand_nm == pytest.approx(1.0, abs=1e-3)  # still held
-                cyclic._want = cyclic._all
-                cyclic.send(cyclic.sync)  # the next SYNC latches it
-                _wait_tpdo(cyclic)
-                assert drive.torque_demand_nm == pytest.approx(2.0, abs=1e-3)
-                assert cyclic.torque_actual_nm > 1.5  # after the drive's electrical lag
-        finally:
-            bus.shutdown()
+    with _connected(channel, sync_watchdog_s=None) as (drive, s, axis):
+        for _ in range(5):
+            axis.apply(1.0)
+        cyclic = s.cyclic
+        cyclic.set_command(Command.ENABLE_OPERATION, Mode.CYCLIC_SYNCHRONOUS_TORQUE,
+                           cyclic.torque_counts(2.0))
+        cyclic._rx_done.acquire(False)
+        cyclic._want = cyclic._all
+        cyclic.send(cyclic.sync)  # SYNC first ...
+        _wait_tpdo(cyclic)
+        for msg, _, _ in cyclic._rx_every:  # ... its RPDO after it: late
+            cyclic.send(msg)
+        assert cyclic.torque_actual_nm == pytest.approx(1.0, abs=1e-3)
+        time.sleep(0.01)
+        assert drive.torque_demand_nm == pytest.approx(1.0, abs=1e-3)  # still held
+        cyclic._want = cyclic._all
+        cyclic.send(cyclic.sync)  # the next SYNC latches it
+        _wait_tpdo(cyclic)
+        assert drive.torque_demand_nm == pytest.approx(2.0, abs=1e-3)
+        assert cyclic.torque_actual_nm > 1.5  # after the drive's electrical lag
 
 
 @pytest.mark.parametrize("periodic_sync", [False, True])
@@ -93,24 +94,17 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     """Against the drive on its own clock: the SYNC dates and counters are recorded; the trace
     flags as late exactly the cycles whose SYNC was late (the drive ticked once more with the old
     torque, unrecorded) or whose RPDO missed its SYNC (recorded: the torque the drive held)."""
-    with _drive(channel, sync_watchdog_s=None):
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime", periodic_sync=periodic_sync) as s:
-                s.connect()
-                axis = s.torque_axis()
-                commands = [0.2 * (k % 7) for k in range(300)]
-                late, held, rows = [], [], []
-                for k, tau in enumerate(commands):
-                    if k == 150:
-                        time.sleep(0.005)  # the master stalls: this SYNC goes out late
-                    axis.apply(tau)
-                    late.append(s.cyclic.sync_late or s.cyclic.rpdo_late)
-                    held.append(s.cyclic.rpdo_late)
-                    rows.append(len(axis.trace))  # this command's row is the last
-                timing = s.timing
-        finally:
-            bus.shutdown()
+    with _connected(channel, periodic_sync, sync_watchdog_s=None) as (drive, s, axis):
+        commands = [0.2 * (k % 7) for k in range(300)]
+        late, held, rows = [], [], []
+        for k, tau in enumerate(commands):
+            if k == 150:
+                time.sleep(0.005)  # the master stalls: this SYNC goes out late
+            axis.apply(tau)
+            late.append(s.cyclic.sync_late or s.cyclic.rpdo_late)
+            held.append(s.cyclic.rpdo_late)
+            rows.append(len(axis.trace))  # this command's row is the last
+        timing = s.timing
     t = axis.trace
     assert timing["pacing"] == "realtime" and timing["cycles"] >= 300
     assert set(timing["sync_period_ms"]) == {"p50", "p99", "max"}
@@ -167,36 +161,29 @@ def test_a_sync_the_drive_gets_round_to_late_runs_its_cycle_at_its_date(channel)
     drive's would, although they went out 20 ms later."""
     import can
 
-    with _drive(channel, sync_watchdog_s=None) as drive:
-        bus = open_bus(interface="virtual", channel=channel)
+    with _connected(channel, sync_watchdog_s=None) as (drive, s, axis):
+        for _ in range(5):
+            axis.apply(0.5)
+        cyclic = s.cyclic
+        s.cyclic.unsubscribe(s.network)  # read the TPDOs ourselves, with their stamps
+        late = can.Bus(interface="virtual", channel=channel)
         try:
-            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(5):
-                    axis.apply(0.5)
-                cyclic = s.cyclic
-                s.cyclic.unsubscribe(s.network)  # read the TPDOs ourselves, with their stamps
-                late = can.Bus(interface="virtual", channel=channel)
-                try:
-                    before = drive.cycles
-                    with drive._lock:  # the drive's process is busy when the SYNC comes
-                        sent = time.time()
-                        late.send(cyclic.sync)
-                        time.sleep(0.02)
-                    tpdo = None
-                    while tpdo is None or tpdo.arbitration_id not in {c.cob_id for c in s.pd.tpdos}:
-                        tpdo = late.recv(0.5)
-                        assert tpdo is not None, "no TPDO"
-                    got = time.time()
-                finally:
-                    late.shutdown()
-                    s.cyclic.subscribe(s.network)
-                assert got - sent >= 0.02
-                assert 0 <= tpdo.timestamp - sent < 0.5e-3  # dated by the drive's timer: 0.1 Ts on
-                assert drive.cycles - before == 1  # no cycle of its own: the SYNC was on time
+            before = drive.cycles
+            with drive._lock:  # the drive's process is busy when the SYNC comes
+                sent = time.time()
+                late.send(cyclic.sync)
+                time.sleep(0.02)
+            tpdo = None
+            while tpdo is None or tpdo.arbitration_id not in {c.cob_id for c in s.pd.tpdos}:
+                tpdo = late.recv(0.5)
+                assert tpdo is not None, "no TPDO"
+            got = time.time()
         finally:
-            bus.shutdown()
+            late.shutdown()
+            s.cyclic.subscribe(s.network)
+        assert got - sent >= 0.02
+        assert 0 <= tpdo.timestamp - sent < 0.5e-3  # dated by the drive's timer: 0.1 Ts on
+        assert drive.cycles - before == 1  # no cycle of its own: the SYNC was on time
 
 
 def _until(date_s: float) -> None:
@@ -207,30 +194,23 @@ def _until(date_s: float) -> None:
 def test_a_sync_more_than_half_a_cycle_late_lets_the_drive_run_a_cycle_without_it(channel):
     """By the SYNC's date: late by more than half a cycle, the drive ran that cycle on its own
     (the old command, no TPDO) before the SYNC's; a little late, it did not."""
-    with _drive(channel, sync_watchdog_s=None) as drive:
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime", periodic_sync=False) as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(5):
-                    axis.apply(0.5)
-                cyclic = s.cyclic
-                ticks = drive.clock.ticks
-                free = drive.clock.free_ticks
-                _until(cyclic._next_sync + 0.3e-3)  # the master 0.3 of a cycle late: within the window
-                axis.apply(0.5)
-                assert not cyclic.sync_late and drive.clock.free_ticks == free
-                for _ in range(3):
-                    axis.apply(0.5)
-                assert drive.clock.free_ticks == free and drive.clock.ticks == ticks + 4
-                _until(cyclic._next_sync + 0.8e-3)  # 0.8 of a cycle late: the drive ran one without it
-                axis.apply(0.5)
-                assert cyclic.sync_late and axis.trace.cycle_flags()[-1] == CYCLE_LATE
-                assert drive.clock.free_ticks == free + 1
-                assert drive.clock.ticks == ticks + 6
-        finally:
-            bus.shutdown()
+    with _connected(channel, sync_watchdog_s=None) as (drive, s, axis):
+        for _ in range(5):
+            axis.apply(0.5)
+        cyclic = s.cyclic
+        ticks = drive.clock.ticks
+        free = drive.clock.free_ticks
+        _until(cyclic._next_sync + 0.3e-3)  # the master 0.3 of a cycle late: within the window
+        axis.apply(0.5)
+        assert not cyclic.sync_late and drive.clock.free_ticks == free
+        for _ in range(3):
+            axis.apply(0.5)
+        assert drive.clock.free_ticks == free and drive.clock.ticks == ticks + 4
+        _until(cyclic._next_sync + 0.8e-3)  # 0.8 of a cycle late: the drive ran one without it
+        axis.apply(0.5)
+        assert cyclic.sync_late and axis.trace.cycle_flags()[-1] == CYCLE_LATE
+        assert drive.clock.free_ticks == free + 1
+        assert drive.clock.ticks == ticks + 6
 
 
 def test_the_cycle_threads_run_at_real_time_priority_and_the_collector_waits(channel):
