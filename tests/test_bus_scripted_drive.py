@@ -20,6 +20,7 @@ import pytest
 
 from commissioning.bus import DriveSession
 from commissioning.errors import DriveFaultError, UsageError
+from tests.support.cli import one_line_error
 from tests.support.scripted_drive import ScriptedDrive
 
 
@@ -201,10 +202,9 @@ def test_a_drive_whose_0x6502_names_no_cyclic_synchronous_torque_is_refused_befo
     peer.objects[(0x6502, 0)] = struct.pack("<I", 0x65)
     r = CliRunner().invoke(main, ["run", "--interface", "virtual", "--channel", channel, "--profile", "sim",
                                   "--dry-run", "--motor-inertia", "2.8e-4", "--out", str(tmp_path / "out")])
-    assert r.exit_code == 2, r.output
-    errors = [line for line in r.output.splitlines() if line.startswith("commission: error:")]
-    assert errors == ["commission: error: 0x6502 = 0x00000065: the drive names no cyclic synchronous torque "
-                      "(bit 9), the mode the experiment runs in; it cannot be commissioned with this tool"]
+    assert one_line_error(r, 2) == ("commission: error: 0x6502 = 0x00000065: the drive names no cyclic synchronous "
+                                    "torque (bit 9), the mode the experiment runs in; it cannot be commissioned "
+                                    "with this tool")
     controlwords = [struct.unpack("<H", v)[0] for i, _, v in peer.sdo_writes if i == 0x6040]
     assert all(cw & 0x0F != 0x0F for cw in controlwords), controlwords  # at most "disable voltage"
     assert all(cw & 0x0F != 0x0F for cw, _mode, _torque in peer.rpdo1)  # never enabled

@@ -20,6 +20,7 @@ import pytest
 from click.testing import CliRunner
 
 from commissioning.cli import main
+from tests.support.cli import one_line_error
 
 
 PASS_THROUGH = [1.0, 0.0, 0.0, 0.0, 0.0]
@@ -335,10 +336,7 @@ def test_limits_looser_than_the_drive_and_unsupported_cycle(tmp_path, args, frag
         before = _read_drive(channel)
         r = _commission(_bus_args(channel) + args + ["--yes", "--out", tmp_path / "o"])
         after = _read_drive(channel)
-    assert r.exit_code == 2, r.output
-    lines = [l for l in r.stderr.splitlines() if l.startswith("commission: error:")]
-    assert len(lines) == 1 and fragment in lines[0], r.stderr
-    assert "Traceback" not in r.output
+    assert fragment in one_line_error(r, 2)
     assert (after["kp"], after["ti"], after["biquads"]) == (before["kp"], before["ti"], before["biquads"])
     _assert_safe(after)
 

@@ -19,36 +19,33 @@ from commissioning.config import (
     resolve_limits,
 )
 from commissioning.errors import UsageError
+from tests.support.cli import one_line_error
 
 
 def _invoke(args):
     return CliRunner().invoke(main, args)
 
 
-def _one_line_error(result, code=2):
-    assert result.exit_code == code, (result.exit_code, result.output)
-    lines = [l for l in result.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("commission: error: ")
-    assert "Traceback" not in result.output
-    return lines[0]
+def _refused(result) -> str:
+    """Usage (exit 2), and the reason is the one line on stderr."""
+    return one_line_error(result, 2, alone=True)
 
 
 @pytest.mark.parametrize("option", ["--torque-limit", "--speed-limit", "--position-limit",
                                     "--motor-inertia", "--sample-time", "--max-step", "--tpdo-timeout"])
 @pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "-inf"])
 def test_limits_must_be_positive_finite(option, value):
-    line = _one_line_error(_invoke([option, value]))
+    line = _refused(_invoke([option, value]))
     assert option in line and "positive finite" in line
 
 
 def test_not_a_number():
-    line = _one_line_error(_invoke(["--torque-limit", "ten"]))
+    line = _refused(_invoke(["--torque-limit", "ten"]))
     assert "--torque-limit" in line and "ten" in line
 
 
 def test_max_step_above_speed_limit():
-    line = _one_line_error(_invoke(["--speed-limit", "100", "--max-step", "150"]))
+    line = _refused(_invoke(["--speed-limit", "100", "--max-step", "150"]))
     assert "--max-step 150 rad/s is above --speed-limit 100 rad/s" in line
 
 
@@ -63,13 +60,13 @@ def test_max_step_above_speed_limit():
     (["apply"], "Missing argument"),
 ])
 def test_bad_options(args, fragment):
-    assert fragment in _one_line_error(_invoke(args))
+    assert fragment in _refused(_invoke(args))
 
 
 def test_bad_plant(tmp_path):
     bad = tmp_path / "plant.toml"
     bad.write_text("Jm = -1\n")
-    assert "--plant" in _one_line_error(_invoke(["--plant", str(bad), "--out", str(tmp_path / "o")]))
+    assert "--plant" in _refused(_invoke(["--plant", str(bad), "--out", str(tmp_path / "o")]))
 
 
 def test_help_and_version():
@@ -101,11 +98,11 @@ def test_debug_shows_the_traceback():
 def test_bad_config_file(tmp_path, text, fragment):
     cfg = tmp_path / "machine.toml"
     cfg.write_text(text)
-    assert fragment in _one_line_error(_invoke(["--config", str(cfg)]))
+    assert fragment in _refused(_invoke(["--config", str(cfg)]))
 
 
 def test_missing_config_file(tmp_path):
-    assert "cannot read config file" in _one_line_error(_invoke(["--config", str(tmp_path / "none.toml")]))
+    assert "cannot read config file" in _refused(_invoke(["--config", str(tmp_path / "none.toml")]))
 
 
 def test_config_precedence(tmp_path):
@@ -163,26 +160,26 @@ def test_resolve_limits_against_the_drive():
 def test_analyze_bad_trace_file(tmp_path, text, fragment):
     p = tmp_path / "trace.csv"
     p.write_text(text)
-    assert fragment in _one_line_error(_invoke(["analyze", str(p), "--out", str(tmp_path / "o")]))
+    assert fragment in _refused(_invoke(["analyze", str(p), "--out", str(tmp_path / "o")]))
 
 
 def test_analyze_missing_path(tmp_path):
-    assert "no trace file or output folder" in _one_line_error(_invoke(["analyze", str(tmp_path / "none")]))
+    assert "no trace file or output folder" in _refused(_invoke(["analyze", str(tmp_path / "none")]))
 
 
 def test_apply_without_a_result(tmp_path):
-    assert "no result.json" in _one_line_error(_invoke(["apply", str(tmp_path)]))
+    assert "no result.json" in _refused(_invoke(["apply", str(tmp_path)]))
     (tmp_path / "result.json").write_text("{not json")
-    assert "cannot read" in _one_line_error(_invoke(["apply", str(tmp_path)]))
+    assert "cannot read" in _refused(_invoke(["apply", str(tmp_path)]))
     (tmp_path / "result.json").write_text('{"schema": 1}')
-    assert "not a commissioning result" in _one_line_error(_invoke(["apply", str(tmp_path)]))
+    assert "not a commissioning result" in _refused(_invoke(["apply", str(tmp_path)]))
 
 
 def test_no_such_can_channel(tmp_path):
     """A bus that cannot be opened: exit 4 (BusError), one line."""
     r = _invoke(["--interface", "socketcan", "--channel", "nosuchcan7", "--motor-inertia", "1e-3",
                  "--position-limit", "10", "--out", str(tmp_path / "o")])
-    assert "cannot open the CAN bus" in _one_line_error(r, code=4)
+    assert "cannot open the CAN bus" in one_line_error(r, 4, alone=True)
 
 
 def test_tuning_options_from_an_earlier_result_overridden():
@@ -203,7 +200,7 @@ def test_output_folder_in_the_way_fails_before_the_bus(tmp_path):
     blocker.write_text("x")
     r = _invoke(["--interface", "socketcan", "--channel", "nosuchcan7", "--motor-inertia", "1e-3",
                  "--out", str(blocker / "sub")])
-    assert "cannot use the output folder" in _one_line_error(r, code=11)
+    assert "cannot use the output folder" in one_line_error(r, 11, alone=True)
 
 
 def test_apply_with_other_design_limits(tmp_path):
@@ -216,6 +213,6 @@ def test_apply_with_other_design_limits(tmp_path):
 
     (tmp_path / "result.json").write_text(json.dumps(make_result(with_biquads=False)))
     r = _invoke(["apply", str(tmp_path), "--torque-limit", "5"])
-    assert "designed for" in _one_line_error(r)
+    assert "designed for" in _refused(r)
     r = _invoke(["apply", str(tmp_path), "--sample-time", "0.002"])
-    assert "differs from the result's" in _one_line_error(r)
+    assert "differs from the result's" in _refused(r)

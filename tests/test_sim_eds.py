@@ -21,6 +21,7 @@ from commissioning.profiles import load_profile, resolve_units, tuning_writes
 from sim import SimulatedDrive, load_plant
 from sim.loop import BiquadFilter, VelocityLoop
 from sim.physics import PlantSimulator
+from tests.support.cli import one_line_error
 
 EDS_DIR = Path(__file__).parent / "data" / "eds"
 EPOS4 = EDS_DIR / "maxon_EPOS4_0110h_6551h.eds"
@@ -232,8 +233,7 @@ def test_sim_drive_cli_refuses_what_it_cannot_present(args, tmp_path):
     from sim.cli import cli
 
     result = CliRunner().invoke(cli, ["--interface", "virtual", "--channel", str(tmp_path), *args])
-    assert result.exit_code == 2, result.output
-    assert result.output.startswith("sim-drive: ") and result.output.count("\n") == 1
+    one_line_error(result, 2, prefix="sim-drive: ", alone=True)
 
 
 # --- the tuning objects of the vendor-modelled profiles --------------------------------------------

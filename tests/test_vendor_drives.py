@@ -20,6 +20,7 @@ import pytest
 from click.testing import CliRunner
 
 from commissioning.cli import main
+from tests.support.cli import one_line_error
 
 EDS_DIR = Path(__file__).parent / "data" / "eds"
 ELMO = EDS_DIR / "Elmo_Gold.dcf"
@@ -96,9 +97,7 @@ def test_a_vendor_dictionary_through_coarse_units_finds_the_same_axis(tmp_path, 
 ])
 def test_values_that_are_no_limit_are_named_and_the_operators_asked_for(tmp_path, eds, args, line):
     r, result = _commission(tmp_path / "out", "--eds", eds, "--profile", "cia402", *args)
-    assert r.exit_code == 2, r.output
-    error = [x for x in r.output.splitlines() if x.startswith("commission: error:")]
-    assert error == [f"commission: error: {line}"], r.output
+    assert one_line_error(r, 2) == f"commission: error: {line}"
     assert result is None  # nothing ran
 
 
@@ -119,10 +118,8 @@ def test_a_drive_without_csv_is_not_written_when_nothing_could_check_it(tmp_path
                                   "--out", str(tmp_path / "out"), "--eds", str(EPOS4), "--profile", "epos4",
                                   *LIMITS, "--increments-per-rev", "65536", "--rated-torque", "10",
                                   "--torque-constant", "1"])
-    assert r.exit_code == 2, r.output
-    error = [x for x in r.output.splitlines() if x.startswith("commission: error:")]
-    assert error == ["commission: error: 0x6502 = 0x00000225: the drive names no cyclic synchronous velocity "
-                     "(bit 8), the mode the verification step runs in, so nothing written could be checked: "
-                     "give --dry-run (the parameters are in the outputs)"], r.output
+    assert one_line_error(r, 2) == ("commission: error: 0x6502 = 0x00000225: the drive names no cyclic synchronous "
+                                    "velocity (bit 8), the mode the verification step runs in, so nothing written "
+                                    "could be checked: give --dry-run (the parameters are in the outputs)")
     assert not (tmp_path / "out" / "result.json").exists()  # nothing ran
     assert "Written" not in r.output

@@ -139,15 +139,6 @@ def _same(a: float, b: float) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
-def one_line_error(result, code: int) -> str:
-    """The CLI failed with ``code`` and said why in exactly one line, with no traceback."""
-    assert result.exit_code == code, (result.exit_code, result.output, repr(result.exception))
-    lines = [line for line in result.stderr.splitlines() if line.startswith("commission: error: ")]
-    assert len(lines) == 1, result.stderr
-    assert "Traceback" not in result.output
-    return lines[0]
-
-
 def read_partial_trace(out: Path):
     """The trace the failed run left on disk (it must be there and readable)."""
     path = out / "trace.csv"

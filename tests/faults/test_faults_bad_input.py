@@ -7,16 +7,14 @@ Each case must fail with the tool's own error type and one clear line naming wha
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from click.testing import CliRunner
 
-from commissioning.bus import pdo
 from commissioning.cli import main
 from commissioning.errors import UsageError
 from sim.plant import PlantError, load_plant
+from tests.support.cli import one_line_error
 
 # --- plant files --------------------------------------------------------------------------
 GOOD = "Jm = 2.8e-4\nJL = 0.007\nKf = 0.05\nBm = 0.032\ni = 5.0\nte = 2.5e-4\n"
@@ -74,7 +72,6 @@ def test_plant_file_that_is_a_folder(tmp_path):
 # --- the process data ---------------------------------------------------------------------
 # The tool reads no DBC: it maps the PDOs its drive profile names and writes their DBC itself
 # (tests/test_bus_pdo.py refuses the mappings it cannot carry; tests/test_profiles.py the files).
-from commissioning.errors import UsageError
 
 
 def test_a_profile_whose_pdo_names_an_object_the_drive_lacks(tmp_path):
@@ -111,8 +108,6 @@ def test_analyze_a_bad_trace(tmp_path, text, fragment):
     result = CliRunner().invoke(main, ["analyze", str(path), "--torque-limit", "10", "--speed-limit", "300",
                                        "--position-limit", "500", "--max-step", "200",
                                        "--motor-inertia", "2.8e-4", "--out", str(tmp_path / "out")])
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("commission: error: "), result.stderr
-    assert fragment in lines[0] and str(path) in lines[0]
+    line = one_line_error(result, 2, alone=True)
+    assert fragment in line and str(path) in line
     assert not (tmp_path / "out" / "result.json").exists()

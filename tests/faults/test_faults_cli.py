@@ -14,7 +14,8 @@ import json
 import math
 
 import pytest
-from campaign import assert_trace_within, one_line_error, read_partial_trace
+from campaign import assert_trace_within, read_partial_trace
+from tests.support.cli import one_line_error
 
 from tests.support.canopen_faults import (
     ABORT_CANNOT_STORE,

@@ -15,7 +15,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from campaign import JM, one_line_error
+from campaign import JM
+from tests.support.cli import one_line_error
 from click.testing import CliRunner
 
 from commissioning.cli import main

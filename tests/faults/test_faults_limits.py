@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from campaign import JM, assert_trace_within, one_line_error, read_partial_trace
+from campaign import JM, assert_trace_within, read_partial_trace
+from tests.support.cli import one_line_error
 from click.testing import CliRunner
 
 from commissioning.cli import main

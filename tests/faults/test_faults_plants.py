@@ -10,7 +10,8 @@ import json
 import math
 
 import pytest
-from campaign import assert_trace_within, one_line_error, read_partial_trace
+from campaign import assert_trace_within, read_partial_trace
+from tests.support.cli import one_line_error
 
 from sim.plant import PRESETS
 
