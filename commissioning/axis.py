@@ -93,10 +93,14 @@ class Axis(abc.ABC):
         if not math.isfinite(torque_nm):
             raise CommissioningError(f"refusing a non-finite torque command {torque_nm!r}")
         velocity, position = self._apply(float(torque_nm))
-        for held in self._unrecorded(float(torque_nm)):  # cycles the drive ran unseen: holes, on the time axis
+        for held, measured in self._unrecorded(float(torque_nm)):  # cycles the drive ran unseen
             self._cycles += 1
-            self.trace.append(AxisSample(self._cycles * self.sample_time_s, held, float(velocity),
-                                         float(position)), self.phase, CYCLE_LOST)
+            if measured is None:  # a hole, on the time axis
+                self.trace.append(AxisSample(self._cycles * self.sample_time_s, held, float(velocity),
+                                             float(position)), self.phase, CYCLE_LOST)
+            else:  # its measurement came, unawaited: as the drive ran it, flagged
+                self.trace.append(AxisSample(self._cycles * self.sample_time_s, held, float(measured[0]),
+                                             float(measured[1])), self.phase, CYCLE_LATE)
         self._cycles += 1
         sample = AxisSample(self._cycles * self.sample_time_s, float(torque_nm),
                             float(velocity), float(position))
@@ -108,10 +112,12 @@ class Axis(abc.ABC):
                               self.phase, cycle)
         return sample
 
-    def _unrecorded(self, torque_nm: float) -> list[float]:
-        """The torques (``torque_nm`` the one commanded now) of the cycles the drive ran since the last one whose measurement the
-        back end never saw (a real-time bus: SYNCs answered unseen); each gets a row, flagged
-        :data:`CYCLE_LOST` (its measurement a hole), so the time axis keeps every cycle."""
+    def _unrecorded(self, torque_nm: float) -> list[tuple[float, tuple[float, float] | None]]:
+        """The cycles the drive ran since the last one that the back end did not take (a
+        real-time bus: SYNCs answered while it was not waiting), oldest first: the torque each
+        held (``torque_nm`` the one commanded now) and its (velocity, position) if it came, else
+        None. Each gets a row, flagged :data:`CYCLE_LATE` (its measurement as the drive sent it)
+        or :data:`CYCLE_LOST` (a hole), so the time axis keeps every cycle."""
         return []
 
     def _cycle_record(self, torque_nm: float) -> tuple[float, str]:

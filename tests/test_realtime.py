@@ -123,11 +123,17 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     for k, tau in enumerate(commands):
         first, own = rows[k - 1] if k else 0, rows[k] - 1
         # SYNCs the drive answered unseen (the periodic SYNC ran on through a stall): a row each,
-        # a hole, holding the old torque or, from the SYNC the RPDO belonged to, this one
+        # holding the old torque or, from the SYNC the RPDO belonged to, this one; late with the
+        # measurement the drive sent when it came while we were not waiting, else a hole
         for r in range(first, own):
-            assert flags[r] == CYCLE_LOST and t.torque_nm[r] in (previous, tau)
+            assert flags[r] in (CYCLE_LATE, CYCLE_LOST) and t.torque_nm[r] in (previous, tau)
         if periodic_sync and k == 150:
-            assert own > first  # the 5 ms stall: rows for the SYNCs it missed, the time axis whole
+            # the 5 ms stall: rows for the SYNCs it missed, the time axis whole, and their sets
+            # (which came while the master slept) used: measurements between their neighbours'
+            assert own > first
+            assert all(flags[r] == CYCLE_LATE for r in range(first, own))
+            pos = t.position_rad[first - 1:own + 1]
+            assert pos == sorted(pos)  # the torques are >= 0: the axis never runs back
         if flags[own] != CYCLE_LOST:
             assert (flags[own] == CYCLE_LATE) == late[k]
             assert t.torque_nm[own] == (previous if held[k] else tau)

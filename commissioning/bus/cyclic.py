@@ -21,6 +21,7 @@ for the cycle timeout still fails the cycle.
 
 from __future__ import annotations
 
+import collections
 import gc
 import struct
 import threading
@@ -137,6 +138,9 @@ class CyclicExchange:
         #: before, that no cycle of ours took (a stall), as (before the SYNC the RPDOs belonged
         #: to: the torque held, from it: the new one); the trace gives each a row (a hole).
         self.unseen = (0, 0)
+        #: For each of those SYNCs, oldest first: its set's (velocity rad/s, position rad) when it
+        #: came while we were not waiting for it (:attr:`_sets`), else None (a hole).
+        self.unseen_samples: list[tuple[float, float] | None] = []
         self._lost_rows = 0  # cycles recorded lost since the last set taken
         self._lost_since: float | None = None
         self._next_sync = None
@@ -180,6 +184,9 @@ class CyclicExchange:
         # set (a bare Lock is cheaper than an Event here)
         self._rx_done = threading.Lock()
         self._rx_done.acquire()
+        #: The last TPDO sets as they came, awaited or not: (bus timestamp, velocity and
+        #: position counts), so a SYNC answered while we were not waiting keeps its measurement.
+        self._sets: collections.deque = collections.deque(maxlen=64)
         #: The bus's timestamp of the frame that completed the last TPDO set (epoch s), and the
         #: epoch clock less perf_counter: when the set came, not when this thread woke up.
         self._set_stamp = 0.0
@@ -264,6 +271,7 @@ class CyclicExchange:
         unpack = codec.struct.unpack
         fields = [(i, role) for i, role in enumerate(codec.roles) if role is not None]
         raw, stats, bit, name = self._raw, self.stats, 1 << k, codec.name.lower()
+        sets, last = self._sets, k == len(self.pd.tpdos) - 1
 
         def on_tpdo(can_id, data, timestamp) -> None:
             try:
@@ -274,6 +282,8 @@ class CyclicExchange:
             for i, role in fields:
                 raw[role] = values[i]
             stats[name] += 1
+            if last:  # a drive sends a SYNC's TPDOs in order: the set is whole
+                sets.append((timestamp, raw["velocity"], raw["position"]))
             want = self._want
             if want & bit:
                 want &= ~bit
@@ -421,11 +431,25 @@ class CyclicExchange:
         unseen = max(0, n - self._last_sync_n - 1 - self._lost_rows) if self._last_sync_n >= 0 else 0
         new = min(unseen, max(0, n - belongs))  # those from the SYNC the RPDOs belonged to
         self.unseen = (unseen - new, new)
+        self.unseen_samples = self._samples_of(range(n - unseen, n), ts) if unseen else []
         self._lost_rows = 0
         self._last_sync_n = n
         self.lost = self._lost_since is not None
         self._lost_since = None
         return True
+
+    def _samples_of(self, syncs: range, ts: float) -> list[tuple[float, float] | None]:
+        """The measurement of each SYNC in ``syncs`` from the sets that came (by their bus
+        timestamps on the SYNC grid), None for one that did not come or has no usable stamp."""
+        found: dict[int, tuple[float, float]] = {}
+        now, start = time.perf_counter(), self._sync_start
+        for stamp, velocity, position in self._sets:
+            date = stamp - self._epoch_offset_s
+            if now - 1.0 <= date <= now:
+                m = int((date - start) // ts)
+                if m in syncs and m not in found:
+                    found[m] = (velocity * self._velocity_scale, position * self._position_scale)
+        return [found.get(m) for m in syncs]
 
     def _arrival(self, earliest: float) -> float:
         """When the last TPDO set came (perf_counter s): the bus's timestamp of its last frame

@@ -45,15 +45,16 @@ class CanTorqueAxis(Axis):
         s._cycle(Mode.CYCLIC_SYNCHRONOUS_TORQUE, False)
         return cyclic.velocity_rad_s, cyclic.position_rad
 
-    def _unrecorded(self, torque_nm: float) -> list[float]:
+    def _unrecorded(self, torque_nm: float) -> list[tuple[float, tuple[float, float] | None]]:
         """Realtime: the SYNCs the drive answered since the last set we took, that no row has
         (a stall longer than a cycle): the torque each held, the previous one before the SYNC
-        the RPDOs belonged to, ``torque_nm`` from it (:attr:`.cyclic.CyclicExchange.unseen`)."""
+        the RPDOs belonged to, ``torque_nm`` from it (:attr:`.cyclic.CyclicExchange.unseen`),
+        and its measurement when its set came while we were not waiting (else None: a hole)."""
         s = self._session
         if s.pacing != "realtime" or s.cyclic.unseen == (0, 0):
             return []
         before, after = s.cyclic.unseen
-        return [self._previous_nm] * before + [torque_nm] * after
+        return list(zip([self._previous_nm] * before + [torque_nm] * after, s.cyclic.unseen_samples))
 
     def _cycle_record(self, torque_nm: float) -> tuple[float, str]:
         """In realtime the cycle's flag (see :mod:`.timing`): lost when its TPDOs were; late when
