@@ -243,6 +243,15 @@ class _Runner:
                                      self.limits.motor_inertia_kg_m2, self.ts, detect)
                 self.hold_record = holder.run()
                 self.hold_nm = self.hold_record.holding_torque_nm
+                if abs(self.hold_nm) > hold.HOLD_MAX_SHARE * self.limits.torque_nm:
+                    exc = IdentificationError(
+                        f"the load takes {abs(self.hold_nm):.3g} Nm of the {self.limits.torque_nm:g} Nm "
+                        f"torque limit to hold: the experiment needs at least "
+                        f"{1 - hold.HOLD_MAX_SHARE:.0%} of it beside the load (to move and to brake "
+                        f"along it); give --torque-limit {abs(self.hold_nm) / hold.HOLD_MAX_SHARE:.3g} "
+                        "or more if the drive has it")
+                    exc.hold = self.hold_record.to_dict()
+                    raise exc
                 ax.phase = excitation.NOISE
                 self.report(ax.phase, 0.0)
                 vs, k = [], 0

@@ -58,6 +58,10 @@ ACCEL_FACTOR = 2.0
 SETTLE_CYCLES = 4
 #: Still this many cycles: at rest.
 REST_CYCLES = 20
+#: A holding torque beyond this share of the torque limit is refused: the experiment's moves and
+#: the supervisor's brakes have only the rest of it along the load (a two-mass hoist held at 0.56
+#: of the limit passed the speed limit on its spring's swing, braking with 0.44 of it)
+HOLD_MAX_SHARE = 0.5
 #: Settled again at most this many times when the axis slips in the standstill after the hold.
 MAX_SETTLES = 3
 #: Longest hold phase, s of machine time.
@@ -292,8 +296,9 @@ class Holder:
                 growing, v_top = False, v_prev
             elif not growing and v > v_top:
                 growing = True  # it fell faster again: the slowing was a spring's swing, not the load held
-            if u >= self.tau_bar and self._at_limit_cycles() > LATENCY_CYCLES:
-                self._check_heavy(v, v_prev)
+            n_limit = self._at_limit_cycles()
+            if u >= self.tau_bar and n_limit > LATENCY_CYCLES:
+                self._check_heavy(v, self._speed(-1 - n_limit), n_limit)
             v_prev = v
 
     def _follow_acceleration(self, accel_rad_s2: float) -> None:
@@ -315,10 +320,12 @@ class Holder:
             n += 1
         return n
 
-    def _check_heavy(self, v: float, v_prev: float) -> None:
-        """At the torque limit the fall still accelerates, or decelerates too little to stop
-        within the bound: the load is beyond the limit (IdentificationError with the figures)."""
-        decel = (v_prev - v) / self.ts
+    def _check_heavy(self, v: float, v_start: float, n_limit: int) -> None:
+        """At the torque limit (for ``n_limit`` cycles, from ``v_start``) the fall still
+        accelerates, or decelerates too little to stop within the bound: the load is beyond the
+        limit (IdentificationError with the figures). The mean over those cycles: a two-mass
+        motor swings on its spring from one cycle to the next."""
+        decel = (v_start - v) / (n_limit * self.ts)
         fell = abs(self.x[-1] - self.start)
         ahead = math.inf if decel <= 0 else v * v / (2.0 * decel)
         if fell + ahead <= self.bound.travel_rad:
@@ -348,11 +355,16 @@ class Holder:
         return float(self.u[end]), None
 
     def _settle(self, u: float, inertia: float | None) -> float:
-        """From ``u``, a speed PI on the inertia the fall showed (Jm when it showed none:
-        Kp = J / (SETTLE_CYCLES Ts), Ti = 4 SETTLE_CYCLES Ts) until the axis stays still; the
-        torque of its integral then."""
-        kp = (inertia or self.jm) / (SETTLE_CYCLES * self.ts)
-        ki = kp * self.ts / (4.0 * SETTLE_CYCLES * self.ts)
+        """From ``u``, a speed PI until the axis stays still; the torque of its integral then.
+
+        Kp = Jm / (SETTLE_CYCLES Ts): at high frequency a two-mass motor is Jm alone, so the
+        loop closes there at most at 1 / (SETTLE_CYCLES Ts) (on the inertia the fall showed it
+        crossed at 1600 rad/s on a 6.5 Jm three-mass axis and never settled); Ti = 4 J /
+        Kp with J the inertia the fall showed (Jm when it showed none): the PI's zero a
+        quarter of the whole axis's crossover."""
+        j = max(inertia or self.jm, self.jm)
+        kp = self.jm / (SETTLE_CYCLES * self.ts)
+        ki = kp * self.ts / (4.0 * j / kp)
         while not self._still():
             v = self._speed(-1)
             u = min(self.tau_bar, max(0.0, u + ki * v))
