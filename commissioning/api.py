@@ -25,20 +25,14 @@ from pathlib import Path
 from typing import Any
 
 from . import outputs, result_check, trace_io
-from .commands._common import (
-    Connection,
-    check_drive_modes,
+from .commands._common import prepare_out
+from .commands.connect import Connection, check_drive_modes, open_drive, set_sample_time
+from .commands.report import compare_results, show_drive, show_limits, show_result
+from .commands.write import (
     check_same_model,
     check_verification_step,
-    compare_results,
     drive_record,
     limits_dict,
-    open_drive,
-    prepare_out,
-    set_sample_time,
-    show_drive,
-    show_limits,
-    show_result,
     write_and_verify,
 )
 from .bus.timing import describe as describe_timing

@@ -6,6 +6,7 @@
 
 Each turns :class:`commissioning.config.Settings` into the library's arguments, prints the report
 (``_common.Console``) and asks before writing; errors name the command line's options.
-``_common`` holds what the library and the commands share: opening the drive, the report,
-writing and verifying.
+What the library and the commands share lives by concept: :mod:`.connect` (opening the drive,
+real or simulated), :mod:`.report` (the lines printed), :mod:`.write` (asking, writing,
+verifying, putting back), ``_common`` (the console and the output folder).
 """

@@ -13,7 +13,9 @@ from pathlib import Path
 from ..api import Result, run_apply
 from ..config import Settings, settings_limits
 from ..limit_merge import CLI_NAMES
-from ._common import Connection, Console, default_out_dir, may_write
+from ._common import Console, default_out_dir
+from .connect import Connection
+from .write import may_write
 
 
 def apply_result(folder: str | Path, s: Settings, console: Console | None = None) -> Result:

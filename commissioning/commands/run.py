@@ -8,7 +8,9 @@ from ..api import Result, run_commissioning
 from ..config import Settings, settings_limits, tuning_options
 from ..limit_merge import CLI_NAMES
 from ..progress import Progress
-from ._common import Connection, Console, default_out_dir, may_write
+from ._common import Console, default_out_dir
+from .connect import Connection
+from .write import may_write
 
 
 def run(s: Settings, console: Console | None = None) -> Result:
