@@ -37,11 +37,12 @@ MAX_FIT_ERROR = 0.05
 # the stiff PI is designed to margins this much stricter than asked (dB, deg, Ms), for the
 # measured FRF's error: the asked margins must hold on the true plant
 STIFF_GUARD = (0.7, 2.0, 0.04)
-# the FRF is trusted up to the first frequency, from this fraction of the grid's top on (the
-# excitation's weakest octave and the extension above the grid), where its coherence falls
-# below the asked one; above it the stiff PI keeps the loop's gain below the gain margin
-# whatever the phase, on the upper envelope of the measured magnitude over a window of this
-# factor either way. A random plant with its resonance above the grid (peak 1294 rad/s, grid
+# the FRF is trusted up to the first point of the grid's top octave (from this fraction of its
+# top: the excitation's weakest) whose coherence falls below the asked one; above it the stiff
+# PI keeps the loop's gain below the gain margin whatever the phase, on the upper envelope of
+# the measured magnitude over a window of this factor either way. (Judged from points above
+# the grid too, it held a random two-mass axis whose coherence fell at 716 rad/s to Kp 0.044,
+# below eq. 13's, and its step then settled 66 % later than predicted.) A random plant with its resonance above the grid (peak 1294 rad/s, grid
 # top 628 rad/s, coherence 0.1-0.9 from 600 rad/s on) measured 20-40 % low there: its true
 # gain margin was 8.7 dB where the FRF said 11.6
 ENVELOPE_FROM = 0.5
@@ -441,7 +442,7 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
     """PI and filters of :func:`stiff_design` into ``d`` (eq. 13 and no filters kept, with a
     warning, when no PI keeps the margins). The ``unreliable`` grid points are left out, and
     with ``reliability`` (see :func:`design_from_frf`) the spectral zeros above the grid; above
-    the first unreliable point of the top octave only the gain is judged."""
+    the first unreliable point of the grid's top octave only the gain is judged."""
     if unreliable is not None:
         keep = ~np.asarray(unreliable, bool)
         w, h = np.asarray(w)[keep], np.asarray(h)[keep]
@@ -452,7 +453,7 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
         reliable, zero = (np.asarray(x, bool) for x in reliability(wm))
         keep = ~zero
         wm, loop0, reliable = wm[keep], loop0[keep], reliable[keep]
-        doubtful = np.flatnonzero((wm >= ENVELOPE_FROM * w[-1]) & ~reliable)
+        doubtful = np.flatnonzero((wm >= ENVELOPE_FROM * w[-1]) & (wm <= w[-1]) & ~reliable)
         if doubtful.size:
             trusted_to = float(wm[doubtful[0]])
             gain_only = wm >= trusted_to

@@ -45,8 +45,12 @@ def pi_response(kp: float, ti_s: float, omega_rad_s: np.ndarray, sample_time_s: 
 
 # --- the stiff rule: the smallest speed drop under a load torque the margins allow -------
 
-#: the integral times searched: from this many cycles ...
+#: the integral times searched: from this many cycles, and this many times the rigid-body time
+#: constant tp (the paper's Ti; below it the set-point filter's lag, whose pole sits at the
+#: PI's zero, and the friction the integral meets make the step settle later than predicted:
+#: three random plants of tp 0.06-5 s, 45-143 ms measured for 26-86 ms predicted) ...
 TI_MIN_CYCLES = 2.0
+TI_MIN_TP = 0.02
 #: ... up to this many times the rigid-body time constant tp (the paper's Ti), at least
 #: :data:`TI_MAX_CYCLES` cycles
 TI_MAX_TP = 3.0
@@ -58,6 +62,7 @@ N_KP = 48
 #: the objectives :func:`stiff_pi` knows: the smallest peak speed drop under a load-torque
 #: step (the default), or the largest integral gain Kp/Ti
 OBJECTIVES = ("drop", "integral")
+OBJECTIVE = "drop"
 #: the drop is flat in Ti near its optimum: of the PIs within this fraction of the smallest drop,
 #: the one with the largest integral gain (the load torque's error integrated away soonest)
 DROP_TOLERANCE = 0.03
@@ -152,7 +157,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
              sample_time_s: float, targets: margins_module.MarginTargets, kp_reference: float,
              ti_reference_s: float, noise_rms_rad_s: float = 0.0,
              max_torque_ripple_nm: float = math.inf, n_ti: int = N_TI,
-             n_kp: int = N_KP, objective: str = "drop",
+             n_kp: int = N_KP, objective: str | None = None,
              margin_loop: np.ndarray | None = None,
              gain_only: np.ndarray | None = None) -> StiffPI | None:
     """The PI with the smallest peak speed drop under a load-torque step (``objective``
@@ -181,6 +186,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     i.e. by Kp. On the benchmark's rigid plant the largest integral gain (Ti 5 ms) drops 0.43
     of eq. 13's, the smallest drop (Ti 29 ms, Kp 45 % higher) 0.39, both at the same margins.
     """
+    objective = OBJECTIVE if objective is None else objective
     if objective not in OBJECTIVES:
         raise ValueError(f"objective {objective!r}: one of {', '.join(OBJECTIVES)}")
     w = np.asarray(omega_rad_s, float)
@@ -230,7 +236,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         return load_step.peak_drop(kp, ti) if objective == "drop" else -kp / ti
 
     found = []  # (score, kp, ti) of every Ti with a feasible Kp
-    ti_lo = TI_MIN_CYCLES * sample_time_s
+    ti_lo = max(TI_MIN_CYCLES * sample_time_s, TI_MIN_TP * ti_reference_s)
     ti_hi = max(TI_MAX_TP * ti_reference_s, TI_MAX_CYCLES * sample_time_s)
     tis = np.geomspace(ti_lo, max(ti_hi, 2 * ti_lo), n_ti)
 
