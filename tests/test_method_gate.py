@@ -155,7 +155,9 @@ def test_reference_ignores_unreliable_points_and_weights_by_uncertainty():
 
 def test_input_notches_finds_the_zero_of_the_three_traits_law():
     bp = by_name("rigid")
-    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=0), LIMITS)
+    # the paper's plan (its two levels share their zeros at 2 pi speed / travel)
+    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=0), LIMITS,
+                                 TuningOptions(paper_mode=True))
     r = analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)
     w = np.array(r.frf.omega_rad_s)
     # the input power is not in the result: recompute it from the records the way analyze does

@@ -4,8 +4,11 @@ Knows nothing of the bus: it only calls ``axis.apply(torque_nm)`` and sets ``axi
 label recorded with every sample, so the analysis can re-split the trace from the labels alone:
 
 ``noise`` (zero torque), ``friction+`` and ``friction-`` (staircase, then zero torque until
-rest), ``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
-each, then zero torque until rest). Every cycle goes through the :class:`Supervisor`.
+rest), ``probe`` (default mode: the first short move the plan is sized on, :mod:`.excitation`),
+``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
+each, then zero torque until rest). Every cycle after the noise goes through the
+:class:`Supervisor`. A load beyond the stiction, which falls at zero torque, is held first
+(``hold``, :mod:`.hold`): every phase then runs around its holding torque instead of zero.
 """
 
 from __future__ import annotations
@@ -135,9 +138,20 @@ class _Runner:
                                           breakaway[excitation.FRICTION_NEG])
         load += self.hold_nm
         self.sup.load_torque_nm = load
-        # (ii) the four moves of the paper, around the holding torque
+        # (ii) the four moves of the paper, around the holding torque; in the default mode
+        # planned on the axis a first short move measures (the paper's assumes 2 Jm)
         levels = excitation.plan_levels(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
                                         lim.position_rad, lim.motor_inertia_kg_m2)
+        fit = None
+        if not opt.paper_mode:
+            fit = self.probe(kf, load - self.hold_nm)
+            if fit is not None:
+                levels = excitation.plan_levels_measured(lim.torque_nm - abs(self.hold_nm),
+                                                         lim.speed_rad_s, lim.position_rad, fit,
+                                                         lim.motor_inertia_kg_m2)
+                excitation.check_plan(levels)
+            else:
+                self.warnings.append("probe: the first move showed no inertia; the paper's plan (2 Jm)")
         phases = iter(excitation.EXCITATION_PHASES)
         for level in levels:
             for sign in (1.0, -1.0):
@@ -159,7 +173,35 @@ class _Runner:
             levels=[lv.to_dict() for lv in levels], warnings=list(self.warnings))
         if self.hold_record is not None:
             info["hold"] = self.hold_record.to_dict()
+        if fit is not None:
+            info["probe"] = fit.to_dict()
         return info
+
+    def probe(self, kf_nm: float, load_nm: float) -> excitation.ProbeFit | None:
+        """The adaptive plan's first short move (phase ``probe``): a push of
+        :data:`~.excitation.PROBE_PUSH_S` (:func:`~.excitation.probe_torque`), the opposite
+        torque until the speed is back at the motion threshold, then rest at the holding
+        torque. Returns what it showed (:func:`~.excitation.probe_fit`), or None."""
+        ax, lim = self.axis, self.limits
+        first = len(ax.trace)
+        ax.phase = excitation.PROBE
+        self.sup.new_move(excitation.PROBE)
+        self.report(ax.phase, 0.0)
+        a = excitation.probe_torque(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
+                                    lim.motor_inertia_kg_m2, kf_nm + abs(load_nm))
+        n_push = max(10, int(round(excitation.PROBE_PUSH_S / self.ts)))
+        for _ in range(n_push):
+            self.cycle(self.hold_nm + a)
+        for _ in range(int(excitation.PROBE_BRAKE_FACTOR * n_push)):
+            if self.velocity <= self.threshold:
+                break
+            self.cycle(self.hold_nm - a)
+        self.wait_rest(excitation.PROBE)
+        self.report(ax.phase, 1.0)
+        rec = ax.trace.arrays()
+        return excitation.probe_fit(rec["torque_nm"][first:], rec["position_rad"][first:],
+                                    rec["position_rad"][first - 1], self.hold_nm,
+                                    kf_nm + load_nm, self.ts)
 
     def _standstill(self, n_noise: int) -> list[float]:
         """The noise window's speeds. When the position leaves its start (a load beyond the
@@ -172,10 +214,22 @@ class _Runner:
         positions: list[float] = []
         vs: list[float] = []
         k = 0
+        holder = None
         while k < n_noise:
             self.cycle(self.hold_nm)
             vs.append(self.velocity)
             k += 1
+            if holder is not None and k == n_noise and friction.moving_at_rest(np.array(vs)) \
+                    and self.hold_record.settled <= hold.MAX_SETTLES:
+                # it slipped at the holding torque: these samples are the hold's, settle again
+                start = len(ax.trace) - n_noise
+                for i in range(start, len(ax.trace)):
+                    ax.trace.phase[i] = excitation.HOLD
+                ax.phase = excitation.HOLD
+                self.hold_record = holder.settle_again(ax.trace.position_rad[start:], self.hold_record)
+                self.hold_nm = self.hold_record.holding_torque_nm
+                ax.phase = excitation.NOISE
+                vs, k = [], 0
             if self.hold_record is not None:
                 continue
             positions.append(self.last.position_rad)
@@ -189,6 +243,15 @@ class _Runner:
                                      self.limits.motor_inertia_kg_m2, self.ts, detect)
                 self.hold_record = holder.run()
                 self.hold_nm = self.hold_record.holding_torque_nm
+                if abs(self.hold_nm) > hold.HOLD_MAX_SHARE * self.limits.torque_nm:
+                    exc = IdentificationError(
+                        f"the load takes {abs(self.hold_nm):.3g} Nm of the {self.limits.torque_nm:g} Nm "
+                        f"torque limit to hold: the experiment needs at least "
+                        f"{1 - hold.HOLD_MAX_SHARE:.0%} of it beside the load (to move and to brake "
+                        f"along it); give --torque-limit {abs(self.hold_nm) / hold.HOLD_MAX_SHARE:.3g} "
+                        "or more if the drive has it")
+                    exc.hold = self.hold_record.to_dict()
+                    raise exc
                 ax.phase = excitation.NOISE
                 self.report(ax.phase, 0.0)
                 vs, k = [], 0
