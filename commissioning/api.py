@@ -13,8 +13,7 @@ Each function does what its ``commission`` subcommand does (``commission run``, 
 Nothing is printed unless asked: ``report`` is called with each line of the report the CLI
 prints, ``progress(phase, fraction)`` as the experiment goes. Files are written only when
 ``out`` names a folder. Errors are :class:`~commissioning.errors.CommissioningError` subclasses
-whose messages name the arguments as spelled here (``limits.torque_nm``, ``sample_time_s``).
-"""
+whose messages name the arguments as spelled here (``limits.torque_nm``, ``sample_time_s``)."""
 
 from __future__ import annotations
 
@@ -24,108 +23,42 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import outputs, result_check, trace_io
-from .commands._common import prepare_out
+from . import outputs
+from .api_analyze import analyze
+from .api_apply import apply
+from .api_support import (
+    Report,
+    WriteDecision,
+    _check_verification,
+    _decide,
+    _dry_run_name,
+    _filter_slots,
+    _limit_travel,
+    _options,
+    _prepare_out,
+    _report,
+)
+from .bus.timing import describe as describe_timing
 from .commands.connect import Connection, check_drive_modes, open_drive, set_sample_time
-from .commands.report import compare_results, show_drive, show_limits, show_result
+from .commands.report import show_drive, show_limits, show_result
 from .commands.write import (
-    check_same_model,
-    check_verification_step,
     drive_record,
     limits_dict,
     write_and_verify,
 )
-from .bus.timing import describe as describe_timing
-from .config import merge_tuning_options
 from .errors import (
     CommissioningError,
     IdentificationError,
     InterruptedByOperator,
     UsageError,
-    VerificationFailedError,
 )
-from .limit_merge import API_NAMES, LIMIT_FIELDS, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
+from .limit_merge import API_NAMES, SIMULATED_TRAVEL_RAD, given_limits, merge_limits
 from .method import Limits, Result, TuningOptions
 from .method.experiment import ProgressCallback
-from .method.sections import DriveRecord
 
-#: Relative difference below which a re-analysis "reproduces" the earlier gains.
-REPRODUCE_RTOL = 1e-6
-
-#: ``write``: True, False, or a function of the result that decides (the CLI asks the operator).
-WriteDecision = bool | Callable[[Result], bool]
-
-
-
-class Report:
-    """Where the functions talk: ``say`` the report, ``note`` side remarks; both go to ``lines``
-    (None: nowhere). The CLI's :class:`commissioning.commands._common.Console` has the same two
-    methods and prints them on stdout and stderr."""
-
-    def __init__(self, lines: Callable[[str], Any] | None = None):
-        self._lines = lines
-
-    def say(self, text: str = "") -> None:
-        if self._lines is not None:
-            self._lines(text)
-
-    note = say
-
-
-def _report(report: Any) -> Any:
-    """A Console-like object (``say``, ``note``) from a line callback, a Console or None."""
-    if hasattr(report, "say") and hasattr(report, "note"):
-        return report
-    return Report(report)
-
-
-def _options(options: TuningOptions | Mapping[str, Any] | None,
-             base: Mapping[str, Any] | None = None) -> TuningOptions:
-    if isinstance(options, TuningOptions):
-        return options
-    if options is not None and not isinstance(options, Mapping):
-        raise UsageError(f"options must be a TuningOptions, a mapping of its fields or None, got {options!r}")
-    return merge_tuning_options(base, options)
-
-
-def _prepare_out(out: str | Path | None, console: Any, log_file: str | Path | None = None,
-                 names: Mapping[str, str] = API_NAMES) -> Path | None:
-    """Make the output folder now (fail before the experiment, not after); None: no files."""
-    if out is None:
-        return None
-    out_dir = Path(out)
-    prepare_out(out_dir, console, Path(log_file) if log_file is not None else None, names["log_file"])
-    return out_dir
-
-
-def _dry_run_name(names: Mapping[str, str]) -> str:
-    """How the caller says "write nothing": --dry-run on the command line, else write=False."""
-    return "--dry-run" if names.get("write", "").startswith("--dry-run") else "write=False"
-
-
-def _decide(write: WriteDecision, result: Result, console: Any, names: Mapping[str, str] = API_NAMES) -> bool:
-    if callable(write):
-        return bool(write(result))
-    if not write:
-        console.say(f"Not written: {names.get('write', 'write=False')}.")
-    return bool(write)
-
-
-def _check_verification(result: Result, written: Any, out_dir: Path | None) -> None:
-    v = result.verification
-    if v is not None and not v.passed:
-        where = f" (outputs in {out_dir})" if out_dir is not None else ""
-        exc = VerificationFailedError(f"verification failed: {v.reason}; {written.drive_holds}{where}")
-        exc.result = result
-        raise exc
-
-
-def _limit_travel(drive: Any, limits: Any, console: Any) -> None:
-    """The drive's own software position limits 0x607D around the start, for the session."""
-    window = drive.limit_travel(limits.position_rad)
-    if window is not None:
-        console.say(f"  drive's software position limits 0x607D set to {window[0]:.6g} .. {window[1]:.6g} rad "
-                    "for the session")
+#: The library's names (``commissioning`` exports the first three, with the method's types).
+__all__ = ["commission", "analyze", "apply", "run_commissioning", "Limits", "TuningOptions", "Result",
+           "Report", "WriteDecision"]
 
 
 def _offset_from_start(trace: Any) -> float:
@@ -134,8 +67,6 @@ def _offset_from_start(trace: Any) -> float:
         return 0.0
     return float(trace.position_rad[-1]) - float(trace.position_rad[0])
 
-
-# --- commission ------------------------------------------------------------------------------
 
 @dataclass
 class _Partial:
@@ -392,15 +323,6 @@ def _check_tuning_map(drive: Any, sample_time_s: float) -> None:
         raise UsageError(f"{e}: give --torque-constant (torque_constant_nm_per_a=)") from e
 
 
-def _filter_slots(profile: Any, units: Any = None):
-    """The profile's filter slots (and gain steps) for the design; None (as designed, for the
-    operator to set) for a profile without tuning objects."""
-    from .profiles import ProfileSlots
-
-    kt = getattr(units, "torque_constant_nm_per_a", None)
-    return ProfileSlots(profile, kt) if profile.has_tuning_objects else None
-
-
 def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: Any) -> bool:
     """Write what a failed run has (trace, result, step); True when something was written."""
     if out_dir is None:
@@ -421,225 +343,3 @@ def _save_partial(out_dir: Path | None, got: _Partial, node_id: int, console: An
             console.note(f"also: {again}")
             return False
     return True
-
-
-# --- analyze ---------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class _Kt:
-    """The torque constant where there is no drive (``_filter_slots`` reads it from units)."""
-
-    torque_constant_nm_per_a: float | None
-
-@dataclass
-class _NoDriveLimits:
-    """Stands in for the drive's limits when there is no drive: nothing to be tighter than."""
-
-    torque_nm: float | None = None
-    speed_rad_s: float | None = None
-    position_min_rad: float | None = None
-    position_max_rad: float | None = None
-
-
-def analyze(source: str | Path | Any, *, sample_time_s: float | None = None,
-            limits: Limits | Mapping[str, float] | None = None,
-            options: TuningOptions | Mapping[str, Any] | None = None, out: str | Path | None = None,
-            node_id: int = 1, report: Callable[[str], Any] | None = None, profile: Any = None,
-            torque_constant_nm_per_a: float | None = None) -> Result:
-    """The analysis again, offline, on a recorded trace (``commission analyze``); no bus.
-
-    ``source`` is an output folder, a trace CSV or a :class:`commissioning.axis.Trace`. Limits,
-    the sample time and the options not given come from the folder's result.json; a bare
-    trace needs all five limits (the sample time defaults to the median step of ``time_s``).
-    ``options`` as a mapping overrides the earlier run's options key by key. ``node_id`` is the
-    DCF's. ``profile`` (a shipped name, a TOML file or a DriveProfile; default: the earlier
-    result's drive profile where it is a shipped one) gives the filter slots the design places
-    its filters into, as the run on that drive does (``torque_constant_nm_per_a``: for gains in
-    current, their integer steps). Raises :class:`~commissioning.errors.IdentificationError`
-    when the data give no trustworthy model.
-    """
-    return run_analysis(source, given_limits(limits, API_NAMES), options, sample_time_s=sample_time_s,
-                        out=out, node_id=node_id, console=_report(report), names=API_NAMES,
-                        profile=profile, torque_constant_nm_per_a=torque_constant_nm_per_a)
-
-
-def _analysis_profile(profile: Any, earlier: Mapping[str, Any] | None, console: Any):
-    """The profile whose slots the offline design fills: the caller's, else the earlier
-    result's drive profile where it is a shipped one, else None (as designed)."""
-    from .profiles import DriveProfile, load_profile, shipped_profiles
-
-    if isinstance(profile, DriveProfile):
-        return profile
-    if profile is not None:
-        return load_profile(profile)
-    drive = (earlier or {}).get("drive")
-    name = drive.get("profile") if isinstance(drive, dict) else None
-    if isinstance(name, str) and name in shipped_profiles():
-        console.note(f"filter slots of the earlier run's drive profile {name!r} (--profile to choose another)")
-        return load_profile(name)
-    return None
-
-
-def run_analysis(source: Any, given: Mapping[str, float | None],
-                 options: TuningOptions | Mapping[str, Any] | None, *, sample_time_s: float | None,
-                 out: str | Path | None | Callable[[Path], Path], node_id: int, console: Any,
-                 names: Mapping[str, str], profile: Any = None,
-                 torque_constant_nm_per_a: float | None = None) -> Result:
-    """:func:`analyze` with its limits checked; ``out`` may be a function of the source's path
-    (the CLI's default folder beside it)."""
-    from .axis import Trace
-    from .method import analyze_trace
-
-    if isinstance(source, Trace):
-        trace, earlier, src = source, None, None
-    else:
-        src = Path(source)
-        trace, earlier = trace_io.read_trace(src)
-    earlier_limits = (earlier or {}).get("limits") or {}
-    filled = {f: given.get(f) if given.get(f) is not None else earlier_limits.get(f) for f in LIMIT_FIELDS}
-    missing = [names[f] for f in LIMIT_FIELDS if filled[f] is None]
-    if missing:
-        what = f"{src} has no result.json" if src is not None else "a bare trace has no earlier result"
-        raise UsageError(f"{what} to take the limits from: give {' '.join(missing)}")
-    lim = merge_limits(filled, _NoDriveLimits(), names=names)
-    where = str(src) if src is not None else "the trace"
-    if sample_time_s is not None:
-        ts = float(sample_time_s)
-        trace_io.check_sample_time(trace, ts, where, names["sample_time_s"])
-    elif earlier and earlier.get("sample_time_s"):
-        ts = float(earlier["sample_time_s"])
-        trace_io.check_sample_time(trace, ts, where, "the earlier result.json")
-    else:
-        ts = trace_io.sample_time_of(trace)
-    base = earlier.get("options") if earlier and isinstance(earlier.get("options"), dict) else None
-    opts = _options(options, base)  # the earlier run's options, overridden by the caller's
-    drive_profile = _analysis_profile(profile, earlier, console)
-    slots = None
-    if drive_profile is not None:
-        slots = _filter_slots(drive_profile, _Kt(torque_constant_nm_per_a or drive_profile.torque_constant_nm_per_a))
-        console.say(f"  filter slots of drive profile {drive_profile.name!r}: "
-                    + (", ".join(f"{w} {len(drive_profile.slots(w))}" for w in ("forward", "command"))
-                       if slots is not None else "none (no tuning objects: designed as for the simulator's)"))
-    show_limits(console, lim)
-    console.say(f"  sample time {ts * 1e3:g} ms, {len(trace)} samples"
-                + (f" from {src}" if src is not None else ""))
-    if callable(out):
-        out = out(src)
-    out_dir = _prepare_out(out, console)  # after reading: the source may be the output folder itself
-    result = analyze_trace(trace, ts, lim, opts, filter_slots=slots)
-    if earlier and isinstance(earlier.get("drive"), dict):
-        result.drive = DriveRecord.from_dict(earlier["drive"])
-    show_result(console, result)
-    if earlier and earlier.get("pi"):
-        compare_results(console, earlier, result, REPRODUCE_RTOL)
-    if out_dir is not None:
-        paths = outputs.write_outputs(out_dir, trace=trace, result=result, node_id=node_id)
-        console.say(f"Outputs         {len(paths)} files in {out_dir}")
-    return result
-
-
-# --- apply -----------------------------------------------------------------------------------
-
-def load_result(path: str | Path) -> dict[str, Any]:
-    """The result.json of an output folder (or the file itself), checked whole before any use
-    (:func:`check_appliable`)."""
-    p = Path(path)
-    file = p / outputs.RESULT_JSON if p.is_dir() else p
-    if not file.is_file():
-        raise UsageError(f"no {outputs.RESULT_JSON} in {p}")
-    data = result_check.read_json_file(file)
-    check_appliable(data, str(file))
-    return data
-
-
-def check_appliable(data: Any, where: str) -> None:
-    """A result ``apply`` may write: every field it uses checked (:mod:`commissioning.result_check`),
-    its ``margins`` replaced by those recomputed from its own FRF, gains and filters (the report
-    shows what the file's parameters give)."""
-    if isinstance(data, dict) and not all(data.get(k) for k in ("pi", "sample_time_s", "limits")):
-        missing = next(k for k in ("pi", "sample_time_s", "limits") if not data.get(k))
-        raise UsageError(f"{where} has no {missing!r}: not a commissioning result")
-    result_check.check_result(data, where)
-    data["margins"] = result_check.recomputed_margins(data, where).to_dict()
-
-
-def apply(result: Result | str | Path, interface: str | None = None, channel: Any = None, node_id: int = 1,
-          limits: Limits | Mapping[str, float] | None = None, write: WriteDecision = False,
-          out: str | Path | None = None, bus: Any = None, *, plant: Any = None, bitrate: int | None = None,
-          sample_time_s: float | None = None, pacing: str | None = None,
-          tpdo_timeout_s: float | None = None, log_file: str | Path | None = None,
-          keep_on_failure: bool = False, report: Callable[[str], Any] | None = None,
-          **session_options: Any) -> Result:
-    """Write an earlier result's parameters into a drive (``commission apply``), with the same checks.
-
-    ``result`` is a :class:`~commissioning.Result` or an output folder / result.json. The drive
-    must be the same model and run at the result's sample time; its limits must not be tighter
-    than those the result was designed for (``limits.torque_nm`` and ``limits.max_step_rad_s``,
-    when given, must be the result's). The bus arguments, ``write`` and ``keep_on_failure`` are
-    those of :func:`commission`: only a step that passes is stored.
-    Returns the result with the new verification (None when not written).
-    """
-    conn = Connection(interface=interface, channel=channel, bitrate=bitrate, node_id=node_id, bus=bus,
-                      plant=plant, pacing=pacing, tpdo_timeout_s=tpdo_timeout_s, log_file=log_file,
-                      session_options=session_options)
-    return run_apply(result, conn, given_limits(limits, API_NAMES), write=write, out=out,
-                     sample_time_s=sample_time_s, keep_on_failure=keep_on_failure,
-                     console=_report(report), names=API_NAMES)
-
-
-def run_apply(result: Result | str | Path, conn: Connection, given: Mapping[str, float | None], *,
-              write: WriteDecision, out: str | Path | None, sample_time_s: float | None,
-              keep_on_failure: bool, console: Any, names: Mapping[str, str]) -> Result:
-    """:func:`apply` with its inputs checked; ``names`` spell them in the messages."""
-    if isinstance(result, Result):
-        data = result.to_dict()
-        check_appliable(data, "the result")
-        where = "the result"
-    else:
-        data = load_result(result)
-        where = str(result)
-    ts_result = float(data["sample_time_s"])
-    if sample_time_s is not None and abs(sample_time_s - ts_result) > 1e-9:
-        raise UsageError(f"{names['sample_time_s']} {sample_time_s:g} s differs from the result's "
-                         f"{ts_result:g} s (its filters are designed for that cycle)")
-    lim = data["limits"]
-    for key in ("torque_nm", "max_step_rad_s"):
-        wanted = given.get(key)
-        if wanted is not None and lim.get(key) is not None and abs(wanted - float(lim[key])) > 1e-9 * abs(wanted):
-            raise UsageError(f"{names[key]} {wanted:g} differs from the {float(lim[key]):g} the result's gains "
-                             "were designed for (eq. 13): commission again for other limits")
-    designed = {f: given.get(f) if given.get(f) is not None else lim.get(f) for f in LIMIT_FIELDS}
-    data["verification"] = None
-    typed = Result.from_dict(data, where)
-    out_dir = _prepare_out(out, console, conn.log_file, names)
-    with open_drive(conn, console) as opened:
-        show_drive(console, opened.info)
-        check_same_model(typed, opened.info)
-        check_drive_modes(opened.info, write is not False, _dry_run_name(names))
-        typed.drive = drive_record(opened.info, conn.node_id)
-        limits = merge_limits(designed, opened.info.limits, opened.plant_motor_inertia,
-                              SIMULATED_TRAVEL_RAD if conn.simulated else None, names)
-        show_limits(console, limits)
-        check_verification_step(typed.prediction, limits)  # before anything is written
-        ts = set_sample_time(opened, ts_result)
-        show_result(console, typed)
-        written = None
-        if _decide(write, typed, console):
-            clip_nm = opened.drive.limit_torque(limits.torque_nm)
-            console.say(f"Drive's max torque 0x6072 lowered to {clip_nm:g} Nm for the verification step")
-            _limit_travel(opened.drive, limits, console)
-            try:
-                written = write_and_verify(opened, typed, limits, ts, console, keep_on_failure)
-            except CommissioningError as exc:
-                if getattr(exc, "record", None) is not None and out_dir is not None:
-                    step = {k: [float(x) for x in v] for k, v in exc.record.items()}
-                    outputs.write_outputs(out_dir, result=typed, step=step, node_id=conn.node_id)
-                    exc.args = (f"{exc} (outputs in {out_dir})",) + exc.args[1:]
-                raise
-        if out_dir is not None:
-            paths = outputs.write_outputs(out_dir, result=typed, step=written.step if written else None,
-                                          step_onset_s=written.onset_s if written else 0.0,
-                                          drive=opened.drive if written else None, node_id=conn.node_id)
-            console.say(f"Outputs         {len(paths)} files in {out_dir}")
-    _check_verification(typed, written, out_dir)
-    return typed

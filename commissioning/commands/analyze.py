@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..api import Result, run_analysis
+from ..api_analyze import run_analysis
 from ..config import Settings, settings_limits, tuning_overrides
 from ..limit_merge import CLI_NAMES
+from ..method import Result
 from ._common import Console
 
 

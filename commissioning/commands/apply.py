@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..api import Result, run_apply
+from ..api_apply import run_apply
 from ..config import Settings, settings_limits
 from ..limit_merge import CLI_NAMES
+from ..method import Result
 from ._common import Console, default_out_dir
 from .connect import Connection
 from .write import may_write
