@@ -240,6 +240,31 @@ def _describe(p: PlantParameters) -> str:
             f"tp {tp:.3g} Kf {p.Kf:.3g} load {p.tau_load:+.3g}")
 
 
+#: Refusal reasons by what they say (the first that matches), for the table
+REFUSAL_KINDS = (("replay", "does not explain the recorded motion"),
+                 ("FRF gate", "disagrees with the reliable FRF points"),
+                 ("FRF uncertain", "too uncertain|coherence below|too few"),
+                 ("travel", "rad of travel"),
+                 ("torque", "beyond what the axis can make|take the whole"),
+                 ("no motion", "never moved|moves at zero torque"))
+
+
+def refusal_kind(reason: str) -> str:
+    import re
+
+    for kind, pattern in REFUSAL_KINDS:
+        if re.search(pattern, reason):
+            return kind
+    return "other"
+
+
+def _count(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for x in items:
+        out[x] = out.get(x, 0) + 1
+    return out
+
+
 def table(outs: list[Outcome]) -> str:
     n = len(outs)
     tuned = [o for o in outs if o.status == "tuned"]
@@ -261,6 +286,10 @@ def table(outs: list[Outcome]) -> str:
         if e.size:
             lines.append(f"  |{key} error|  median {np.median(e):.2%}  95th {np.percentile(e, 95):.2%}  "
                          f"max {np.max(e):.2%}  (n {e.size})")
+    lines.append("  refused by reason  " + (", ".join(f"{k} {v}" for k, v in sorted(
+        _count(refusal_kind(o.reason) for o in refused).items(), key=lambda kv: -kv[1])) or "-"))
+    lines.append("  outside tolerance  " + (", ".join(f"{k} {v}" for k, v in sorted(
+        _count(w.split()[0] for o in wrong for w in o.wrong).items(), key=lambda kv: -kv[1])) or "-"))
     kinds: dict[str, int] = {}
     for o in tuned:
         kinds[o.model_kind or "?"] = kinds.get(o.model_kind or "?", 0) + 1

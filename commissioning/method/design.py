@@ -32,8 +32,25 @@ NEGLIGIBLE_RINGING = 1e-3
 # the step response the ringing is measured on (the residual oscillation is a mean amplitude
 # over the window after 60 ms, so the window is part of the measure)
 RINGING_WINDOW_S = 0.6
-# a rational fit worse than this RMS log error (about 5 % in magnitude) is not trusted
+# a rational fit whose plain RMS log error (every point alike) is above this (about 5 % in
+# magnitude) is trusted only when its RMS weighted by each point's certainty is within half of
+# it and the plain one within the second: a right fit beside a lightly damped peak had 0.009
+# weighted, 0.105 plain; a friction-dominated axis's FRF, biased 3-4 %, 0.040 and 0.111 (k 9 %,
+# tp 18 % off)
 MAX_FIT_ERROR = 0.05
+MAX_PLAIN_FIT_ERROR = 0.15
+
+
+def _fits(fit: model.RationalFit, added_mode: bool = False) -> bool:
+    """The rational fit is trusted (:data:`MAX_FIT_ERROR`, :data:`MAX_PLAIN_FIT_ERROR`, tp > 0).
+    With a mode no pair was found for (``added_mode``) both RMS errors within MAX_FIT_ERROR: a
+    friction-dominated axis's FRF, biased 3-4 %, took such a mode at 0.029 / 0.067 (k 3 %, tp
+    8 % off) where a three-mass axis's second mode fitted at 0.002 / 0.002."""
+    plain = fit.rms_error_plain if math.isfinite(fit.rms_error_plain) else fit.rms_error
+    if added_mode:
+        return max(fit.rms_error, plain) <= MAX_FIT_ERROR and fit.tp > 0
+    return (plain <= MAX_FIT_ERROR or (fit.rms_error <= 0.5 * MAX_FIT_ERROR and plain <= MAX_PLAIN_FIT_ERROR)) \
+        and fit.tp > 0
 # the stiff PI is designed to margins this much stricter than asked (dB, deg, Ms), for the
 # measured FRF's error: the asked margins must hold on the true plant
 STIFF_GUARD = (0.7, 2.0, 0.04)
@@ -379,7 +396,9 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
             continue  # dip and peak closer than a grid step: a wiggle the grid cannot resolve
         d.pairs.append(resonance.Pair(wa, wr, ma, mr, 20 * math.log10(mr / ma)))
     d.k_raw, d.tp_raw, wp_raw = model.first_order_fit(w, h, skip=None if paper_mode else unreliable)
-    if paper_mode or not d.pairs:
+    unseen = None if paper_mode or d.pairs else _unseen_mode_fit(w, h, sigma_db, d.k_raw, d.tp_raw,
+                                                                  sample_time_s, unreliable)
+    if paper_mode or (not d.pairs and unseen is None):
         for p in d.pairs:
             d.biquads.extend(resonance.pair_biquads(p, sample_time_s))
         for bq in d.biquads:
@@ -397,18 +416,30 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         if stiff is not None and not paper_mode:
             _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability)
         return d
-    top = min(d.pairs[0].omega_a, wp_raw) / 8.0
+    top = min([p.omega_a for p in d.pairs] + [wp_raw]) / 8.0
     try:
         k_low, tp_low = d.k_raw, model.low_frequency_fit(w, h, top, skip=unreliable)[1]
     except IdentificationError:  # Re(1/H) = Bm lost in the noise: a nearly frictionless axis
         k_low, tp_low = d.k_raw, d.tp_raw  # (the analysis then tunes on the inertia)
     tp_start = tp_low if tp_low > 0 and math.isfinite(tp_low) else d.tp_raw
-    try:
-        fit = model.rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s,
-                                 skip=unreliable)
-    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-        fit = None  # spoiled data: the gates downstream judge the fallback
-    if fit is not None and fit.rms_error <= MAX_FIT_ERROR and fit.tp > 0:
+    fit = unseen or _rational_fit(w, h, sigma_db, d.pairs, k_low, tp_start, sample_time_s, unreliable)
+    if (fit is None or not _fits(fit)) and len(d.pairs) < MAX_FITTED_MODES:
+        # a mode no pair was found for (too shallow beside a pair, or damped): one more mode,
+        # started at a few frequencies; kept when it fits well (a three-mass axis with one pair
+        # found: k 4 % off from the band below the dip, within 0.1 % with two modes)
+        added = None
+        for wa in EXTRA_MODE_STARTS_RAD_S:
+            if wa >= w[-1] or any(abs(math.log(wa / p.omega_a)) < 0.2 for p in d.pairs):
+                continue
+            extra = resonance.Pair(wa, EXTRA_MODE_PEAK_RATIO * wa, 1.0, 1.0, 0.0)
+            trial = _rational_fit(w, h, sigma_db, d.pairs + [extra], k_low, tp_start, sample_time_s,
+                                  unreliable)
+            if trial is not None and _fits(trial, added_mode=True) and (
+                    added is None or trial.rms_error < added.rms_error):
+                added = trial
+        if added is not None:
+            fit = added
+    if fit is not None and _fits(fit):
         d.fit = fit
         d.k, d.tp = fit.k, fit.tp
         d.fitted_on = (f"rational fit up to {fit.band_top_rad_s:.4g} rad/s: k/(tp s + 1)/(te s + 1) "
@@ -435,6 +466,47 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     else:
         d.k_filtered, d.tp_filtered = d.k_raw, d.tp_raw
     return d
+
+
+#: With the pairs found the rational fit fails: one more mode is tried, started at these
+#: anti-resonances (rad/s, its resonance EXTRA_MODE_PEAK_RATIO higher), up to this many modes
+EXTRA_MODE_STARTS_RAD_S = (30.0, 45.0, 60.0, 90.0, 120.0, 180.0, 240.0, 360.0, 480.0)
+EXTRA_MODE_PEAK_RATIO = 1.6
+MAX_FITTED_MODES = 3
+
+
+#: Without a pair, a mode is fitted only when it halves the RMS error of the first-order model
+UNSEEN_MODE_GAIN = 0.5
+
+
+def _unseen_mode_fit(w, h, sigma_db, k0, tp0, sample_time_s, unreliable):
+    """Without a dip/peak pair: a rational fit with one mode (started at
+    :data:`EXTRA_MODE_STARTS_RAD_S`) when the first-order model with its lag,
+    k/(tp s + 1)/(te s + 1), leaves a misfit that the mode cuts to :data:`UNSEEN_MODE_GAIN`
+    and within :data:`MAX_FIT_ERROR`, else None (the -3 dB rule). A damped mode shows no
+    dip but bends the magnitude before -3 dB: tp 10 % long from the -3 dB point."""
+    base = _rational_fit(w, h, sigma_db, [], k0, tp0, sample_time_s, unreliable)
+    if base is None:
+        return None
+    best = None
+    for wa in EXTRA_MODE_STARTS_RAD_S:
+        if wa >= w[-1]:
+            continue
+        pair = resonance.Pair(wa, EXTRA_MODE_PEAK_RATIO * wa, 1.0, 1.0, 0.0)
+        trial = _rational_fit(w, h, sigma_db, [pair], k0, tp0, sample_time_s, unreliable)
+        if trial is not None and trial.tp > 0 and (best is None or trial.rms_error < best.rms_error):
+            best = trial
+    if best is not None and _fits(best, added_mode=True) and best.rms_error <= UNSEEN_MODE_GAIN * base.rms_error:
+        return best
+    return None
+
+
+def _rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, unreliable):
+    """:func:`model.rational_fit`, None when the data cannot be fitted at all."""
+    try:
+        return model.rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, skip=unreliable)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        return None  # spoiled data: the gates downstream judge the fallback
 
 
 def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest,

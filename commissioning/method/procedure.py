@@ -101,7 +101,8 @@ def _check_model(w: np.ndarray, h: np.ndarray, est: frf.FrequencyResponse, sigma
     its tp is the -3 dB point, not the rigid-body one). A spoiled record leaves no reliable point.
     """
     reliable = (est.coherence >= options.min_coherence) & ~frf.input_notches(est.input_power)
-    top = min([0.5 / d.tp_raw] + [p.omega_a / 8.0 for p in d.pairs])
+    modes = d.fit.modes if d.fit is not None else ()
+    top = min([0.5 / d.tp_raw] + [p.omega_a / 8.0 for p in d.pairs] + [mo.omega_zero / 8.0 for mo in modes])
     ref = frf.rigid_body_reference(w, h, sigma_db * math.log(10.0) / 20.0, reliable, top)
     low = w <= top
     if not (ref.k > 0 and ref.tp > 0):
@@ -386,11 +387,22 @@ def plan_record(segs: Segments, ts: float, limits: Limits, fr: Friction | None =
                       phases=[p for p in excitation.EXCITATION_PHASES if p in segs], extra=extra)
 
 
+def _speed_before(segs: Segments, label: str) -> float:
+    """The speed recorded just before the phase ``label`` starts, rad/s (0 at the trace's start)."""
+    start = segs.blocks[label][0]
+    return float(segs.columns["velocity_rad_s"][start - 1]) if start > 0 else 0.0
+
+
+#: Records cut while the axis moves (at either end) are left out of the FRF when at least this
+#: many start and end at rest
+MIN_RECORDS_AT_REST = 2
+
+
 def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: TuningOptions,
                 warnings: list[str]) -> FrfMeasurement:
     """(ii) The frequency response of the friction-compensated moves on the grid, eqs. 3-5."""
     thr, rms = noise.motion_threshold_rad_s, noise.velocity_rms_rad_s
-    records = []
+    records, moving = [], []
     for label in excitation.EXCITATION_PHASES:
         if label not in segs:
             continue
@@ -398,10 +410,21 @@ def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: 
         u = frf.compensate_friction(s["torque_nm"], s["velocity_rad_s"], fr.kf, fr.load_torque_nm, thr)
         v = s["velocity_rad_s"]
         records.append((u, v, frf.busy_segments(u, v, thr)))
-        if abs(s["velocity_rad_s"][-1]) > 10 * thr:
+        if abs(v[-1]) > 10 * thr:
+            moving.append(len(records) - 1)
             warnings.append(f"{label}: the record does not end at rest")
+        elif abs(_speed_before(segs, label)) > 10 * thr:  # (the one before it did not end at rest)
+            moving.append(len(records) - 1)
+            warnings.append(f"{label}: the record does not start at rest")
     if not records:
         raise IdentificationError("the trace has no excitation phase: no frequency response")
+    if moving and len(records) - len(moving) >= MIN_RECORDS_AT_REST:
+        # a record cut while the axis still moves, or begun before it came to rest, is no
+        # transient from rest to rest: its sums miss a tail (Jtot 6-12 % low from two such
+        # records of four, on an axis whose first move did not stop); the others suffice
+        records = [r for i, r in enumerate(records) if i not in moving]
+        warnings.append(f"the frequency response is estimated from the {len(records)} records "
+                        "that start and end at rest")
     w = frf.frequency_grid(options.omega_min_rad_s, options.omega_max(ts), options.n_grid)
     if w[-1] >= math.pi / ts:
         raise IdentificationError(f"the grid reaches {w[-1]:.4g} rad/s, beyond Nyquist {math.pi / ts:.4g}")

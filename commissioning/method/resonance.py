@@ -48,6 +48,11 @@ def magnitude_uncertainty_db(coherence: np.ndarray, snr: np.ndarray, n_records: 
     return 20.0 / math.log(10.0) * np.maximum(rel_coh, rel_snr)
 
 
+#: A minimum after a peak is a dip of its own (it bounds the peak search of the dip before)
+#: when the magnitude falls to it from the peak by at least this, dB (and by the uncertainty)
+SEPARATION_DB = 1.0
+
+
 def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
                min_rise_db: float = 3.0, n_sigma: float = 8.0, max_pairs: int = 2,
                input_power: np.ndarray | None = None, notch_fraction: float = 1e-4,
@@ -96,13 +101,16 @@ def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
         if not later:
             continue
         # among the maxima up to the next minimum that is deeper, or that a significant peak
-        # separates from this one (it rises min_rise_db above both: a dip of its own; a
-        # three-mass axis's first pair was read as its first dip and its second peak), the
+        # separates from this one (it rises min_rise_db above this dip, and the magnitude falls
+        # from it to that minimum by SEPARATION_DB and n_sigma uncertainties: a dip of its own;
+        # a three-mass axis's first pair was read as its first dip and its second peak), the
         # highest
         bound = m
         for j in (j for j in minima if j > i_dip):
-            top = float(np.max(a[i_dip:j + 1]))
-            if a[j] < a[i_dip] or (top - a[i_dip] >= min_rise_db and top - a[j] >= min_rise_db):
+            i_top = i_dip + int(np.argmax(a[i_dip:j + 1]))
+            top = float(a[i_top])
+            fall = max(SEPARATION_DB, n_sigma * math.hypot(sigma_db[i_top], sigma_db[j]))
+            if a[j] < a[i_dip] or (top - a[i_dip] >= min_rise_db and top - a[j] >= fall):
                 bound = j
                 break
         cands = [j for j in later if j < bound] or [later[0]]
