@@ -27,6 +27,7 @@ from .commands.write import (
     write_and_verify,
 )
 from .errors import CommissioningError, UsageError
+from .json_fields import read_json_file
 from .limit_merge import (
     API_NAMES,
     LIMIT_FIELDS,
@@ -44,7 +45,7 @@ def load_result(path: str | Path) -> dict[str, Any]:
     file = p / outputs.RESULT_JSON if p.is_dir() else p
     if not file.is_file():
         raise UsageError(f"no {outputs.RESULT_JSON} in {p}")
-    data = result_check.read_json_file(file)
+    data = read_json_file(file)
     check_appliable(data, str(file))
     return data
 

@@ -113,7 +113,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     UsageError
         The file is missing, is not TOML, names an unknown option or has a value of the wrong type.
     """
-    from .result_check import check_nesting
+    from .json_fields import check_nesting
 
     path = Path(path)
     try:

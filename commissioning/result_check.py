@@ -11,29 +11,20 @@ gains and filters (:func:`recomputed_margins`; the file's ``margins`` section is
 
 Every defect is a :class:`~commissioning.errors.UsageError` of one line naming the file and the
 field, e.g. ``result.json: pi.kp = 1e+09 is out of range (0 < kp <= 4.77)``. Fields the tool
-does not know are accepted (newer versions add some); the known ones must be right.
-"""
+does not know are accepted (newer versions add some); the known ones must be right."""
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import CommissioningError, UsageError
-
-#: The result.json schema this version reads and writes.
-SCHEMA = 1
-
-#: Largest result.json read, bytes (the tool's own are ~0.2 MB: a 200-point FRF).
-MAX_RESULT_BYTES = 20_000_000
-
-#: Deepest nesting of lists and objects accepted in a JSON or TOML input (the tool's own: 4).
-MAX_NESTING = 32
+from .json_fields import Fields, check_nesting, show
+from .limit_merge import LIMIT_FIELDS
+from .method.result import SCHEMA
 
 #: Velocity-loop cycle accepted, s: a drive's 0x1006 from 1 us to 100 ms.
 MIN_SAMPLE_TIME_S, MAX_SAMPLE_TIME_S = 1e-6, 0.1
@@ -61,155 +52,23 @@ MIN_PHASE_MARGIN_DEG = 30.0
 MIN_FRF_POINTS = 10
 
 
-def read_json_file(path: Path, what: str = "result") -> Any:
-    """The JSON in ``path``, bounded in size and nesting.
-
-    Raises
-    ------
-    UsageError
-        Unreadable, too large, not JSON, or nested deeper than :data:`MAX_NESTING`.
-    """
-    try:
-        size = path.stat().st_size
-        if size > MAX_RESULT_BYTES:
-            raise UsageError(f"{path} is {size / 1e6:.1f} MB: too large for a {what} file "
-                             f"(at most {MAX_RESULT_BYTES / 1e6:g} MB)")
-        text = path.read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise UsageError(f"cannot read {path}: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise UsageError(f"cannot read {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
-    try:
-        data = json.loads(text)
-    except RecursionError:
-        raise UsageError(f"{path} is nested too deeply (at most {MAX_NESTING} levels)") from None
-    except ValueError as exc:
-        raise UsageError(f"cannot read {path}: not valid JSON ({exc})") from exc
-    check_nesting(data, str(path))
-    return data
-
-
-def check_nesting(data: Any, where: str, limit: int = MAX_NESTING) -> None:
-    """Refuse lists and tables nested deeper than ``limit`` (without recursion)."""
-    stack = [(data, 1)]
-    while stack:
-        obj, depth = stack.pop()
-        if isinstance(obj, Mapping):
-            children = obj.values()
-        elif isinstance(obj, list):
-            children = obj
-        else:
-            continue
-        if depth > limit:
-            raise UsageError(f"{where} is nested too deeply (more than {limit} levels)")
-        stack.extend((c, depth + 1) for c in children)
-
-
-# --- field checks ------------------------------------------------------------------------
-
-class _Fields:
-    """Typed access to the fields of one file, each failure naming the field's dotted path."""
-
-    def __init__(self, where: str):
-        self.where = where
-
-    def fail(self, path: str, problem: str) -> UsageError:
-        return UsageError(f"{self.where}: {path} {problem}")
-
-    def section(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> dict | None:
-        v = d.get(key)
-        if v is None and not required:
-            return None
-        if v is None:
-            raise self.fail(path, "is missing")
-        if not isinstance(v, dict):
-            raise self.fail(path, f"must be an object, got {_show(v)}")
-        return v
-
-    def array(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> list | None:
-        v = d.get(key)
-        if v is None and not required:
-            return None
-        if v is None:
-            raise self.fail(path, "is missing")
-        if not isinstance(v, list):
-            raise self.fail(path, f"must be a list, got {_show(v)}")
-        return v
-
-    def number(self, d: Mapping[str, Any], key: str, path: str, *, lo: float | None = None,
-               hi: float | None = None, lo_open: bool = False, required: bool = True,
-               rule: str | None = None) -> float | None:
-        """A finite number (not a bool) in [lo, hi] ((lo, hi] with ``lo_open``)."""
-        if key not in d or d[key] is None:
-            if required:
-                raise self.fail(path, "is missing")
-            return None
-        v = d[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(path, f"= {_show(v)} is not a number")
-        x = float(v)
-        if not math.isfinite(x):
-            raise self.fail(path, f"= {_show(v)} is not finite")
-        below = lo is not None and (x <= lo if lo_open else x < lo)
-        if below or (hi is not None and x > hi):
-            raise self.fail(path, f"= {x:g} is out of range ({rule or _range(key, lo, hi, lo_open)})")
-        return x
-
-    def numbers(self, d: Mapping[str, Any], key: str, path: str, n: int | None = None,
-                min_n: int = 1, required: bool = True) -> np.ndarray | None:
-        """A list of finite numbers (``n`` of them, or at least ``min_n``)."""
-        v = self.array(d, key, path, required)
-        if v is None:
-            return None
-        if n is not None and len(v) != n:
-            raise self.fail(path, f"has {len(v)} values, expected {n}")
-        if len(v) < min_n:
-            raise self.fail(path, f"has {len(v)} values, expected at least {min_n}")
-        for k, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise self.fail(f"{path}[{k}]", f"= {_show(x)} is not a finite number")
-        return np.asarray(v, float)
-
-    def text(self, d: Mapping[str, Any], key: str, path: str, required: bool = False) -> str | None:
-        v = d.get(key)
-        if v is None and not required:
-            return None
-        if not isinstance(v, str):
-            raise self.fail(path, f"must be a string, got {_show(v)}")
-        return v
-
-
-def _range(key: str, lo: float | None, hi: float | None, lo_open: bool) -> str:
-    left = "" if lo is None else f"{lo:g} {'<' if lo_open else '<='} "
-    right = "" if hi is None else f" <= {hi:g}"
-    return f"{left}{key}{right}"
-
-
-def _show(v: Any) -> str:
-    text = json.dumps(v) if isinstance(v, (bool, type(None))) else repr(v)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
 # --- the sections -------------------------------------------------------------------------
 
-def _schema(f: _Fields, d: Mapping[str, Any]) -> None:
+def _schema(f: Fields, d: Mapping[str, Any]) -> None:
     v = d.get("schema")
     if isinstance(v, bool) or v != SCHEMA:
-        raise f.fail("schema", f"= {_show(v)} is not supported (this version reads schema {SCHEMA})")
+        raise f.fail("schema", f"= {show(v)} is not supported (this version reads schema {SCHEMA})")
 
 
-def _sample_time(f: _Fields, d: Mapping[str, Any]) -> float:
+def _sample_time(f: Fields, d: Mapping[str, Any]) -> float:
     return f.number(d, "sample_time_s", "sample_time_s", lo=MIN_SAMPLE_TIME_S, hi=MAX_SAMPLE_TIME_S)
 
 
-_LIMIT_KEYS = ("torque_nm", "speed_rad_s", "position_rad", "max_step_rad_s", "motor_inertia_kg_m2")
-
-
-def _limits(f: _Fields, d: Mapping[str, Any], required: bool = True) -> dict[str, float] | None:
+def _limits(f: Fields, d: Mapping[str, Any], required: bool = True) -> dict[str, float] | None:
     sec = f.section(d, "limits", "limits", required)
     if sec is None:
         return None
-    keys = [k for k in _LIMIT_KEYS  # a run refused before its step was sized has none
+    keys = [k for k in LIMIT_FIELDS  # a run refused before its step was sized has none
             if required or k != "max_step_rad_s" or sec.get(k) is not None]
     out = {k: f.number(sec, k, f"limits.{k}", lo=0.0, lo_open=True) for k in keys}
     if "max_step_rad_s" in out and out["max_step_rad_s"] > out["speed_rad_s"] * (1 + 1e-9):
@@ -218,7 +77,7 @@ def _limits(f: _Fields, d: Mapping[str, Any], required: bool = True) -> dict[str
     return out
 
 
-def _options(f: _Fields, d: Mapping[str, Any]) -> None:
+def _options(f: Fields, d: Mapping[str, Any]) -> None:
     sec = f.section(d, "options", "options", required=False)
     if sec is None:
         return
@@ -230,7 +89,7 @@ def _options(f: _Fields, d: Mapping[str, Any]) -> None:
         raise f.fail("options", f"are not valid: {exc}") from None
 
 
-def _pi(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[float, float]:
+def _pi(f: Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> tuple[float, float]:
     sec = f.section(d, "pi", "pi")
     kp_max = MAX_KP_FACTOR * limits["torque_nm"] / limits["max_step_rad_s"]
     kp = f.number(sec, "kp", "pi.kp", lo=0.0, lo_open=True, hi=kp_max,
@@ -259,7 +118,7 @@ def _slots(d: Mapping[str, Any], place: str) -> int | None:
     return len(profile.slots(place))
 
 
-def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str = "biquads",
+def _biquads(f: Fields, d: Mapping[str, Any], key: str = "biquads", where: str = "biquads",
              slots: int | None = None) -> list[tuple[float, float, float, float, float]]:
     quads = f.array(d, key, where, required=False) or []
     if slots is not None and len(quads) > slots:
@@ -268,7 +127,7 @@ def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str 
     for n, bq in enumerate(quads):
         path = f"{where}[{n}]"
         if not isinstance(bq, dict):
-            raise f.fail(path, f"must be an object, got {_show(bq)}")
+            raise f.fail(path, f"must be an object, got {show(bq)}")
         c = tuple(f.number(bq, k, f"{path}.{k}", lo=-MAX_BIQUAD_COEFFICIENT, hi=MAX_BIQUAD_COEFFICIENT)
                   for k in ("b0", "b1", "b2", "a1", "a2"))
         b0, b1, b2, a1, a2 = c
@@ -286,7 +145,7 @@ def _biquads(f: _Fields, d: Mapping[str, Any], key: str = "biquads", where: str 
     return out
 
 
-def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
+def _setpoint_filter(f: Fields, d: Mapping[str, Any]) -> None:
     """The speed set-point filter (optional): stable, unit static gain, at most the drive's
     command slots of the result's drive profile."""
     sec = f.section(d, "setpoint_filter", "setpoint_filter", required=False)
@@ -303,7 +162,7 @@ def _setpoint_filter(f: _Fields, d: Mapping[str, Any]) -> None:
 MAX_DISTURBANCE_PHASE_S = 60.0
 
 
-def _disturbance(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
+def _disturbance(f: Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
     """The load-torque step ``apply`` runs (optional): a speed within the largest step, a
     braking offset within the torque limit, phases of sane length, the arrays of one length."""
     sec = f.section(d, "disturbance", "disturbance", required=False)
@@ -321,7 +180,7 @@ def _disturbance(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) 
         f.numbers(sec, key, f"disturbance.{key}", n=t.size)
 
 
-def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
+def _prediction(f: Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -> None:
     sec = f.section(d, "prediction", "prediction")
     f.number(sec, "step_rad_s", "prediction.step_rad_s", lo=0.0, lo_open=True,
              hi=limits["max_step_rad_s"] * (1 + 1e-9),
@@ -337,7 +196,7 @@ def _prediction(f: _Fields, d: Mapping[str, Any], limits: Mapping[str, float]) -
              required=False, rule=f"0 <= peak_torque_nm <= limits.torque_nm {limits['torque_nm']:g}")
 
 
-def _frf(f: _Fields, d: Mapping[str, Any], ts: float) -> tuple[np.ndarray, np.ndarray]:
+def _frf(f: Fields, d: Mapping[str, Any], ts: float) -> tuple[np.ndarray, np.ndarray]:
     sec = f.section(d, "frf", "frf")
     w = f.numbers(sec, "omega_rad_s", "frf.omega_rad_s", min_n=MIN_FRF_POINTS)
     if w[0] <= 0 or np.any(np.diff(w) <= 0):
@@ -354,9 +213,9 @@ def _frf(f: _Fields, d: Mapping[str, Any], ts: float) -> tuple[np.ndarray, np.nd
     return w, h
 
 
-def _model(f: _Fields, d: Mapping[str, Any]):
+def _model(f: Fields, d: Mapping[str, Any]):
     """The model section; returns the fitted model with its resonances when there is one."""
-    from .method.model import ResonanceMode, RationalFit
+    from .method.model import RationalFit, ResonanceMode
 
     sec = f.section(d, "model", "model")
     f.number(sec, "k", "model.k", lo=0.0, lo_open=True)
@@ -369,7 +228,7 @@ def _model(f: _Fields, d: Mapping[str, Any]):
     modes = []
     for n, m in enumerate(f.array(fit, "modes", f"{p}.modes")):
         if not isinstance(m, dict):
-            raise f.fail(f"{p}.modes[{n}]", f"must be an object, got {_show(m)}")
+            raise f.fail(f"{p}.modes[{n}]", f"must be an object, got {show(m)}")
         modes.append(ResonanceMode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
                              for k in ("omega_zero", "zeta_zero", "omega_pole", "zeta_pole")}))
     rms = f.number(fit, "rms_error", f"{p}.rms_error", lo=0.0, required=False)
@@ -378,7 +237,7 @@ def _model(f: _Fields, d: Mapping[str, Any]):
                        rms if rms is not None else math.nan, top if top is not None else math.nan)
 
 
-def _shown(f: _Fields, d: Mapping[str, Any]) -> None:
+def _shown(f: Fields, d: Mapping[str, Any]) -> None:
     """Fields the report and the plots format (wrong types there would crash the report)."""
     fr = f.section(d, "friction", "friction", required=False)
     if fr is not None:
@@ -388,12 +247,12 @@ def _shown(f: _Fields, d: Mapping[str, Any]) -> None:
     if ex is not None:
         for n, lv in enumerate(f.array(ex, "levels", "excitation.levels", required=False) or []):
             if not isinstance(lv, dict):
-                raise f.fail(f"excitation.levels[{n}]", f"must be an object, got {_show(lv)}")
+                raise f.fail(f"excitation.levels[{n}]", f"must be an object, got {show(lv)}")
             for k in ("amplitude_nm", "accel_bound_rad_s2", "t_tot", "alpha", "t_a"):
                 f.number(lv, k, f"excitation.levels[{n}].{k}")
     for n, r in enumerate(f.array(d, "resonances", "resonances", required=False) or []):
         if not isinstance(r, dict):
-            raise f.fail(f"resonances[{n}]", f"must be an object, got {_show(r)}")
+            raise f.fail(f"resonances[{n}]", f"must be an object, got {show(r)}")
         for k in ("omega_a", "omega_r", "R", "F"):
             f.number(r, k, f"resonances[{n}].{k}", lo=0.0, lo_open=k.startswith("omega"))
         if "omega_pole" in r:
@@ -409,14 +268,14 @@ def _shown(f: _Fields, d: Mapping[str, Any]) -> None:
             f.number(pk, k, f"peaks.{k}", required=False)
     for n, w in enumerate(f.array(d, "warnings", "warnings", required=False) or []):
         if not isinstance(w, str):
-            raise f.fail(f"warnings[{n}]", f"must be a string, got {_show(w)}")
+            raise f.fail(f"warnings[{n}]", f"must be a string, got {show(w)}")
     drv = f.section(d, "drive", "drive", required=False)
     if drv is not None:
         ident = f.section(drv, "identity", "drive.identity", required=False) or {}
         for k in ("vendor_id", "product_code", "revision", "serial"):
             v = ident.get(k)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**32):
-                raise f.fail(f"drive.identity.{k}", f"= {_show(v)} is not an UNSIGNED32")
+                raise f.fail(f"drive.identity.{k}", f"= {show(v)} is not an UNSIGNED32")
 
 
 # --- the margins, recomputed --------------------------------------------------------------
@@ -432,7 +291,7 @@ def recomputed_margins(d: Mapping[str, Any], where: str = "result.json"):
     """
     from .method import margins, pi, resonance
 
-    f = _Fields(where)
+    f = Fields(where)
     ts = float(d["sample_time_s"])
     w, h = _frf(f, d, ts)
     fit = _model(f, d)
@@ -479,7 +338,7 @@ def check_result(d: Any, where: str = "result.json") -> None:
         filters than the drive's slots, a missing or insane prediction, or recomputed margins
         below :data:`MIN_GAIN_MARGIN_DB` / :data:`MIN_PHASE_MARGIN_DEG`.
     """
-    f = _Fields(where)
+    f = Fields(where)
     if not isinstance(d, dict):
         raise UsageError(f"{where} does not hold a result object")
     check_nesting(d, where)
@@ -519,7 +378,7 @@ def check_earlier_result(d: Any, where: str = "result.json") -> None:
     UsageError
         One line naming the field.
     """
-    f = _Fields(where)
+    f = Fields(where)
     if not isinstance(d, dict):
         raise UsageError(f"{where} does not hold a result object")
     check_nesting(d, where)

@@ -58,7 +58,8 @@ def read_trace(path: str | Path) -> tuple[Trace, dict[str, Any] | None]:
         (non-uniform sampling, with its line) or a median step too long for a drive cycle (a
         time column in ms).
     """
-    from .result_check import check_earlier_result, read_json_file
+    from .json_fields import read_json_file
+    from .result_check import check_earlier_result
 
     p = Path(path)
     earlier = None
