@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import UsageError
-from .limit_merge import CLI_NAMES, check_positive, merge_limits
+from .limit_merge import CLI_NAMES, MAX_SAMPLE_TIME_S, check_positive, merge_limits
 
 try:  # Python 3.11+
     import tomllib
@@ -188,7 +188,6 @@ def build_settings(cli_values: Mapping[str, Any], config_path: str | Path | None
 
 #: Upper bounds of the options that have one (a figure past them is a typo, not a machine).
 MAX_MOTOR_INERTIA_KG_M2 = 10.0  # the largest servo motors are ~0.5 kg m^2
-MAX_SAMPLE_TIME_S = 0.1  # a velocity-loop cycle (0x1006) of 100 ms
 MAX_TPDO_TIMEOUT_S = 60.0
 MAX_BITRATE = 10_000_000  # CAN FD data phase
 

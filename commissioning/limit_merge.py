@@ -18,6 +18,10 @@ from typing import Any
 
 from .errors import UsageError, require_positive
 
+#: Velocity-loop cycle accepted, s: a drive's 0x1006 from 1 us to 100 ms (the command line's
+#: --sample-time and a result.json's sample_time_s alike).
+MIN_SAMPLE_TIME_S, MAX_SAMPLE_TIME_S = 1e-6, 0.1
+
 #: Fields of :class:`commissioning.method.Limits`, in its order.
 LIMIT_FIELDS = ("torque_nm", "speed_rad_s", "position_rad", "max_step_rad_s", "motor_inertia_kg_m2")
 

@@ -23,11 +23,8 @@ import numpy as np
 
 from .errors import CommissioningError, UsageError
 from .json_fields import Fields, check_nesting, show
-from .limit_merge import LIMIT_FIELDS
+from .limit_merge import LIMIT_FIELDS, MAX_SAMPLE_TIME_S, MIN_SAMPLE_TIME_S
 from .method.result import SCHEMA
-
-#: Velocity-loop cycle accepted, s: a drive's 0x1006 from 1 us to 100 ms.
-MIN_SAMPLE_TIME_S, MAX_SAMPLE_TIME_S = 1e-6, 0.1
 
 #: Kp may exceed eq. 13's tau_bar / step by this factor (a tuning for stiffness raises it);
 #: beyond it the value is not a tuning but a typo. The recomputed margins decide in between.

@@ -30,7 +30,7 @@ MAX_FIELD_CHARS = 1000
 MAX_STEP_DEVIATION = 0.01
 
 #: A median time step longer than this is no velocity-loop cycle: a time column in ms (or us).
-MAX_SAMPLE_TIME_S = 0.05
+MAX_TRACE_STEP_S = 0.05
 
 
 def read_trace(path: str | Path) -> tuple[Trace, dict[str, Any] | None]:
@@ -162,7 +162,7 @@ def check_time_column(trace: Trace, where: str) -> None:
     UsageError
         Fewer than two samples; a time that does not increase; a step more than
         :data:`MAX_STEP_DEVIATION` off the median (line and figures); a median step above
-        :data:`MAX_SAMPLE_TIME_S` (a time column in ms). Line numbers count the header as 1
+        :data:`MAX_TRACE_STEP_S` (a time column in ms). Line numbers count the header as 1
         and assume one sample a line.
     """
     if len(trace) < 2:
@@ -173,9 +173,9 @@ def check_time_column(trace: Trace, where: str) -> None:
         k = int(np.flatnonzero(dt <= 0)[0])
         raise UsageError(f"{where} line {k + 3}: time_s does not increase")
     step = float(np.median(dt))
-    if step > MAX_SAMPLE_TIME_S:
+    if step > MAX_TRACE_STEP_S:
         raise UsageError(f"{where}: time_s steps by {step:g} on the median, longer than a drive cycle "
-                         f"can be ({MAX_SAMPLE_TIME_S:g} s): is the time column in ms? (it must be "
+                         f"can be ({MAX_TRACE_STEP_S:g} s): is the time column in ms? (it must be "
                          "in seconds)")
     if np.any(np.abs(dt - step) > MAX_STEP_DEVIATION * step):
         # where the step first changes (the median alone would point at either side of it)
