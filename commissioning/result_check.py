@@ -40,10 +40,11 @@ MAX_BIQUAD_COEFFICIENT = 1e3
 BIQUAD_STATIC_GAIN_RTOL = 1e-3
 
 
-#: The recomputed loop must keep at least these margins, else apply refuses. The design itself
-#: keeps 12 dB and 45 deg for its filters; below these floors a loop is close to instability.
-MIN_GAIN_MARGIN_DB = 6.0
-MIN_PHASE_MARGIN_DEG = 30.0
+#: The recomputed loop must keep at least these margins, else apply refuses: floors, below the
+#: design's own targets (:data:`commissioning.method.design.MIN_GAIN_MARGIN_DB`, ``MIN_PHASE_MARGIN_DEG``);
+#: below them a loop is close to instability.
+APPLY_MIN_GAIN_MARGIN_DB = 6.0
+APPLY_MIN_PHASE_MARGIN_DEG = 30.0
 
 #: Fewest FRF points to recompute margins on (the tool's grid has n_grid + 1 >= 11).
 MIN_FRF_POINTS = 10
@@ -333,7 +334,7 @@ def check_result(d: Any, where: str = "result.json") -> None:
     UsageError
         One line naming the field: a wrong type, a value out of range, an unstable filter, more
         filters than the drive's slots, a missing or insane prediction, or recomputed margins
-        below :data:`MIN_GAIN_MARGIN_DB` / :data:`MIN_PHASE_MARGIN_DEG`.
+        below :data:`APPLY_MIN_GAIN_MARGIN_DB` / :data:`APPLY_MIN_PHASE_MARGIN_DEG`.
     """
     f = Fields(where)
     if not isinstance(d, dict):
@@ -358,12 +359,12 @@ def check_result(d: Any, where: str = "result.json") -> None:
     if mg.crossover_rad_s is None:
         raise f.fail("pi.kp", f"= {kp:g} gives a loop that never crosses 0 dB on the measured FRF "
                      "(recomputed margins)")
-    if not mg.gain_margin_db >= MIN_GAIN_MARGIN_DB or not mg.phase_margin_deg >= MIN_PHASE_MARGIN_DEG:
+    if not mg.gain_margin_db >= APPLY_MIN_GAIN_MARGIN_DB or not mg.phase_margin_deg >= APPLY_MIN_PHASE_MARGIN_DEG:
         n = len(d.get("biquads") or [])
         raise f.fail("pi.kp", f"= {kp:g} with pi.ti {ti:g} and {n} biquad{'s' if n != 1 else ''} gives "
                      f"a gain margin of {mg.gain_margin_db:.3g} dB and a phase margin of "
                      f"{mg.phase_margin_deg:.3g} deg, recomputed on the file's FRF (at least "
-                     f"{MIN_GAIN_MARGIN_DB:g} dB and {MIN_PHASE_MARGIN_DEG:g} deg needed)")
+                     f"{APPLY_MIN_GAIN_MARGIN_DB:g} dB and {APPLY_MIN_PHASE_MARGIN_DEG:g} deg needed)")
 
 
 def check_earlier_result(d: Any, where: str = "result.json") -> None:

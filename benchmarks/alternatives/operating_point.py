@@ -6,7 +6,7 @@ the Coulomb friction is a constant torque (removed with the mean) instead of a n
 at every speed reversal, and the excitation is added to the torque reference. The FRF is then
 estimated from the total torque reference to the measured speed.
 
-Settings (documented in benchmarks/README.md): mean speed ``SPEED_FRACTION`` of the speed
+Settings (documented in benchmarks/README.md): mean speed ``OPERATING_SPEED_FRACTION`` of the speed
 limit; the weak PI designed from the nameplate like the paper's plan, on an assumed inertia of
 2 Jm, for a bandwidth ``BANDWIDTH_RAD_S`` and Ti = 5 / bandwidth; a ramp up, a settling time,
 the excitation, a ramp down to rest.
@@ -21,7 +21,7 @@ from sim.axis import SimulatedAxis
 from ..closed_loop import drive_loop
 from ..common import BenchLimits
 
-SPEED_FRACTION = 40.0 / 300.0
+OPERATING_SPEED_FRACTION = 40.0 / 300.0
 BANDWIDTH_RAD_S = 20.0
 RAMP_S = 0.3
 SETTLE_S = 0.5
@@ -36,7 +36,7 @@ def run_at_speed(bp, excitation_nm: np.ndarray, limits: BenchLimits, seed: int):
     axis = SimulatedAxis(bp.plant, ts, seed=seed)
     kp = BANDWIDTH_RAD_S * 2.0 * limits.motor_inertia_kg_m2
     loop = drive_loop(kp, 5.0 / BANDWIDTH_RAD_S, [], ts)
-    w0 = SPEED_FRACTION * limits.speed_rad_s
+    w0 = OPERATING_SPEED_FRACTION * limits.speed_rad_s
     n_ramp, n_settle = int(RAMP_S / ts), int(SETTLE_S / ts)
     n_exc = len(excitation_nm)
     ref = np.concatenate([np.linspace(0, w0, n_ramp), np.full(n_settle + n_exc, w0),
