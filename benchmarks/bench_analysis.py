@@ -7,6 +7,7 @@ refine), padded with zero-torque rest to 10 s, rebuilt from its columns as from 
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import sys
 import time
@@ -14,13 +15,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.common import LIMITS as TABLE_1
 from commissioning.axis import Trace
 from commissioning.method import Limits, TuningOptions, analyze_trace, run_experiment
 from sim.axis import SimulatedAxis
 from sim.plant import load_plant
 
 TS = 1e-3
-LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
+LIMITS = Limits(**dataclasses.asdict(TABLE_1))  # Table 1's, as every benchmark's
 TARGET_S = 0.2
 
 

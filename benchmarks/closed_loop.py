@@ -20,6 +20,7 @@ from commissioning.method.margins import Margins, loop_gain, margins
 from commissioning.method.pi import pi_response
 from commissioning.method.resonance import cascade_response
 from commissioning.method.response import residual_oscillation
+from commissioning.verification import SETTLING_BAND
 from sim.loop import PASS_THROUGH, BiquadFilter, VelocityLoop, simulate_loop
 from sim.physics import PlantSimulator
 from sim.plant import PlantParameters, frf_extrema, linear_model
@@ -111,7 +112,6 @@ class StepMetrics:
 
 
 RESIDUAL_WINDOW_S = 0.2
-SETTLING_BAND = 0.02
 
 
 @functools.cache

@@ -17,19 +17,20 @@ from canopen.sdo import SdoAbortedError
 from commissioning.errors import UsageError
 from commissioning.profiles import DriveProfile, DriveUnits, read_tuning, resolve_units
 
+from . import objects
 from .loop import biquad_is_stable
+from .pdo import ABORT_VALUE_RANGE
 from .physics import Measurement
 
-ABORT_VALUE_RANGE = 0x06090030
 _I32 = (-(1 << 31), (1 << 31) - 1)
 _I16 = (-(1 << 15), (1 << 15) - 1)
 
 #: Documented defaults for what an EDS leaves empty or zero (each settable on the drive).
-DEFAULT_RATED_TORQUE_NM = 10.0  # the paper's torque limit
+DEFAULT_RATED_TORQUE_NM = objects.DEFAULT_RATED_TORQUE_MNM * 1e-3  # the paper's torque limit
 DEFAULT_INCREMENTS_PER_REV = 1 << 16
 DEFAULT_TORQUE_CONSTANT_NM_PER_A = 1.0
-DEFAULT_MAX_TORQUE_PERMILLE = 1000  # where the drive has no 0x6072
-DEFAULT_MAX_SPEED_RAD_S = 3000 * 2 * math.pi / 60  # 0x6080 where the file gives no value (ZeroErr)
+DEFAULT_MAX_TORQUE_PERMILLE = objects.DEFAULT_MAX_TORQUE_PERMILLE  # where the drive has no 0x6072
+DEFAULT_MAX_SPEED_RAD_S = objects.DEFAULT_MAX_SPEED_RPM * 2 * math.pi / 60  # 0x6080 where the file gives no value (ZeroErr)
 
 
 def clip_int(value: float, bounds: tuple[int, int]) -> int:
