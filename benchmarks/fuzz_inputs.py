@@ -57,13 +57,13 @@ BARE_LIMITS = ["--torque-limit", "10", "--speed-limit", "300", "--position-limit
 # --- running the CLI -------------------------------------------------------------------------
 
 @dataclasses.dataclass
-class Outcome:
+class CliOutcome:
     exit_code: int
     line: str  # the last line on stderr
     internal: bool
 
 
-def invoke(args: list[str]) -> Outcome:
+def invoke(args: list[str]) -> CliOutcome:
     """``commission ARGS`` in-process; the exit code and the last stderr line."""
     from click.testing import CliRunner
 
@@ -74,7 +74,7 @@ def invoke(args: list[str]) -> Outcome:
     last = lines[-1] if lines else ""
     internal = r.exit_code == 1 or "internal error" in r.stderr or (
         r.exception is not None and not isinstance(r.exception, SystemExit))
-    return Outcome(r.exit_code, last, internal)
+    return CliOutcome(r.exit_code, last, internal)
 
 
 @contextlib.contextmanager
@@ -410,7 +410,7 @@ class Campaign:
         d.mkdir()
         return d
 
-    def record(self, kind: str, out: Outcome, keep: Path) -> Outcome:
+    def record(self, kind: str, out: CliOutcome, keep: Path) -> CliOutcome:
         self.exits[kind][out.exit_code] += 1
         if out.internal:
             self.internal[kind].append(f"{keep}: exit {out.exit_code}: {out.line}")
@@ -420,21 +420,21 @@ class Campaign:
             _rmtree(keep)
         return out
 
-    def result(self, payload: bytes) -> Outcome:
+    def result(self, payload: bytes) -> CliOutcome:
         d = self._case_dir()
         (d / "result.json").write_bytes(payload)
         out = invoke(["apply", d / "result.json", *_no_drive_bus(), "--no-simulate", "--yes",
                       "--out", d / "out"])
         return self.record("result", out, d)
 
-    def config(self, payload: bytes) -> Outcome:
+    def config(self, payload: bytes) -> CliOutcome:
         d = self._case_dir()
         (d / "config.toml").write_bytes(payload)
         out = invoke(["--config", d / "config.toml", *_no_drive_bus(), "--no-simulate",
                       "--motor-inertia", str(JM), "--out", d / "out"])
         return self.record("config", out, d)
 
-    def plant(self, payload: tuple[str, bytes]) -> Outcome:
+    def plant(self, payload: tuple[str, bytes]) -> CliOutcome:
         from sim.plant import PlantError, load_plant
 
         suffix, text = payload
@@ -447,12 +447,12 @@ class Campaign:
         except PlantError:
             valid = False
         except Exception as exc:  # the reader itself failed: that is an internal error too
-            return self.record("plant", Outcome(1, f"load_plant: {type(exc).__name__}: {exc}", True), d)
+            return self.record("plant", CliOutcome(1, f"load_plant: {type(exc).__name__}: {exc}", True), d)
         if valid and self.plant_runs <= 0:
             self.accepted_not_run += 1
             self.exits["plant"]["accepted, not run"] += 1
             _rmtree(d)
-            return Outcome(0, "", False)
+            return CliOutcome(0, "", False)
         if valid:
             self.plant_runs -= 1
         out = invoke(["--plant", path, "--simulate", "--dry-run", "--out", d / "out"])
@@ -462,7 +462,7 @@ class Campaign:
             return out
         return self.record("plant", out, d)
 
-    def trace(self, payload: tuple[bool, bytes]) -> Outcome:
+    def trace(self, payload: tuple[bool, bytes]) -> CliOutcome:
         with_result, text = payload
         d = self._case_dir()
         folder = d / "run"
@@ -483,7 +483,7 @@ def _rmtree(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)
 
 
-def strategies(c: Campaign) -> dict[str, tuple[st.SearchStrategy, Callable[[Any], Outcome]]]:
+def strategies(c: Campaign) -> dict[str, tuple[st.SearchStrategy, Callable[[Any], CliOutcome]]]:
     return {"result": (result_inputs(c.base_result), c.result), "config": (config_inputs(), c.config),
             "plant": (plant_inputs(), c.plant), "trace": (trace_inputs(c.base_lines), c.trace)}
 

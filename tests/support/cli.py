@@ -1,17 +1,10 @@
-"""Running the ``commission`` command in-process, and what a refusal must look like."""
+"""What a refusal of a command must look like (exit code, one line, no traceback)."""
 
 from __future__ import annotations
 
-from click.testing import CliRunner, Result
+from click.testing import Result
 
 ERROR_PREFIX = "commission: error: "
-
-
-def invoke(args: list) -> Result:
-    """``commission <args>`` through click's runner (each argument passed as ``str``)."""
-    from commissioning.cli import main
-
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def one_line_error(result: Result, code: int = 2, *, prefix: str = ERROR_PREFIX, alone: bool = False) -> str:
