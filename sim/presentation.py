@@ -129,17 +129,13 @@ class Presentation:
 
     def torque_command_nm(self, values: dict, units: DriveUnits) -> float:
         """Cyclic synchronous torque: target (per mille) + fine target + offset 0x60B2, Nm."""
-        t = self.profile.torque
-        tau = values.get(t.target.key, 0) * units.torque_nm_per_count
-        if t.fine_target is not None:
-            tau += values.get(t.fine_target.object.key, 0) * t.fine_target.scale_nm
-        if t.offset is not None:
-            tau += values.get(t.offset.key, 0) * units.torque_nm_per_count
-        return tau
+        target = values.get(self.profile.torque.target.key, 0) * units.torque_nm_per_count
+        return target + self.torque_offset_nm(values, units)
 
     def torque_offset_nm(self, values: dict, units: DriveUnits) -> float:
-        """Cyclic synchronous velocity: the torque offset added to the loop's output, Nm (the
-        fine target 0x2010 and the CiA 402 offset 0x60B2, those the profile has)."""
+        """The torque added to the target (cyclic synchronous torque) or to the loop's output
+        (cyclic synchronous velocity), Nm: the fine target 0x2010 and the CiA 402 offset 0x60B2,
+        those the profile has."""
         t = self.profile.torque
         tau = 0.0
         if t.fine_target is not None:
