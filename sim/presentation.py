@@ -17,19 +17,20 @@ from canopen.sdo import SdoAbortedError
 from commissioning.errors import UsageError
 from commissioning.profiles import DriveProfile, DriveUnits, read_tuning, resolve_units
 
+from . import objects
 from .loop import biquad_is_stable
+from .pdo import ABORT_VALUE_RANGE
 from .physics import Measurement
 
-ABORT_VALUE_RANGE = 0x06090030
 _I32 = (-(1 << 31), (1 << 31) - 1)
 _I16 = (-(1 << 15), (1 << 15) - 1)
 
 #: Documented defaults for what an EDS leaves empty or zero (each settable on the drive).
-DEFAULT_RATED_TORQUE_NM = 10.0  # the paper's torque limit
+DEFAULT_RATED_TORQUE_NM = objects.DEFAULT_RATED_TORQUE_MNM * 1e-3  # the paper's torque limit
 DEFAULT_INCREMENTS_PER_REV = 1 << 16
 DEFAULT_TORQUE_CONSTANT_NM_PER_A = 1.0
-DEFAULT_MAX_TORQUE_PERMILLE = 1000  # where the drive has no 0x6072
-DEFAULT_MAX_SPEED_RAD_S = 3000 * 2 * math.pi / 60  # 0x6080 where the file gives no value (ZeroErr)
+DEFAULT_MAX_TORQUE_PERMILLE = objects.DEFAULT_MAX_TORQUE_PERMILLE  # where the drive has no 0x6072
+DEFAULT_MAX_SPEED_RAD_S = objects.DEFAULT_MAX_SPEED_RPM * 2 * math.pi / 60  # 0x6080 where the file gives no value (ZeroErr)
 
 
 def clip_int(value: float, bounds: tuple[int, int]) -> int:
@@ -128,17 +129,13 @@ class Presentation:
 
     def torque_command_nm(self, values: dict, units: DriveUnits) -> float:
         """Cyclic synchronous torque: target (per mille) + fine target + offset 0x60B2, Nm."""
-        t = self.profile.torque
-        tau = values.get(t.target.key, 0) * units.torque_nm_per_count
-        if t.fine_target is not None:
-            tau += values.get(t.fine_target.object.key, 0) * t.fine_target.scale_nm
-        if t.offset is not None:
-            tau += values.get(t.offset.key, 0) * units.torque_nm_per_count
-        return tau
+        target = values.get(self.profile.torque.target.key, 0) * units.torque_nm_per_count
+        return target + self.torque_offset_nm(values, units)
 
     def torque_offset_nm(self, values: dict, units: DriveUnits) -> float:
-        """Cyclic synchronous velocity: the torque offset added to the loop's output, Nm (the
-        fine target 0x2010 and the CiA 402 offset 0x60B2, those the profile has)."""
+        """The torque added to the target (cyclic synchronous torque) or to the loop's output
+        (cyclic synchronous velocity), Nm: the fine target 0x2010 and the CiA 402 offset 0x60B2,
+        those the profile has."""
         t = self.profile.torque
         tau = 0.0
         if t.fine_target is not None:
