@@ -169,9 +169,12 @@ class RationalFit:
         return num, den
 
     def to_dict(self) -> dict:
-        return dict(k=self.k, tp=self.tp, tp_pole=self.tp_pole, te=self.te,
-                    modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
-                    band_top_rad_s=self.band_top_rad_s, rms_error_plain=self.rms_error_plain)
+        out = dict(k=self.k, tp=self.tp, tp_pole=self.tp_pole, te=self.te,
+                   modes=[m.to_dict() for m in self.modes], rms_error=self.rms_error,
+                   band_top_rad_s=self.band_top_rad_s)
+        if math.isfinite(self.rms_error_plain):  # (a file from before it has none)
+            out["rms_error_plain"] = self.rms_error_plain
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> RationalFit:
