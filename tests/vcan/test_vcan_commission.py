@@ -53,10 +53,15 @@ def _keep(path: Path) -> None:
 
 #: Realtime: the cycles tried, finest first, against the drive on its own clock; the test
 #: takes the first that holds and says which in realtime-cycle.txt. A cycle does not hold when
-#: the tool refuses (exit 8: the bus timing spoiled the record), times out (5) or the step
-#: response misses its prediction (9: the old tuning is written back).
+#: the tool stops on the bus's timing: the drive's heartbeat lost (exit 3), a TPDO or SDO answer
+#: missing (5), the drive faulted on its SYNC watchdog or did not confirm a transition in time
+#: (6), the timing refusal (8: the bus timing spoiled the record), or the step response missing
+#: its prediction (9: the old tuning is written back). Each of these was seen under emulation
+#: (CI rehearsals: 5/8 at 1-2 ms; with SCHED_FIFO on both sides, 3 at 4 ms; without it, 6 at
+#: 1 ms). A limit trip (7), a usage refusal (2), a write failure (10) or an internal error (1)
+#: is no timing figure: it fails the test.
 REALTIME_LADDER_S = (1e-3, 2e-3, 4e-3)
-NOT_HOLDING = (5, 8, 9)
+NOT_HOLDING = (3, 5, 6, 8, 9)
 
 
 @pytest.mark.parametrize("plant,pacing,cycles_s", [
