@@ -40,7 +40,8 @@ from . import dictionary
 from .cia402 import DeviceState, decode_command, next_state, statusword
 from .clock import CLOCKS, DriveClock
 from .loop import BiquadFilter, VelocityLoop
-from .pdo import PdoEngine, is_pdo_parameter
+from .objects import LOAD_SIGNATURE
+from .pdo import ABORT_DEVICE_STATE, ABORT_VALUE_RANGE, PdoEngine, is_pdo_parameter
 from .physics import Measurement, PlantSimulator
 from .plant import PlantParameters
 from .presentation import (
@@ -54,8 +55,6 @@ from .store import ParameterStore
 
 logger = logging.getLogger(__name__)
 
-ABORT_VALUE_RANGE = 0x06090030  # value range of parameter exceeded
-ABORT_DEVICE_STATE = 0x08000022  # data cannot be transferred because of the present device state
 ABORT_CANNOT_STORE = 0x08000020  # data cannot be transferred or stored (wrong signature)
 
 EMCY_OVER_SPEED = 0x8400
@@ -66,7 +65,6 @@ TRIP_POSITION_LIMIT = 2
 TRIP_SYNC_WATCHDOG = 3
 ERROR_REGISTER_GENERIC = 0x01
 
-LOAD_SIGNATURE = 0x64616F6C  # "load", CiA 301 0x1011
 MIN_INTERPOLATION_S, MAX_INTERPOLATION_S = 1e-4, 1.0  # what a 0x60C2 may say
 NMT_RESET_NODE = 0x81
 NMT_RESET_COMMUNICATION = 0x82
