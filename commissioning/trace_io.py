@@ -16,8 +16,8 @@ import numpy as np
 
 from .axis import CYCLE_LATE, CYCLE_LOST, CYCLE_OK, Trace
 from .errors import UsageError
+from .limit_merge import MAX_SAMPLE_TIME_S
 from .outputs import RESULT_JSON, TRACE_CSV
-
 
 #: Largest trace file read, bytes (an hour at 1 kHz is ~0.25 GB; the tool's own runs are ~0.5 MB).
 MAX_TRACE_BYTES = 200_000_000
@@ -29,8 +29,9 @@ MAX_FIELD_CHARS = 1000
 #: assumes one sample per drive cycle (the tool's own traces deviate by ~1e-12).
 MAX_STEP_DEVIATION = 0.01
 
-#: A median time step longer than this is no velocity-loop cycle: a time column in ms (or us).
-MAX_TRACE_STEP_S = 0.05
+#: A median time step longer than this is no velocity-loop cycle the tool runs at (the longest
+#: ``--sample-time`` it accepts): a time column in ms (or us).
+MAX_TRACE_STEP_S = MAX_SAMPLE_TIME_S
 
 
 def read_trace(path: str | Path) -> tuple[Trace, dict[str, Any] | None]:

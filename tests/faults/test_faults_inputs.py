@@ -14,12 +14,14 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from campaign import JM
 from tests.support.cli import one_line_error
 from click.testing import CliRunner
 
 from commissioning.cli import main
+from commissioning.trace_io import read_trace
 
 LIMITS = ["--torque-limit", "10", "--speed-limit", "300", "--position-limit", "500", "--max-step", "200",
           "--motor-inertia", str(JM)]
@@ -195,6 +197,15 @@ def test_analyze_refuses_a_bad_trace(base, tmp_path, case, edit, with_result, fr
     path = folder if with_result else folder / "trace.csv"
     r = _invoke(["analyze", path, "--out", tmp_path / "out", *([] if with_result else LIMITS)])
     assert fragment in one_line_error(r, 2)
+
+
+def test_a_trace_at_the_longest_cycle_the_tool_runs_at_is_read_as_seconds(base, tmp_path):
+    """--sample-time takes up to 0.1 s, so a trace of 60 ms cycles is one the tool could have
+    recorded: its time column is read as seconds, not refused as one in ms (it was, above 0.05 s)."""
+    folder = _copy_with_trace(base, tmp_path, lambda ls: _times(ls, lambda k, t: (k + 1) * 0.06),
+                              with_result=False)
+    trace, _ = read_trace(folder / "trace.csv")
+    assert float(np.median(np.diff(trace.time_s))) == pytest.approx(0.06)
 
 
 def test_a_trace_with_a_byte_order_mark_is_read(base, tmp_path):
