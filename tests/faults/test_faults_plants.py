@@ -9,11 +9,14 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
+from benchmarks.closed_loop import sampled_frf
 from campaign import assert_trace_within, read_partial_trace
 from tests.support.cli import one_line_error
 
-from sim.plant import PRESETS
+from commissioning.method import margins, pi, resonance
+from sim.plant import PRESETS, PlantParameters
 
 DRIVE_LIMITS = dict(torque_nm=10.0, speed_rad_s=3000 * 2 * math.pi / 60, position_rad=500.0)
 
@@ -68,15 +71,27 @@ def test_noise_ten_times_the_preset(rig_factory):
 
 @pytest.mark.slow
 def test_resonance_above_the_frequency_grid(rig_factory):
-    """K = 5000 Nm/rad: dip and peak (~850/1200 rad/s) beyond pi/(5 Ts) = 628 rad/s. Nothing to
-    filter inside the grid: the rigid-body model and no biquad, or a clear refusal."""
-    rig = rig_factory(dict(PRESETS["elastic"], K=5000.0))
+    """K = 5000 Nm/rad: dip and peak (~850/1200 rad/s) beyond pi/(5 Ts) = 628 rad/s. No
+    resonance is claimed inside the grid: the rigid-body model, or a clear refusal. The stiff
+    design may still shape the loop where the grid's top octave rises (since 19813c1: a notch
+    near 575 rad/s, with no resonance behind it); whatever it writes must keep the margins on the
+    true plant, computed here from the plant's parameters, not from the tool's figures."""
+    plant = dict(PRESETS["elastic"], K=5000.0)
+    rig = rig_factory(plant)
     result = rig.commission("--dry-run")
     assert_trace_within(read_partial_trace(rig.out), **DRIVE_LIMITS)
     if result.exit_code == 0:
         data = json.loads((rig.out / "result.json").read_text())
-        assert data["resonances"] == [] and data["biquads"] == []
+        assert data["resonances"] == []
         assert abs(data["model"]["k"] / 31.25 - 1) < 0.1
+        ts = data["sample_time_s"]
+        w = np.geomspace(0.1, 0.98 * math.pi / ts, 3000)
+        quads = [tuple(q[k] for k in ("b0", "b1", "b2", "a1", "a2")) for q in data["biquads"]]
+        loop = margins.loop_gain(w, sampled_frf(PlantParameters(**plant), w, ts),
+                                 pi.pi_response(data["pi"]["kp"], data["pi"]["ti"], w, ts),
+                                 resonance.cascade_response(quads, w, ts), ts)
+        mg = margins.margins(w, loop, ts)
+        assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg
     else:
         one_line_error(result, 8)
     rig.assert_untouched(rig.assert_safe())
