@@ -272,14 +272,19 @@ def upper_envelope(omega_rad_s: np.ndarray, loop: np.ndarray, from_rad_s: float,
 def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.RationalFit | None,
                  sample_time_s: float, kp_reference: float, ti_reference_s: float,
                  request: StiffRequest, margin_loop: np.ndarray | None = None,
-                 gain_only: np.ndarray | None = None) -> tuple[pi.StiffPI | None, list, dict]:
+                 gain_only: np.ndarray | None = None,
+                 paired_modes: int | None = None) -> tuple[pi.StiffPI | None, list, dict]:
     """PI and filters chosen together for the smallest speed drop under a load-torque step: the
     stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
     biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it drops at least
     :data:`MIN_DROP_GAIN` less, or no more and integrates :data:`MIN_STIFFNESS_GAIN` faster.
     ``margin_loop``, ``gain_only``: the loop the margins are judged on (default
-    ``plant_loop``) and where only its gain is (:func:`.pi.stiff_pi`).
+    ``plant_loop``) and where only its gain is (:func:`.pi.stiff_pi`). ``paired_modes``: only
+    the fit's first so many modes, those of the dip/peak pairs found (the result's resonances),
+    take a filter; a mode the fit added without a pair (it models the FRF's shape, e.g. near
+    45 rad/s on the rigid preset) takes none, so no filter is written that answers no resonance
+    the result names (None: every mode).
     Returns ``(stiff PI or None, biquads, report)``."""
     w = np.asarray(omega_rad_s, float)
     targets = request.targets.tightened(*STIFF_GUARD)
@@ -299,7 +304,7 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                     and r.integral_gain > (1.0 + MIN_STIFFNESS_GAIN) * than.integral_gain))
 
     best = solve([])
-    modes = fit.modes if fit is not None else []
+    modes = list(fit.modes if fit is not None else [])[:paired_modes]
     chosen: list = [None] * len(modes)
     factors: list = [None] * len(modes)
     tried = [dict(mode=None, factor=None, peak_drop_rad_s_per_nm=drop(best),
@@ -532,7 +537,8 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
             margin_loop = upper_envelope(wm, loop0, trusted_to)
     kp_paper, ti_paper = d.kp, d.ti
     best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request,
-                                         margin_loop=margin_loop, gain_only=gain_only)
+                                         margin_loop=margin_loop, gain_only=gain_only,
+                                         paired_modes=len(d.pairs))
     report["frf_trusted_to_rad_s"] = trusted_to  # None: up to 0.98 Nyquist
     d.filter_choice = report
     if best is None:
