@@ -74,16 +74,25 @@ def test_commission_over_vcan0(tmp_path, plant, pacing, cycles_s):
     run_dir = tmp_path / f"{plant}-{pacing}"
     run_dir.mkdir()
     # realtime: the drive on its own clock (its timer every Ts, locked to the SYNC), as a real one
-    drive = _start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL,
-                    "--node-id", "1", "--plant", plant, "--store", str(run_dir / "store.json")]
-                   + (["--clock", "realtime"] if pacing == "realtime" else []),
-                   run_dir / "sim-drive.txt")
+    drive_cmd = (["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL,
+                  "--node-id", "1", "--plant", plant, "--store", str(run_dir / "store.json")]
+                 + (["--clock", "realtime"] if pacing == "realtime" else []))
+    drive = _start(drive_cmd, run_dir / "sim-drive.txt")
     dump = _start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
     try:
         time.sleep(3.0)  # python starts slowly under emulation; commission also waits for the heartbeat
         assert drive.poll() is None, (run_dir / "sim-drive.txt").read_text()
         tried = []
-        for sample_time_s in cycles_s:
+        for rung, sample_time_s in enumerate(cycles_s):
+            if rung:
+                # a fresh drive for each rung: after a rung that did not hold, the drive keeps the
+                # session's narrowed 0x607D window where it could not confirm the safe stop (as
+                # the tool warns), and the next rung is then refused its travel (exit 2, seen in
+                # the rehearsal at e7edb22)
+                _stop(drive)
+                drive = _start(drive_cmd, run_dir / f"sim-drive-{sample_time_s * 1e3:g}ms.txt")
+                time.sleep(3.0)
+                assert drive.poll() is None
             out = run_dir / f"out-{sample_time_s * 1e3:g}ms"
             done = subprocess.run(
                 ["commission", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
