@@ -443,7 +443,9 @@ class CyclicExchange:
         timestamps on the SYNC grid), None for one that did not come or has no usable stamp."""
         found: dict[int, tuple[float, float]] = {}
         now, start = time.perf_counter(), self._sync_start
-        for stamp, velocity, position in self._sets:
+        # a copy: the Notifier thread appends to the deque meanwhile (iterating it directly gave
+        # "deque mutated during iteration" in the VM at 4 ms); copying it runs in C, under the GIL
+        for stamp, velocity, position in tuple(self._sets):
             date = stamp - self._epoch_offset_s
             if now - 1.0 <= date <= now:
                 m = int((date - start) // ts)
