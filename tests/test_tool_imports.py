@@ -12,7 +12,7 @@ ROOT = Path(commissioning.__file__).parent
 SIMULATOR = ("sim", "dbc")
 #: Where the tool may build a simulator: (file relative to commissioning/, function).
 ALLOWED = {
-    ("commands/connect.py", "_start_simulator"),  # --simulate (the API's plant= too)
+    ("commands/simulate.py", "start_simulator"),  # --simulate (the API's plant= too)
 }
 
 

@@ -27,7 +27,11 @@ from canopen.objectdictionary import ODVariable, export_od
 from commissioning import commission
 from commissioning.bus import open_bus
 from commissioning.profiles import load_profile
-from commissioning.profiles.tuning import integral_from_drive, kp_from_drive, slot_filter
+from commissioning.profiles.tuning import (
+    integral_from_drive,
+    kp_from_drive,
+    slot_filter,
+)
 from sim.drive import SimulatedDrive
 from sim.plant import load_plant
 

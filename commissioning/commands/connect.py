@@ -15,6 +15,7 @@ from typing import Any
 from ..config import Settings
 from ..errors import ParameterWriteError, UsageError
 from ._common import Console
+from .simulate import start_simulator
 
 #: TPDO timeout on a python-can virtual bus, s: the drive there is simulated in this process, where
 #: a loaded machine can delay its thread well past the bridge's default for a real bus.
@@ -93,7 +94,7 @@ def open_drive(c: Connection, console: Console) -> Iterator[OpenDrive]:
                 raise UsageError(f"the simulated drive runs on a virtual bus; it cannot use interface "
                                  f"{c.interface}")
             channel = c.channel or f"commission-sim-{uuid.uuid4().hex[:8]}"
-            plant_jm, plant_name = _start_simulator(c, channel, stack)
+            plant_jm, plant_name = start_simulator(c, channel, stack)
             interface = "virtual"
             where = f"simulated drive ({plant_name} plant) on virtual bus {channel!r}"
         elif c.bus is not None:
@@ -132,33 +133,6 @@ def _say_limits_left(drive: Any, console: Console) -> None:
     left = getattr(drive, "limits_left", None)
     if left:
         console.note(f"warning: {left}")
-
-
-def _start_simulator(c: Connection, channel: str, stack: contextlib.ExitStack) -> tuple[float, str]:
-    """The simulated drive on a virtual ``channel`` (closed with ``stack``); (its plant's Jm, name).
-
-    The only place the tool builds a simulator (it never imports ``sim`` to talk to a drive);
-    the drive presents ``c.eds`` / ``c.profile`` when they are given.
-    """
-    from sim.drive import SimulatedDrive
-    from sim.plant import PlantParameters, load_plant
-
-    if isinstance(c.plant, PlantParameters):
-        plant, plant_name = c.plant, "given"
-    else:
-        try:
-            plant = load_plant(c.plant)
-        except ValueError as exc:  # sim.plant.PlantError
-            raise UsageError(f"{c.plant_option}: {exc}") from exc
-        plant_name = str(c.plant)
-    presents = {}
-    if c.eds is not None:
-        presents["eds"] = str(c.eds)
-    if c.profile is not None:
-        presents["profile"] = c.profile if isinstance(c.profile, str) else getattr(c.profile, "path", c.profile)
-    stack.enter_context(SimulatedDrive(interface="virtual", channel=channel, node_id=c.node_id, plant=plant,
-                                       **presents))
-    return float(plant.Jm), plant_name
 
 
 def _is_virtual(bus: Any, interface: str | None) -> bool:
