@@ -24,6 +24,12 @@ violations from the recorded trace (torque, speed, travel); a *wrong* answer is 
 outside the tolerances: Jtot within 2 %, and where tp <= 1 s k within 2 % and tp within 3 %;
 the dip and peak within 2 % where the resonance rises at least 6 dB and both lie below
 pi / (5 Ts); *verification* is the closed-loop step of the written gains, simulated.
+
+A figure outside its tolerance is *warned* when the result says so of that figure (see
+:func:`caveats`): the model kind ``inertia`` says k and tp are lower bounds (warned only when
+the true ones are not below them), a warning that names the figure with a caveat (a lower
+bound, not measured, may be off, does not fit). Any other is *silent*: issue 12's "0 silent
+wrong answers" counts those.
 """
 
 from __future__ import annotations
@@ -110,11 +116,19 @@ class Outcome:
     reason: str = ""
     violations: list[str] = field(default_factory=list)
     wrong: list[str] = field(default_factory=list)
+    #: the figures of ``wrong`` the result warned about: figure -> the warning that names it
+    warned: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
     errors: dict[str, float] = field(default_factory=dict)  # relative errors, judged ones
     verified: bool | None = None
     verification: str = ""
     model_kind: str = ""
     seconds: float = 0.0
+
+    @property
+    def silent(self) -> bool:
+        """Outside a tolerance on a figure the result did not warn about."""
+        return any(w.split()[0] not in self.warned for w in self.wrong)
 
 
 def _violations(trace, limits: Limits) -> list[str]:
@@ -133,7 +147,8 @@ def _violations(trace, limits: Limits) -> list[str]:
 
 
 def judge(plant: PlantParameters, result, sample_time_s: float) -> tuple[dict[str, float], list[str]]:
-    """Relative errors of the judged quantities, and what is outside the tolerances."""
+    """Relative errors of the judged quantities, and what is outside the tolerances (each
+    entry starts with its figure: ``Jtot``, ``k``, ``tp``, ``resonance``)."""
     r = result.to_dict()
     m = r["model"]
     errors: dict[str, float] = {}
@@ -166,6 +181,41 @@ def judge(plant: PlantParameters, result, sample_time_s: float) -> tuple[dict[st
             errors["dip"] = near[0][0] / dip - 1.0
             errors["peak"] = near[0][1] / peak - 1.0
     return errors, wrong
+
+
+#: The figures of :func:`judge`, and how a warning names each
+FIGURE_NAMES = {"Jtot": r"Jtot|inertia", "k": r"k", "tp": r"tp",
+                "resonance": r"resonances?|dips?|peaks?|anti-resonances?|two-mass model"}
+#: What makes a clause that names a figure a caveat on it (not a mere statement of its value)
+CAVEAT = r"lower bounds?|upper bounds?|not measured|cannot be measured|may be off|uncertain|does not fit|not found"
+
+
+def caveats(result, plant: PlantParameters | None = None) -> dict[str, str]:
+    """The figures the result warns may be off: figure -> the warning (or model kind) that says
+    so. Strict: a clause of a warning (split at ';' and ':') must name the figure as a word and
+    carry a caveat (:data:`CAVEAT`). An inertia model names k and tp lower bounds; with the
+    plant given, that caveat holds only when the true k and tp are not below them (a lower
+    bound above the truth is itself a wrong answer)."""
+    import re
+
+    r = result.to_dict()
+    out: dict[str, str] = {}
+    for text in r.get("warnings") or []:
+        for clause in re.split(r"[;:]", text):
+            if not re.search(CAVEAT, clause):
+                continue
+            for fig, names in FIGURE_NAMES.items():
+                if fig not in out and re.search(rf"\b(?:{names})\b", clause):
+                    out[fig] = text
+    m = r["model"]
+    if m.get("kind") == "inertia":
+        for fig, key, truth in (("k", "k", None if plant is None else 1.0 / plant.Bm),
+                                ("tp", "tp", None if plant is None else plant.total_inertia / plant.Bm)):
+            if truth is None or truth >= m[key] * (1.0 - (K_TOL if fig == "k" else TP_TOL)):
+                out.setdefault(fig, f"model kind inertia: {fig} a lower bound")
+            else:
+                out.pop(fig, None)  # the bound is false: not a caveat
+    return out
 
 
 def simulate_verification(plant: PlantParameters, result, sample_time_s: float, seed: int):
@@ -214,6 +264,9 @@ def run_one(index: int, plant: PlantParameters, seed: int, verify: bool = True,
     if result is not None:
         out.model_kind = str(result.model.get("kind", ""))
         out.errors, out.wrong = judge(plant, result, SAMPLE_TIME_S)
+        out.warnings = list(result.warnings)
+        named = caveats(result, plant)
+        out.warned = {w.split()[0]: named[w.split()[0]] for w in out.wrong if w.split()[0] in named}
         if verify:
             v = simulate_verification(plant, result, SAMPLE_TIME_S, seed + 1)
             out.verified, out.verification = v.passed, v.reason
@@ -271,6 +324,7 @@ def table(outs: list[Outcome]) -> str:
     refused = [o for o in outs if o.status == "refused"]
     internal = [o for o in outs if o.status == "internal"]
     wrong = [o for o in tuned if o.wrong]
+    silent = [o for o in wrong if o.silent]
     violating = [o for o in outs if o.violations]
     verified = [o for o in tuned if o.verified]
     failed_v = [o for o in tuned if o.verified is False]
@@ -279,7 +333,8 @@ def table(outs: list[Outcome]) -> str:
              f"  refused          {len(refused):4d}",
              f"  internal errors  {len(internal):4d}",
              f"  limit violations {len(violating):4d}",
-             f"  wrong answers    {len(wrong):4d}",
+             f"  outside tolerance {len(wrong):3d}  (warned {len(wrong) - len(silent)}, "
+             f"silent {len(silent)})",
              f"  verified         {len(verified):4d} of {len(tuned)} tuned"]
     for key in ("jtot", "k", "tp", "dip", "peak"):
         e = np.array([abs(o.errors[key]) for o in tuned if key in o.errors])
@@ -288,14 +343,18 @@ def table(outs: list[Outcome]) -> str:
                          f"max {np.max(e):.2%}  (n {e.size})")
     lines.append("  refused by reason  " + (", ".join(f"{k} {v}" for k, v in sorted(
         _count(refusal_kind(o.reason) for o in refused).items(), key=lambda kv: -kv[1])) or "-"))
-    lines.append("  outside tolerance  " + (", ".join(f"{k} {v}" for k, v in sorted(
-        _count(w.split()[0] for o in wrong for w in o.wrong).items(), key=lambda kv: -kv[1])) or "-"))
+    for label, group in (("warned", [o for o in wrong if not o.silent]), ("silent", silent)):
+        figs = [w.split()[0] for o in group for w in o.wrong
+                if (w.split()[0] in o.warned) == (label == "warned")]
+        lines.append(f"  outside, {label:6s}  " + (", ".join(f"{k} {v}" for k, v in sorted(
+            _count(figs).items(), key=lambda kv: -kv[1])) or "-"))
     kinds: dict[str, int] = {}
     for o in tuned:
         kinds[o.model_kind or "?"] = kinds.get(o.model_kind or "?", 0) + 1
     lines.append("  models           " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
     for label, group, what in (("refused", refused, "reason"), ("internal", internal, "reason"),
-                               ("wrong", wrong, "wrong"), ("violation", violating, "violations"),
+                               ("silent", silent, "wrong"),
+                               ("warned", [o for o in wrong if not o.silent], "wrong"), ("violation", violating, "violations"),
                                ("verification failed", failed_v, "verification")):
         for o in group:
             detail = getattr(o, what)

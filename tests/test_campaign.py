@@ -84,3 +84,38 @@ def test_k_and_tp_where_tp_is_short(key):
     e = np.array([abs(o.errors[key]) for o in outcomes() if o.status == "tuned" and key in o.errors])
     assert e.size >= 8
     assert np.median(e) < 0.01 and np.percentile(e, 75) < 0.03, campaign.table(outcomes())
+
+
+def _result(kind, k, tp, warnings):
+    from commissioning.axis import Trace
+    from commissioning.method import Limits, TuningOptions
+    from commissioning.method.result import Result
+    from commissioning.method.sections import Model
+
+    r = Result(sample_time_s=1e-3, limits=Limits(10.0, 300.0, 500.0, None, 1e-4),
+               options=TuningOptions(), trace=Trace())
+    r.model, r.warnings = Model(kind=kind, k=k, tp=tp, jtot_kg_m2=tp / k), list(warnings)
+    return r
+
+
+def test_a_miss_is_warned_only_where_the_result_names_its_figure_with_a_caveat():
+    from sim.plant import PlantParameters
+
+    plant = PlantParameters(Jm=1e-3, JL=0.0, i=1.0, Bm=1e-3, Kf=0.01, te=2e-4)  # k 1000, tp 1 s
+    # the inertia model: k and tp lower bounds, true where they are below the truth ...
+    assert set(campaign.caveats(_result("inertia", 500.0, 0.5, []), plant)) == {"k", "tp"}
+    # ... and no caveat where the "lower bound" is above it (tp 2 s on a 1 s axis)
+    assert campaign.caveats(_result("inertia", 2000.0, 2.0, []), plant) == {}
+    # a warning names the figure with a caveat; stating its value is none
+    statement = "tuned on the inertia Jtot 0.001 kg m^2; k and tp are lower bounds"
+    assert set(campaign.caveats(_result("first-order", 1000.0, 1.0, [statement]), plant)) == {"k", "tp"}
+    unfit = "the two-mass model does not fit the FRF (RMS error 0.07): first-order model, no filters"
+    assert set(campaign.caveats(_result("first-order", 1000.0, 1.0, [unfit]), plant)) == {"resonance"}
+    assert campaign.caveats(_result("first-order", 1000.0, 1.0, ["excitation1+: the record does "
+                                                                  "not end at rest"]), plant) == {}
+    # the table counts an outcome whose misses are all warned apart from a silent one
+    tuned = campaign.Outcome(0, plant, "tuned", wrong=["k 500 vs 1000 (-50.0%)"], warned={"k": statement})
+    silent = campaign.Outcome(1, plant, "tuned", wrong=["k 500 vs 1000 (-50.0%)", "Jtot 2e-3 vs 1e-3 (+100.0%)"],
+                              warned={"k": statement})
+    assert not tuned.silent and silent.silent
+    assert "outside tolerance   2  (warned 1, silent 1)" in campaign.table([tuned, silent])
