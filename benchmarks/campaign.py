@@ -274,13 +274,27 @@ def run_one(index: int, plant: PlantParameters, seed: int, verify: bool = True,
     return out
 
 
-def campaign(n: int, seed: int = 0, verify: bool = True, progress=None) -> list[Outcome]:
-    """Draw ``n`` plants from ``seed`` and run each (plant ``j`` uses noise seed ``seed + j``)."""
+def _run_job(job: tuple) -> Outcome:
+    return run_one(*job)
+
+
+def campaign(n: int, seed: int = 0, verify: bool = True, progress=None, jobs: int = 1) -> list[Outcome]:
+    """Draw ``n`` plants from ``seed`` and run each (plant ``j`` uses noise seed
+    ``1000 seed + j``), in ``jobs`` processes (the same outcomes, in the same order)."""
     rng = np.random.default_rng(seed)
-    outs = []
-    for j in range(n):
-        plant = random_plant(rng)
-        outs.append(run_one(j, plant, 1000 * seed + j, verify))
+    work = [(j, random_plant(rng), 1000 * seed + j, verify) for j in range(n)]
+    outs: list[Outcome] = []
+    if jobs > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+            for o in pool.imap(_run_job, work):
+                outs.append(o)
+                if progress is not None:
+                    progress(o)
+        return outs
+    for job in work:
+        outs.append(_run_job(job))
         if progress is not None:
             progress(outs[-1])
     return outs
@@ -360,7 +374,7 @@ def table(outs: list[Outcome]) -> str:
             detail = getattr(o, what)
             detail = "; ".join(detail) if isinstance(detail, list) else detail
             lines.append(f"  {label} #{o.index}: {_describe(o.plant)}: {detail}")
-    lines.append(f"  wall time {sum(o.seconds for o in outs):.0f} s")
+    lines.append(f"  time {sum(o.seconds for o in outs):.0f} s over the plants")
     return "\n".join(lines)
 
 
@@ -370,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--no-verify", action="store_true", help="skip the simulated verification step")
     ap.add_argument("-v", "--verbose", action="store_true", help="one line per plant as it runs")
+    ap.add_argument("-j", "--jobs", type=int, default=1, help="plants run in this many processes")
     a = ap.parse_args(argv)
 
     def show(o: Outcome) -> None:
@@ -377,8 +392,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"#{o.index} {o.status} {o.model_kind} {o.seconds:.1f}s {_describe(o.plant)} "
                   f"{o.reason or '; '.join(o.wrong)}", file=sys.stderr, flush=True)
 
-    outs = campaign(a.n, a.seed, not a.no_verify, show)
+    t0 = time.monotonic()
+    outs = campaign(a.n, a.seed, not a.no_verify, show, a.jobs)
     print(table(outs))
+    print(f"  wall time {time.monotonic() - t0:.0f} s ({a.jobs} process{'es' if a.jobs > 1 else ''}, seed {a.seed})")
     return 0
 
 
