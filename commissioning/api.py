@@ -294,8 +294,8 @@ def _refuse_missing_cycles(trace: Any, sample_time_s: float, result: Result, dri
     """Realtime pacing: refuse a record that lacks cycles of the drive (a SYNC the drive answered
     and the master did not see: every later sample is a cycle off its command, and no flag shows
     it). The refusal keeps the result and the timing, as an identification refusal does."""
-    from .method.procedure import flagged_cycles
     from .method.sections import Refusal
+    from .method.trace_flags import flagged_cycles
     from .method.validation import missing_cycles
 
     cols = flagged_cycles(trace, []).arrays()  # the lost rows' holes filled, as the analysis did

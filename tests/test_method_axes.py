@@ -8,7 +8,7 @@ import pytest
 
 from commissioning.errors import IdentificationError
 from commissioning.method import Limits, TuningOptions, run_procedure
-from commissioning.method.procedure import MODEL_FIRST_ORDER, MODEL_INERTIA
+from commissioning.method.model_checks import MODEL_FIRST_ORDER, MODEL_INERTIA
 from sim.axis import SimulatedAxis
 from sim.plant import PlantParameters, time_constant
 

@@ -1,4 +1,4 @@
-"""The gate between the FRF and the tuning (procedure._check_model): good data with one grid
+"""The gate between the FRF and the tuning (model_checks._check_model): good data with one grid
 point on a spectral zero of the excitation are tuned, spoiled data are refused.
 
 Why the old gate (coherence >= 0.9 at every point of the band) refused the benchmark's light,

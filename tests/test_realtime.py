@@ -13,7 +13,7 @@ from commissioning.axis import CYCLE_LATE, CYCLE_LOST, AxisSample, Trace
 from commissioning.bus import DriveSession, open_bus
 from commissioning.bus.cia402 import Command, Mode
 from commissioning.errors import IdentificationError
-from commissioning.method.procedure import MAX_LOST_SHARE, flagged_cycles
+from commissioning.method.trace_flags import MAX_LOST_SHARE, flagged_cycles
 from sim.cia402 import DeviceState
 from sim.drive import SimulatedDrive
 from sim.plant import load_plant

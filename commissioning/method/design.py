@@ -1,7 +1,7 @@
 """Phases (iii)-(iv) from an FRF: resonance pairs, biquads, first-order model, PI.
 
-One pure function, :func:`design_from_frf`, composed as :func:`~.procedure.analyze` uses it, so
-other FRF sources (a PRBS/Welch estimate, a chirp, the true model) get exactly the same rules.
+One pure function, :func:`design_from_frf`, composed as :func:`~.loop_design.design_loop` uses
+it, so other FRF sources (a PRBS/Welch estimate, a chirp, the true model) get exactly the same rules.
 """
 
 from __future__ import annotations

@@ -72,7 +72,7 @@ def find_pairs(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
         At most this many pairs (the drive has four biquad slots, two per pair); the most
         prominent are kept.
     input_power : array, shape (m,), optional
-        Input auto-spectrum Guu (optional; :func:`procedure.analyze` does not pass it: both
+        Input auto-spectrum Guu (optional; :func:`.loop_design.design_loop` does not pass it: both
         levels of the three-traits law have their spectral zeros at the same multiples of
         2 pi / (t_tot - t_a) = 2 pi speed/travel, 3.8 rad/s apart, so above ~100 rad/s the grid
         points fall in and out of notches 100x deep while the ratio stays good). A dip or peak
