@@ -15,8 +15,11 @@ The class (issue 12), SI units, the operator's limits those of Table 1 (10 Nm, 3
 - electrical lag te 0.1..0.5 ms; velocity noise 0..10 mrad/s RMS;
 - a third rigid, a third two-mass, a third three-mass: anti-resonances sqrt(K / JL) (and
   sqrt(K2 / J2)) 40..400 rad/s, damping ratio 0.01..0.3;
-- a constant load torque in either direction, up to 0.8 of the stiction (a hoist that does
-  not overhaul).
+- a constant load torque in either direction: on two thirds of the plants up to 0.8 of the
+  stiction (a hoist that does not overhaul); on a third an overhauling one (a hoist whose
+  gravity exceeds the stiction, held before the experiment, commissioning/method/hold.py):
+  half of these 1.2..3 x the stiction, half 3 x the stiction..0.4 of the torque limit
+  (log-uniform).
 
 What counts (issue 12's targets): *tuned* (a model and gains), *refused* (an
 IdentificationError: the reason is printed), *internal* (any other exception); limit
@@ -54,6 +57,10 @@ TP_TOL = 0.03
 TP_JUDGED_S = 1.0  # k and tp are judged only up to this tp
 OMEGA_TOL = 0.02
 RISE_JUDGED_DB = 6.0
+#: Share of the plants with an overhauling load, and its range (see the module docstring)
+OVERHAULING_SHARE = 1.0 / 3.0
+OVERHAULING_LOW = (1.2, 3.0)  # x the stiction
+OVERHAULING_MAX_SHARE = 0.4  # of the torque limit
 
 
 def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
@@ -90,6 +97,12 @@ def random_plant(rng: np.random.Generator) -> PlantParameters:
             params.update(J2=j2, K2=k2, C2=2 * zeta2 * math.sqrt(k2 * j2))
     if ratio == 0.0:
         params["JL"] = 0.0
+    overhauling, low, sign = rng.uniform() < OVERHAULING_SHARE, rng.uniform() < 0.5, rng.choice([-1.0, 1.0])
+    if overhauling:
+        top = OVERHAULING_MAX_SHARE * TORQUE_LIMIT_NM
+        times = _log_uniform(rng, *OVERHAULING_LOW) if low else None
+        magnitude = kf * times if low else _log_uniform(rng, OVERHAULING_LOW[1] * kf, top)
+        params["tau_load"] = float(sign) * min(magnitude, top)
     return PlantParameters(**params)
 
 

@@ -41,6 +41,10 @@ def test_the_campaign_draws_the_class():
     assert kf.min() >= 1e-3 - 1e-12 and kf.max() <= 0.05
     loads = np.array([p.tau_load for p in plants])
     assert np.any(loads > 0) and np.any(loads < 0)
+    # overhauling loads (a hoist whose gravity exceeds the stiction), both ways, up to 0.4 of the limit
+    over = np.array([p.tau_load for p in plants if abs(p.tau_load) > p.Kf])
+    assert np.sum(over > 0) > 20 and np.sum(over < 0) > 20
+    assert np.max(np.abs(over)) <= 0.4 * campaign.TORQUE_LIMIT_NM and np.max(np.abs(over)) > 2.0
     assert {p.three_mass for p in plants} == {True, False} and any(not p.elastic for p in plants)
     assert max(p.noise for p in plants) <= 0.01
 

@@ -109,13 +109,24 @@ DRIFTING = dict(Jm=0.00024195548834707876, JL=0.01945506512284428, Kf=0.02486122
 
 
 def test_a_braked_axis_pulled_on_by_its_load_is_braked_again():
+    """The paper's plan (paper mode) drives it to the travel margin, where the supervisor
+    brakes, and again when the spring pulls it on; the default mode's moves, planned on the
+    probe and braked to rest, stay well inside the travel and give the inertia model."""
+    from commissioning.method.experiment import run_experiment
+
     plant = PlantParameters(**DRIFTING)
+    limits = Limits(10.0, 300.0, 500.0, None, plant.Jm)
     axis = SimulatedAxis(plant, TS, seed=1053)
-    r = run_procedure(axis, Limits(10.0, 300.0, 500.0, None, plant.Jm), TuningOptions())
-    a = axis.trace.arrays()
+    trace, info = run_experiment(axis, limits, TuningOptions(paper_mode=True))
+    a = trace.arrays()
     assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.95 * 500.0 + 1.0
-    assert any(e["kind"] == "travel" for e in r.supervisor["events"])
+    assert any(e["kind"] == "travel" for e in info["supervisor"]["events"])
+    axis = SimulatedAxis(plant, TS, seed=1053)
+    r = run_procedure(axis, limits, TuningOptions())
+    a = axis.trace.arrays()
+    assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.8 * 500.0
     assert r.model["kind"] == MODEL_INERTIA
+    assert r.model["jtot_kg_m2"] == pytest.approx(plant.total_inertia, rel=0.02)
 
 
 #: A campaign plant (seed 2026, #47): two-mass, Jtot 21 Jm, tp 1.3 s, dip 59 rad/s; the

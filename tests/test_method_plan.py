@@ -125,3 +125,33 @@ def test_measured_plan_stays_within_the_share_of_the_speed_limit(damping):
         assert v * (lv.t_tot - lv.t_a) == pytest.approx(excitation.PLAN_TRAVEL_SHARE * 500.0)
     # the second level keeps the paper's short push (its higher frequencies)
     assert levels[1].t_a <= lv.t_a and levels[1].amplitude_nm == lv.amplitude_nm
+
+
+#: A nearly pure inertia with Coulomb friction (campaign seed 7, #5: Jtot 22 Jm, tp 4.8 s): the
+#: law's deceleration, as long as its push, drove it back at up to 20 rad/s after friction took
+#: speed in the coast, it did not come to rest within 3 s, and Jtot came out 7 % low
+PURE_INERTIA = dict(Jm=4.6e-4, JL=0.155, i=4.0, Kf=0.093, Bm=0.0021, te=3e-4, noise=5e-3)
+
+
+def test_the_moves_end_at_rest_and_give_the_inertia_of_a_nearly_pure_inertia():
+    from commissioning.method import run_procedure
+    from sim.axis import SimulatedAxis
+    from sim.plant import load_plant
+
+    plant = load_plant(PURE_INERTIA)
+    axis = SimulatedAxis(plant, 1e-3, seed=5)
+    result = run_procedure(axis, Limits(**dict(TABLE1, max_step_rad_s=None)), TuningOptions())
+    assert not [w for w in result.warnings if "rest" in w], result.warnings
+    a = axis.trace.arrays()
+    phases = np.array(axis.trace.phase)
+    threshold = result.noise.motion_threshold_rad_s
+    for phase in excitation.EXCITATION_PHASES:
+        v = a["velocity_rad_s"][phases == phase]
+        tau = a["torque_nm"][phases == phase]
+        # braked to rest: the record ends still, and the brake stays within the move's amplitude
+        assert np.all(np.abs(v[-50:]) <= threshold), phase
+        assert np.max(np.abs(tau)) <= TABLE1["torque_nm"] * (1 + 1e-12)
+    assert np.max(np.abs(a["velocity_rad_s"])) <= 0.9 * TABLE1["speed_rad_s"]
+    assert np.max(np.abs(a["position_rad"] - a["position_rad"][0])) <= 0.95 * TABLE1["position_rad"]
+    jtot = result.model.jtot_kg_m2
+    assert jtot == pytest.approx(plant.total_inertia, rel=0.02)

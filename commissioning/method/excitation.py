@@ -3,6 +3,13 @@
 Each move is planned frictionless on an assumed inertia 2 Jm: accelerate with +A for t_a,
 coast at zero torque for t_tot - 2 t_a, decelerate with -A for t_a, so that a trapezoidal speed
 with peak ``speed_rad_s`` covers ``position_rad`` (the paper's eq. 2).
+
+The default mode ends every move at rest (:func:`brake_torque`): the deceleration stops where
+the speed is about to turn (friction and viscous drag took speed during the coast, so the
+planned t_a would drive the axis back), then a proportional brake within A brings it to rest.
+A nearly pure inertia with Coulomb friction otherwise left each move coasting backwards at
+up to 20 rad/s, its record cut while moving (Jtot 4-7 % off). Paper mode keeps the law as
+printed, then zero torque until rest.
 """
 
 from __future__ import annotations
@@ -105,6 +112,34 @@ def law_samples(level: LevelPlan, sample_time_s: float, sign: float = 1.0) -> np
     out[:n_a] = sign * level.amplitude_nm
     out[n_tot - n_a:] = -sign * level.amplitude_nm
     return out
+
+
+#: Default mode: the deceleration ends once the speed along the move is within this many cycles
+#: of the full amplitude's deceleration (on the inertia the probe found) from zero: the torque
+#: commanded from a measurement acts a cycle and a half later (cycle mean, lag, a cycle) ...
+BRAKE_LEAD_CYCLES = 1.5
+#: ... then the proportional brake ``-Jm / (BRAKE_CYCLES Ts) x speed`` (within the amplitude)
+#: until rest: on the motor inertia, as the hold's settling loop (a two-mass motor is Jm alone at
+#: high frequency, so its loop gain per cycle is at most 1 / BRAKE_CYCLES, whatever the load).
+BRAKE_CYCLES = 4.0
+
+
+def decelerated(velocity_rad_s: float, sign: float, amplitude_nm: float, inertia_kg_m2: float,
+                sample_time_s: float) -> bool:
+    """True when a move along ``sign`` has lost its speed (see :data:`BRAKE_LEAD_CYCLES`):
+    its deceleration ends there."""
+    lead = BRAKE_LEAD_CYCLES * amplitude_nm / inertia_kg_m2 * sample_time_s
+    return velocity_rad_s * sign <= lead
+
+
+def brake_torque(velocity_rad_s: float, amplitude_nm: float, motor_inertia_kg_m2: float,
+                 sample_time_s: float, rest_speed_rad_s: float) -> float:
+    """The brake that ends a move at rest, Nm (around the holding torque): zero at or below the
+    rest speed, else ``-Jm / (BRAKE_CYCLES Ts) x speed`` within +-``amplitude_nm``."""
+    if abs(velocity_rad_s) <= rest_speed_rad_s:
+        return 0.0
+    kb = motor_inertia_kg_m2 / (BRAKE_CYCLES * sample_time_s)
+    return -math.copysign(min(abs(amplitude_nm), kb * abs(velocity_rad_s)), velocity_rad_s)
 
 
 def staircase(torque_limit_nm: float, n_steps: int, hold_samples: int, sign: float = 1.0,

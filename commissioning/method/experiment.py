@@ -6,7 +6,9 @@ label recorded with every sample, so the analysis can re-split the trace from th
 ``noise`` (zero torque), ``friction+`` and ``friction-`` (staircase, then zero torque until
 rest), ``probe`` (default mode: the first short move the plan is sized on, :mod:`.excitation`),
 ``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
-each, then zero torque until rest). Every cycle after the noise goes through the
+each, then zero torque until rest; in the default mode the deceleration ends where the speed
+turns and a proportional brake within the amplitude brings the axis to rest,
+:func:`.excitation.brake_torque`). Every cycle after the noise goes through the
 :class:`Supervisor`. A load beyond the stiction, which falls at zero torque, is held first
 (``hold``, :mod:`.hold`): every phase then runs around its holding torque instead of zero.
 """
@@ -70,13 +72,18 @@ class _Runner:
         if self.progress is not None:
             self.progress(phase, min(1.0, max(0.0, fraction)))
 
-    def wait_rest(self, phase: str) -> bool:
-        """Zero torque until |speed| stayed below the threshold for the rest window."""
+    def wait_rest(self, phase: str, brake_nm: float = 0.0) -> bool:
+        """Zero torque (the holding torque) until |speed| stayed below the threshold for the
+        rest window; with ``brake_nm`` the proportional brake within it
+        (:func:`.excitation.brake_torque`) while the axis moves."""
         need = max(1, int(round(self.options.rest_window_s / self.ts)))
         limit = int(round(self.options.max_rest_s / self.ts))
+        jm = self.limits.motor_inertia_kg_m2
         quiet = 0
         for _ in range(limit):
-            self.cycle(self.hold_nm)
+            brake = excitation.brake_torque(self.velocity, brake_nm, jm, self.ts, self.threshold) \
+                if brake_nm else 0.0
+            self.cycle(self.hold_nm + brake)
             quiet = quiet + 1 if abs(self.velocity) <= self.threshold else 0
             if quiet >= need:
                 return True
@@ -99,7 +106,8 @@ class _Runner:
         peak, rms = friction.velocity_noise(np.array(vs))
         self.threshold = friction.motion_threshold(peak)
         self.sup = Supervisor(lim, self.ts, start_position_rad=start, speed_margin=opt.speed_margin,
-                              travel_margin=opt.travel_margin, rest_speed_rad_s=self.threshold)
+                              travel_margin=opt.travel_margin, rest_speed_rad_s=self.threshold,
+                              hold_torque_nm=self.hold_nm)
         # (i) staircases both ways
         breakaway = {}
         for sign, phase in ((1.0, excitation.FRICTION_POS), (-1.0, excitation.FRICTION_NEG)):
@@ -143,6 +151,7 @@ class _Runner:
         levels = excitation.plan_levels(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
                                         lim.position_rad, lim.motor_inertia_kg_m2)
         fit = None
+        brake_inertia = 2.0 * lim.motor_inertia_kg_m2  # the plan's
         if not opt.paper_mode:
             fit = self.probe(kf, load - self.hold_nm)
             if fit is not None:
@@ -150,6 +159,7 @@ class _Runner:
                                                          lim.speed_rad_s, lim.position_rad, fit,
                                                          lim.motor_inertia_kg_m2)
                 excitation.check_plan(levels)
+                brake_inertia = max(fit.inertia_kg_m2, lim.motor_inertia_kg_m2)
             else:
                 self.warnings.append("probe: the first move showed no inertia; the paper's plan (2 Jm)")
         phases = iter(excitation.EXCITATION_PHASES)
@@ -159,11 +169,15 @@ class _Runner:
                 ax.phase = phase
                 self.sup.new_move(phase)
                 law = self.hold_nm + excitation.law_samples(level, self.ts, sign)
+                decelerate = law.size - max(1, int(round(level.t_a / self.ts)))
                 for k, planned in enumerate(law):
                     if k % 200 == 0:
                         self.report(phase, k / law.size)
+                    if not opt.paper_mode and k >= decelerate and excitation.decelerated(
+                            self.velocity, sign, level.amplitude_nm, brake_inertia, self.ts):
+                        break  # the speed turns: the brake below ends the move at rest
                     self.cycle(planned)
-                self.wait_rest(phase)
+                self.wait_rest(phase, 0.0 if opt.paper_mode else level.amplitude_nm)
                 self.report(phase, 1.0)
         info = dict(
             noise_peak_rad_s=peak, noise_rms_rad_s=rms, motion_threshold_rad_s=self.threshold,
