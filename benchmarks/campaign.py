@@ -400,13 +400,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-j", "--jobs", type=int, default=1, help="plants run in this many processes")
     a = ap.parse_args(argv)
 
+    done: list[Outcome] = []
+
     def show(o: Outcome) -> None:
+        done.append(o)
         if a.verbose:
             print(f"#{o.index} {o.status} {o.model_kind} {o.seconds:.1f}s {_describe(o.plant)} "
                   f"{o.reason or '; '.join(o.wrong)}", file=sys.stderr, flush=True)
 
     t0 = time.monotonic()
-    outs = campaign(a.n, a.seed, not a.no_verify, show, a.jobs)
+    try:
+        outs = campaign(a.n, a.seed, not a.no_verify, show, a.jobs)
+    except KeyboardInterrupt:  # (SIGINT) the table of the plants done so far
+        outs = done
+        print(f"stopped after {len(outs)} of {a.n} plants")
     print(table(outs))
     print(f"  wall time {time.monotonic() - t0:.0f} s ({a.jobs} process{'es' if a.jobs > 1 else ''}, seed {a.seed})")
     return 0

@@ -489,7 +489,10 @@ def _unseen_mode_fit(w, h, sigma_db, k0, tp0, sample_time_s, unreliable):
     :data:`EXTRA_MODE_STARTS_RAD_S`) when the first-order model with its lag,
     k/(tp s + 1)/(te s + 1), leaves a misfit that the mode cuts to :data:`UNSEEN_MODE_GAIN`
     and within :data:`MAX_FIT_ERROR`, else None (the -3 dB rule). A damped mode shows no
-    dip but bends the magnitude before -3 dB: tp 10 % long from the -3 dB point."""
+    dip but bends the magnitude before -3 dB: tp 10 % long from the -3 dB point. Every fit is
+    over the whole grid, so their RMS errors compare (each start's own band, 2.5 x its peak,
+    let a mode started at 30 rad/s win on a fit up to 120 rad/s alone: tp 4 % long, the lag te
+    taken into it)."""
     base = _rational_fit(w, h, sigma_db, [], k0, tp0, sample_time_s, unreliable)
     if base is None:
         return None
@@ -498,7 +501,7 @@ def _unseen_mode_fit(w, h, sigma_db, k0, tp0, sample_time_s, unreliable):
         if wa >= w[-1]:
             continue
         pair = resonance.Pair(wa, EXTRA_MODE_PEAK_RATIO * wa, 1.0, 1.0, 0.0)
-        trial = _rational_fit(w, h, sigma_db, [pair], k0, tp0, sample_time_s, unreliable)
+        trial = _rational_fit(w, h, sigma_db, [pair], k0, tp0, sample_time_s, unreliable, float(w[-1]))
         if trial is not None and trial.tp > 0 and (best is None or trial.rms_error < best.rms_error):
             best = trial
     if best is not None and _fits(best, added_mode=True) and best.rms_error <= UNSEEN_MODE_GAIN * base.rms_error:
@@ -506,10 +509,11 @@ def _unseen_mode_fit(w, h, sigma_db, k0, tp0, sample_time_s, unreliable):
     return None
 
 
-def _rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, unreliable):
+def _rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, unreliable, band_top_rad_s=None):
     """:func:`model.rational_fit`, None when the data cannot be fitted at all."""
     try:
-        return model.rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, skip=unreliable)
+        return model.rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, skip=unreliable,
+                                  band_top_rad_s=band_top_rad_s)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
         return None  # spoiled data: the gates downstream judge the fallback
 

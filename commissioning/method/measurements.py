@@ -274,6 +274,11 @@ def measure_frf(segs: Segments, ts: float, noise: Noise, fr: Friction, options: 
         records = [r for i, r in enumerate(records) if i not in moving]
         warnings.append(f"the frequency response is estimated from the {len(records)} records "
                         "that start and end at rest")
+    elif moving:
+        # too few at rest to leave the others out: their sums miss the tail the record cut
+        # (an inertia 3-6 % low from four records that did not stop, tp 4-9 s)
+        warnings.append(f"the frequency response is estimated from {len(moving)} of {len(records)} "
+                        "records that do not start and end at rest: Jtot (and k, tp) may be off")
     w = frf.frequency_grid(options.omega_min_rad_s, options.omega_max(ts), options.n_grid)
     if w[-1] >= math.pi / ts:
         raise IdentificationError(f"the grid reaches {w[-1]:.4g} rad/s, beyond Nyquist {math.pi / ts:.4g}")

@@ -184,14 +184,15 @@ class RationalFit:
 
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
                  k0: float, tp0: float, sample_time_s: float,
-                 skip: np.ndarray | None = None) -> RationalFit:
+                 skip: np.ndarray | None = None, band_top_rad_s: float | None = None) -> RationalFit:
     """Fit :class:`RationalFit` (one :class:`ResonanceMode` per dip/peak pair) to ``h`` up to 2.5 times
     the highest peak, by least squares on log(model/h) (magnitude and phase), each point
     weighted by its uncertainty (``sigma_db``, floored at 0.03 dB).
 
     ``pairs`` give the starting frequencies (``omega_a``, ``omega_r`` of each pair), ``k0``,
     ``tp0`` the starting first-order model; grid points in ``skip`` are left out (the
-    excitation's spectral zeros). Several starts: with a heavily damped transmission or a large
+    excitation's spectral zeros); ``band_top_rad_s`` another top of the band (fits to be compared
+    by their RMS error must share one). Several starts: with a heavily damped transmission or a large
     viscous friction the coupled pole lies far below the magnitude peak and mixes with the
     rigid-body pole, and one start finds a local minimum.
     """
@@ -200,6 +201,8 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
     w = np.asarray(omega_rad_s, float)
     h = np.asarray(h, complex)
     top = min(float(w[-1]), 2.5 * max(p.omega_r for p in pairs)) if pairs else float(w[-1])
+    if band_top_rad_s is not None:
+        top = min(float(w[-1]), float(band_top_rad_s))
     sel = w <= top
     if skip is not None:
         sel &= ~np.asarray(skip, bool)

@@ -131,7 +131,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
                                          else ("default, stiff PI" if d.pi_rule == "stiff" else "default")))
     tp_measurable = TP_MEASURABLE_FRACTION * max(lv.t_tot for lv in plan.levels)
     res.model = model_estimate(m, d, kind, inertia, tp_measurable)
-    res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options)
+    res.model = model = check_identified_model(segs, m, ts, fr, d, res.model, inertia, options, warnings)
     if filter_slots is not None:  # the gains as the drive holds them (an integer Vp, say)
         kp_held, ti_held = filter_slots.held_gains(d.kp, d.ti)
         if abs(kp_held - d.kp) > 1e-9 * abs(d.kp) or abs(ti_held - d.ti) > 1e-9 * abs(d.ti):
