@@ -4,12 +4,13 @@ Each move is planned frictionless on an assumed inertia 2 Jm: accelerate with +A
 coast at zero torque for t_tot - 2 t_a, decelerate with -A for t_a, so that a trapezoidal speed
 with peak ``speed_rad_s`` covers ``position_rad`` (the paper's eq. 2).
 
-The default mode ends every move at rest (:func:`brake_torque`): the deceleration stops where
-the speed is about to turn (friction and viscous drag took speed during the coast, so the
-planned t_a would drive the axis back), then a proportional brake within A brings it to rest.
-A nearly pure inertia with Coulomb friction otherwise left each move coasting backwards at
-up to 20 rad/s, its record cut while moving (Jtot 4-7 % off). Paper mode keeps the law as
-printed, then zero torque until rest.
+The default mode ends every move at rest (:func:`brake_torque`): after the law a proportional
+brake within A brings the axis to rest. Friction and viscous drag take speed during the coast,
+so the planned deceleration drives the axis back; a nearly pure inertia with Coulomb friction
+then coasted backwards at up to 20 rad/s at zero torque, its record cut while still moving
+(Jtot 4-7 % off). The law itself is the plan's (its deceleration, on a damped axis already at
+rest, is a second pulse of the excitation: cutting it where the speed turns took a short-tp
+axis's dip/peak and verification off). Paper mode: zero torque until rest, as printed.
 """
 
 from __future__ import annotations
@@ -114,22 +115,11 @@ def law_samples(level: LevelPlan, sample_time_s: float, sign: float = 1.0) -> np
     return out
 
 
-#: Default mode: the deceleration ends once the speed along the move is within this many cycles
-#: of the full amplitude's deceleration (on the inertia the probe found) from zero: the torque
-#: commanded from a measurement acts a cycle and a half later (cycle mean, lag, a cycle) ...
-BRAKE_LEAD_CYCLES = 1.5
-#: ... then the proportional brake ``-Jm / (BRAKE_CYCLES Ts) x speed`` (within the amplitude)
-#: until rest: on the motor inertia, as the hold's settling loop (a two-mass motor is Jm alone at
-#: high frequency, so its loop gain per cycle is at most 1 / BRAKE_CYCLES, whatever the load).
+#: Default mode: after the law, the proportional brake ``-Jm / (BRAKE_CYCLES Ts) x speed``
+#: (within the amplitude) until rest: on the motor inertia, as the hold's settling loop (a
+#: two-mass motor is Jm alone at high frequency, so its loop gain per cycle is at most
+#: 1 / BRAKE_CYCLES, whatever the load).
 BRAKE_CYCLES = 4.0
-
-
-def decelerated(velocity_rad_s: float, sign: float, amplitude_nm: float, inertia_kg_m2: float,
-                sample_time_s: float) -> bool:
-    """True when a move along ``sign`` has lost its speed (see :data:`BRAKE_LEAD_CYCLES`):
-    its deceleration ends there."""
-    lead = BRAKE_LEAD_CYCLES * amplitude_nm / inertia_kg_m2 * sample_time_s
-    return velocity_rad_s * sign <= lead
 
 
 def brake_torque(velocity_rad_s: float, amplitude_nm: float, motor_inertia_kg_m2: float,

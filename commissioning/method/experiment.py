@@ -6,9 +6,8 @@ label recorded with every sample, so the analysis can re-split the trace from th
 ``noise`` (zero torque), ``friction+`` and ``friction-`` (staircase, then zero torque until
 rest), ``probe`` (default mode: the first short move the plan is sized on, :mod:`.excitation`),
 ``excitation1+``, ``excitation1-``, ``excitation2+``, ``excitation2-`` (one law of motion
-each, then zero torque until rest; in the default mode the deceleration ends where the speed
-turns and a proportional brake within the amplitude brings the axis to rest,
-:func:`.excitation.brake_torque`). Every cycle after the noise goes through the
+each, then zero torque until rest; in the default mode a proportional brake within the
+amplitude until rest, :func:`.excitation.brake_torque`). Every cycle after the noise goes through the
 :class:`Supervisor`. A load beyond the stiction, which falls at zero torque, is held first
 (``hold``, :mod:`.hold`): every phase then runs around its holding torque instead of zero.
 """
@@ -151,7 +150,6 @@ class _Runner:
         levels = excitation.plan_levels(lim.torque_nm - abs(self.hold_nm), lim.speed_rad_s,
                                         lim.position_rad, lim.motor_inertia_kg_m2)
         fit = None
-        brake_inertia = 2.0 * lim.motor_inertia_kg_m2  # the plan's
         if not opt.paper_mode:
             fit = self.probe(kf, load - self.hold_nm)
             if fit is not None:
@@ -159,7 +157,6 @@ class _Runner:
                                                          lim.speed_rad_s, lim.position_rad, fit,
                                                          lim.motor_inertia_kg_m2)
                 excitation.check_plan(levels)
-                brake_inertia = max(fit.inertia_kg_m2, lim.motor_inertia_kg_m2)
             else:
                 self.warnings.append("probe: the first move showed no inertia; the paper's plan (2 Jm)")
         phases = iter(excitation.EXCITATION_PHASES)
@@ -169,13 +166,9 @@ class _Runner:
                 ax.phase = phase
                 self.sup.new_move(phase)
                 law = self.hold_nm + excitation.law_samples(level, self.ts, sign)
-                decelerate = law.size - max(1, int(round(level.t_a / self.ts)))
                 for k, planned in enumerate(law):
                     if k % 200 == 0:
                         self.report(phase, k / law.size)
-                    if not opt.paper_mode and k >= decelerate and excitation.decelerated(
-                            self.velocity, sign, level.amplitude_nm, brake_inertia, self.ts):
-                        break  # the speed turns: the brake below ends the move at rest
                     self.cycle(planned)
                 self.wait_rest(phase, 0.0 if opt.paper_mode else level.amplitude_nm)
                 self.report(phase, 1.0)
