@@ -16,8 +16,10 @@ objects the profile names, which its velocity loop then runs.
 
 canopen's ``LocalNode`` gives the SDO server, the NMT slave, the heartbeat and the EMCY
 producer; it does not latch RPDOs, answer SYNC or gate PDOs by NMT state, so this class does
-(docs/drive-interface.md). Every callback runs in the one Notifier thread of the drive's bus; a
-lock guards the state for callers in other threads.
+(docs/drive-interface.md). The callbacks run one at a time: in lockstep on the virtual bus in
+the thread that sent the frame (:class:`sim.process_data.SenderThreadDelivery`: the answer to a
+SYNC is there when the master's send returns), else in the one Notifier thread of the drive's
+bus; a lock guards the state for callers in other threads.
 """
 
 from __future__ import annotations
@@ -213,6 +215,8 @@ class SimulatedDrive(ProcessDataExchange):
             bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
+        if clock == "lockstep" and isinstance(bus, DatedVirtualBus):
+            bus.deliver_in_sender(self.network.listeners)  # answers in the sender's thread
         self.node = canopen.LocalNode(self.node_id, self.od)
         self.network.add_node(self.node)
         self.node.add_read_callback(self._on_sdo_read)

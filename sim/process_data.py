@@ -4,20 +4,81 @@ on arrival; on SYNC one cycle, then the TPDOs due (:mod:`sim.pdo`). Only in NMT 
 On its own clock (``clock="realtime"``, :mod:`sim.clock`) the SYNC, by the bus's date of it, only
 latches the RPDOs and asks for the TPDOs; the SYNC's cycle applies them, runs the physics and sends
 the TPDOs, dated by the drive's timer (:class:`DatedVirtualBus` on the virtual bus).
+
+In lockstep on the virtual bus the drive takes each frame in the thread that sent it
+(:class:`SenderThreadDelivery`): the drive's answer to a SYNC is in the master's queue when the
+master's ``send`` returns, as if the drive answered at once.
 """
 
 from __future__ import annotations
 
+import collections
+import logging
 import queue
+import threading
 import time
 
 import can
+import can.interfaces.virtual
 from can.interfaces.virtual import VirtualBus
 
 from .pdo import EVENT_TYPES, PdoLengthError
 
+logger = logging.getLogger(__name__)
+
 EMCY_PDO_LENGTH = 0x8210
 ERROR_REGISTER_COMMUNICATION = 0x10
+
+
+class SenderThreadDelivery:
+    """The receive queue of the drive's virtual bus, replaced: a frame another bus of the channel
+    puts here is handed to the drive's listeners (canopen's, as its Notifier would) at once, in
+    the sending thread, instead of waiting for the drive's Notifier thread to wake up.
+
+    In lockstep the drive's time only moves on SYNC, so nothing is lost by answering at once;
+    what is saved is a thread hand-over per frame (a wake-up of the drive's thread, then of the
+    master's: on a loaded machine each costs up to a scheduler time slice), and the queue's
+    locking. Frames are delivered one at a time, in the order they came: one put while another
+    thread delivers (or by a listener, from inside a delivery) waits in a FIFO and is delivered
+    by the thread delivering, before it returns; so no sender blocks on another, and a
+    listener's frame that comes back to this drive does not re-enter it. A listener's exception
+    is logged, as python-can's Notifier would; the sender does not see it.
+
+    The drive's Notifier thread still reads this "queue" (canopen starts it); :meth:`get` only
+    waits until the bus closes, with the Notifier's timeout.
+    """
+
+    def __init__(self, listeners) -> None:
+        self._listeners = listeners
+        self._waiting: collections.deque = collections.deque()
+        self._delivering = threading.Lock()
+        self._closed = threading.Event()
+
+    def put(self, msg: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        waiting = self._waiting
+        waiting.append(msg)
+        while waiting:
+            if not self._delivering.acquire(False):
+                return  # the thread delivering takes it (it looks again after releasing)
+            try:
+                while waiting:
+                    frame = waiting.popleft()
+                    for listener in self._listeners:
+                        try:
+                            listener(frame)
+                        except Exception:  # the sender's send must not fail for the drive's bug
+                            logger.exception("simulated drive: a listener failed on 0x%X", frame.arbitration_id)
+            finally:
+                self._delivering.release()
+
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+        """Nothing ever waits here: wait ``timeout`` (or until closed), then ``queue.Empty``."""
+        if block:
+            self._closed.wait(timeout)
+        raise queue.Empty
+
+    def close(self) -> None:
+        self._closed.set()
 
 
 class DatedVirtualBus(VirtualBus):
@@ -31,6 +92,26 @@ class DatedVirtualBus(VirtualBus):
     def __init__(self, channel=None, **kwargs):
         kwargs["preserve_timestamps"] = True
         super().__init__(channel=channel, **kwargs)
+
+    def deliver_in_sender(self, listeners) -> None:
+        """From now on the frames the other buses send are handed to ``listeners`` in the
+        sending thread (:class:`SenderThreadDelivery`); those that came before are delivered
+        first, in order."""
+        delivery = SenderThreadDelivery(listeners)
+        with can.interfaces.virtual.channels_lock:
+            old, self.queue = self.queue, delivery
+            self.channel[self.channel.index(old)] = delivery
+        while True:
+            try:
+                delivery.put(old.get_nowait())
+            except queue.Empty:
+                break
+
+    def shutdown(self) -> None:
+        closing = self.queue
+        super().shutdown()
+        if isinstance(closing, SenderThreadDelivery):
+            closing.close()
 
     def send_frame(self, cob_id: int, data: bytes, timestamp: float = 0.0) -> None:
         """A standard data frame of ``data`` at ``cob_id`` (``timestamp``: its date, epoch s;

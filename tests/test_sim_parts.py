@@ -234,3 +234,52 @@ def test_the_drives_virtual_bus_delivers_what_python_cans_does():
     finally:
         for bus in (ours, theirs, reference):
             bus.shutdown()
+
+
+def test_the_lockstep_drive_answers_in_the_senders_thread():
+    """On the virtual bus in lockstep the simulated drive handles a frame inside the sender's
+    ``send`` (no hand-over to its Notifier thread): its SDO answer is queued for the master when
+    ``send`` returns, so a non-blocking receive gets it at once."""
+    import can
+
+    from sim.drive import SimulatedDrive
+    from sim.plant import load_plant
+
+    channel = "sender-thread-test"
+    with SimulatedDrive(load_plant("rigid"), channel, interface="virtual", node_id=1):
+        master = can.Bus(interface="virtual", channel=channel)
+        try:
+            while master.recv(0.05) is not None:  # the boot-up frame and heartbeats so far
+                pass
+            request = can.Message(arbitration_id=0x601, data=[0x40, 0x00, 0x10, 0, 0, 0, 0, 0],
+                                  is_extended_id=False)  # SDO upload 0x1000 (device type)
+            master.send(request)
+            answers = []
+            while (msg := master.recv(0)) is not None:
+                answers.append(msg)
+            sdo = [m for m in answers if m.arbitration_id == 0x581]
+            assert sdo, [hex(m.arbitration_id) for m in answers]
+            assert sdo[0].data[:4] == bytes([0x43, 0x00, 0x10, 0x00])  # expedited, 4 bytes
+        finally:
+            master.shutdown()
+
+
+def test_sender_thread_delivery_is_one_frame_at_a_time_in_order():
+    """A frame put while a frame is being delivered (here by a listener, from inside the
+    delivery) waits and follows it: the listener is never re-entered, the order is kept."""
+    import can
+
+    from sim.process_data import SenderThreadDelivery
+
+    seen = []
+
+    def listener(msg):
+        seen.append(("in", msg.arbitration_id))
+        if msg.arbitration_id == 1:
+            delivery.put(can.Message(arbitration_id=2, is_extended_id=False))
+            delivery.put(can.Message(arbitration_id=3, is_extended_id=False))
+        seen.append(("out", msg.arbitration_id))
+
+    delivery = SenderThreadDelivery([listener])
+    delivery.put(can.Message(arbitration_id=1, is_extended_id=False))
+    assert seen == [("in", 1), ("out", 1), ("in", 2), ("out", 2), ("in", 3), ("out", 3)]
