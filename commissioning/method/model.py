@@ -220,6 +220,27 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
         e = np.log(model(x, ws) / hs) * weight
         return np.concatenate([e.real, e.imag])
 
+    s = 1j * ws
+
+    def jacobian(x):
+        # d log H / d x, analytic (x holds the logs of the parameters): the residual is log H
+        # less a constant, and each factor's log differentiates on its own
+        e = np.exp(x)
+        d = np.empty((ws.size, x.size), complex)
+        d[:, 0] = 1.0
+        d[:, 1] = -e[1] * s / (e[1] * s + 1.0)
+        d[:, 2] = -e[2] * s / (e[2] * s + 1.0)
+        for j in range(n):
+            wz, zz, wp, zp = e[3 + 4 * j:7 + 4 * j]
+            nz = s * s + 2 * zz * wz * s + wz * wz
+            dp = s * s + 2 * zp * wp * s + wp * wp
+            d[:, 3 + 4 * j] = (2 * zz * wz * s + 2 * wz * wz) / nz - 2.0
+            d[:, 4 + 4 * j] = 2 * zz * wz * s / nz
+            d[:, 5 + 4 * j] = 2.0 - (2 * zp * wp * s + 2 * wp * wp) / dp
+            d[:, 6 + 4 * j] = -2 * zp * wp * s / dp
+        d *= weight[:, None]
+        return np.concatenate([d.real, d.imag])
+
     # bounds: damping ratios up to 2 (an over-damped pair is two real poles)
     lo = [-np.inf, math.log(1e-5), math.log(1e-7)] + [math.log(w[0]), math.log(1e-3),
                                                        math.log(w[0]), math.log(1e-3)] * n
@@ -232,7 +253,7 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
             x0 += [math.log(p.omega_a), math.log(0.1), math.log(p.omega_r * pole_factor),
                    math.log(zeta_pole)]
         x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-        r = optimize.least_squares(residual, x0, bounds=(lo, hi), x_scale=1.0, max_nfev=400)
+        r = optimize.least_squares(residual, x0, jac=jacobian, bounds=(lo, hi), x_scale=1.0, max_nfev=400)
         if best is None or r.cost < best.cost:
             best = r
     k, tpp, te, modes = unpack(best.x)
