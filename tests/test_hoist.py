@@ -136,3 +136,26 @@ def test_a_three_mass_hoist_is_held_and_settled_again_when_it_slips():
     assert hold["fall_travel_rad"] <= hold["bound"]["travel_rad"]
     assert hold["fall_speed_rad_s"] <= hold["bound"]["speed_rad_s"]
     assert {"noise", "excitation2-"} <= set(trace.phase)
+
+
+#: A viscous three-mass hoist of the campaign's class (seed 2026, #51: Bm 1.65 Nm s/rad, tp 6 ms,
+#: load 1.7 x its Coulomb friction): it creeps at about 0.01 rad/s, below the velocity noise;
+#: the settling PI's integral, on the inertia, closed in Bm / ki (9 s), and the load was refused
+#: as "not held within 30 s"
+VISCOUS_HOIST = dict(Jm=0.000341190154492854, JL=0.006747725427145331, Kf=0.026750889903349246,
+                     Bm=1.651265848789162, i=1.0, te=0.00047145815468451293, K=455.58068200379535,
+                     C=0.8250740676468302, J2=0.0028930760989253138, K2=64.44226132929099,
+                     C2=0.1073748517228449, noise=0.009523085496828213, tau_load=-0.04525440808760015)
+
+
+def test_a_creeping_viscous_hoist_is_held_promptly():
+    p = load_plant(VISCOUS_HOIST)
+    axis = SimulatedAxis(p, 1e-3, seed=2026051)
+    trace, info = run_experiment(axis, Limits(10.0, 300.0, 500.0, None, p.Jm), TuningOptions())
+    hold = info["hold"]
+    assert hold["duration_s"] < 3.0
+    assert abs(hold["holding_torque_nm"] - p.tau_load) <= 0.3 * p.Kf
+    assert hold["fall_travel_rad"] <= hold["bound"]["travel_rad"]
+    x = np.asarray(trace.position_rad)[[ph == "hold" for ph in trace.phase]]
+    assert np.max(np.abs(x - x[0])) <= hold["bound"]["travel_rad"]
+    assert {"noise", "excitation2-"} <= set(trace.phase)

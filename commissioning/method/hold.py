@@ -12,9 +12,10 @@ of the position or :data:`FALL_DETECT_RAD`) and, with ``u`` the torque against t
    stops growing; then by :data:`STOP_GROWTH` a cycle until the fall stops. A load beyond the
    torque limit (the fall still accelerates at the limit) is refused there, with the figure;
 2. **settle**: ``u`` is set to the torque the fall's own data give as the edge of holding
-   (the fit of ``J a = T0 - u`` on the fall: T0 = load - Coulomb friction), and moved at
-   :data:`SCAN_RATE_SHARE` of the torque limit per second against any motion until the axis
-   stays still;
+   (the fit of ``J a = T0 - u`` on the fall: T0 = load - Coulomb friction), and moved
+   by a speed PI against any motion until the axis stays still (a creep left after
+   :data:`CREEP_AFTER_S` is ramped against at :data:`CREEP_RATE_SHARE` of the torque limit per
+   second);
 3. **scan**: ``u`` rises at the same rate until the axis moves against the load, then falls
    until it moves with it: the torques between hold it (the stiction band, load +- stiction);
    the holding torque is the middle, where the axis then comes to rest.
@@ -58,6 +59,13 @@ ACCEL_FACTOR = 2.0
 SETTLE_CYCLES = 4
 #: Still this many cycles: at rest.
 REST_CYCLES = 20
+#: A settle still creeping along the fall after this long, s, ramps its torque against the creep
+#: at :data:`CREEP_RATE_SHARE` of the torque limit per second besides the PI: on a viscous axis the
+#: PI's integral, on the inertia, closes in Bm / ki cycles (Bm 1.65 Nm s/rad: the creep's time
+#: constant was 9 s, and a load 1.7 x its friction was not held within 30 s) ...
+CREEP_AFTER_S = 0.5
+#: ... at this share of the torque limit per second (a tenth of the scan's)
+CREEP_RATE_SHARE = 0.01
 #: A holding torque beyond this share of the torque limit is refused: the experiment's moves and
 #: the supervisor's brakes have only the rest of it along the load (a two-mass hoist held at 0.56
 #: of the limit passed the speed limit on its spring's swing, braking with 0.44 of it)
@@ -365,9 +373,15 @@ class Holder:
         j = max(inertia or self.jm, self.jm)
         kp = self.jm / (SETTLE_CYCLES * self.ts)
         ki = kp * self.ts / (4.0 * j / kp)
+        creep_after = len(self.x) + int(round(CREEP_AFTER_S / self.ts))
+        creep = CREEP_RATE_SHARE * self.tau_bar * self.ts
         while not self._still():
             v = self._speed(-1)
             u = min(self.tau_bar, max(0.0, u + ki * v))
+            if len(self.x) >= creep_after:  # still creeping: against it, at the creep rate
+                moved = (self.x[-1] - self.x[-REST_CYCLES]) * self.s
+                if abs(moved) > 0.25 * self.detect:
+                    u = min(self.tau_bar, max(0.0, u + math.copysign(creep, moved)))
             self._cycle(min(self.tau_bar, max(0.0, u + kp * v)))
         return u
 
