@@ -20,8 +20,9 @@ from . import margins, model, pi, resonance, response
 # the speed measurement: at most 1.4 (+6 dB). Measured on the benchmark's plants, 2.0 cut the
 # gain margin from 19 to 8 dB and quadrupled the torque ripple for a few per cent less ringing.
 POLE_SHIFT_FACTORS = (1.0, 1.2, 1.4)
-# filters are kept only when the predicted ringing falls below this fraction of the bare loop's
-MIN_RINGING_GAIN = 0.8
+# filters are kept only when the predicted ringing (motor and load, the larger) falls below this
+# fraction of the bare loop's (the set-point notch has a rule of its own, setpoint.NOTCH_RINGING_SHARE)
+FILTER_RINGING_SHARE = 0.8
 # ... and the loop with them keeps these margins (on the measured FRF, one cycle of delay) ...
 MIN_GAIN_MARGIN_DB = 12.0
 MIN_PHASE_MARGIN_DEG = 45.0
@@ -176,7 +177,7 @@ def choose_filters(fit: model.RationalFit, kp: float, ti: float, torque_limit_nm
     (:func:`evaluate_candidate`) among the candidates that keep the margins
     (:data:`MIN_GAIN_MARGIN_DB`, :data:`MIN_PHASE_MARGIN_DEG`) and the overshoot
     (:data:`MAX_EXTRA_OVERSHOOT`). Kept only when the ringing falls below
-    :data:`MIN_RINGING_GAIN` of the loop without filters, and that loop's ringing is not
+    :data:`FILTER_RINGING_SHARE` of the loop without filters, and that loop's ringing is not
     negligible (:data:`NEGLIGIBLE_RINGING` of the step).
 
     Why not eqs. 6-9: their anti-notch at omega_a cancels the plant's anti-resonance, which is
@@ -216,14 +217,14 @@ def choose_filters(fit: model.RationalFit, kp: float, ti: float, torque_limit_nm
         if improvement is not None:
             chosen[j], factors[j] = improvement
     biquads = [b for b in chosen if b is not None]
-    if biquads and (best.ringing_rad_s > MIN_RINGING_GAIN * bare.ringing_rad_s
+    if biquads and (best.ringing_rad_s > FILTER_RINGING_SHARE * bare.ringing_rad_s
                     or bare.ringing_rad_s < NEGLIGIBLE_RINGING * abs(step_rad_s)):
         biquads, factors, best = [], [None] * len(fit.modes), bare
     report = dict(rule=("per resonance: none, a notch or a pole-shift biquad; the least predicted "
                         "ringing of motor and load (the larger) among those keeping the margins "
                         f"(GM {MIN_GAIN_MARGIN_DB:g} dB, PM {MIN_PHASE_MARGIN_DEG:g} deg) and the "
                         f"overshoot (+{MAX_EXTRA_OVERSHOOT:.0%}); kept if it rings "
-                        f"{1 - MIN_RINGING_GAIN:.0%} less"),
+                        f"{1 - FILTER_RINGING_SHARE:.0%} less"),
                   without_filters_rad_s=bare.ringing_rad_s, with_filters_rad_s=best.ringing_rad_s,
                   without_filters=bare.to_dict(), with_filters=best.to_dict(), factors=factors,
                   tried=tried)

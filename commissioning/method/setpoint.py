@@ -14,7 +14,8 @@ direct form II transposed at Ts (0x2105, 0x2106 on the simulated drive):
   filters and the delay), its poles at :data:`NOTCH_POLE_FACTOR` times that frequency with
   damping :data:`NOTCH_DAMPING` (a real double pole: its own transient is over within the step):
   the reference then does not excite that mode. Kept when it cuts the predicted residual
-  ringing of the load (:func:`.response.residual_oscillation`) by :data:`MIN_RINGING_GAIN`.
+  ringing of the load (:func:`.response.residual_oscillation`) below :data:`NOTCH_RINGING_SHARE`
+  of that without it.
 
 Pure numerics on the fitted model; the prediction is :func:`.response.predict_step_on_model`
 with ``setpoint_biquads``.
@@ -43,8 +44,9 @@ NOTCH_DAMPING = 1.0
 NOTCH_POLE_FACTOR = 2.0
 #: closed-loop pole pairs less damped than this are candidates for the notch
 MAX_MODE_DAMPING = 0.3
-#: the notch is kept when the load's predicted ringing falls below this fraction without it
-MIN_RINGING_GAIN = 0.8
+#: the notch is kept when the load's predicted residual ringing falls below this fraction of that
+#: without it (the forward filters' rule is design.FILTER_RINGING_SHARE, on another measure)
+NOTCH_RINGING_SHARE = 0.8
 #: the window the prediction and the ringing are measured on, s
 WINDOW_S = 0.6
 #: lag time constants searched, s
@@ -234,7 +236,7 @@ def design_setpoint_filter(num_s, den_s, kp: float, ti_s: float, biquads, torque
             tf_n, trial = _shortest_lag(num_s, den_s, kp, ti_s, coef, [notch], torque_limit_nm,
                                         sample_time_s, step_rad_s)
             r = load_ringing(trial)
-            if r < ring_with and r < MIN_RINGING_GAIN * ring_without:
+            if r < ring_with and r < NOTCH_RINGING_SHARE * ring_without:
                 ring_with, tf, chosen = r, tf_n, trial
                 mode_info = dict(omega_rad_s=wn, damping=zeta)
     final = _predict(num_s, den_s, kp, ti_s, coef, chosen, torque_limit_nm, sample_time_s, step_rad_s)
