@@ -75,25 +75,23 @@ class Fields:
     def fail(self, path: str, problem: str) -> UsageError:
         return UsageError(f"{self.where}: {path} {problem}")
 
-    def section(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> dict | None:
+    def _container(self, d: Mapping[str, Any], key: str, path: str, required: bool, kind: type,
+                   what: str) -> Any:
+        """``d[key]`` when it is a ``kind``; None when absent and not ``required``."""
         v = d.get(key)
         if v is None and not required:
             return None
         if v is None:
             raise self.fail(path, "is missing")
-        if not isinstance(v, dict):
-            raise self.fail(path, f"must be an object, got {show(v)}")
+        if not isinstance(v, kind):
+            raise self.fail(path, f"must be {what}, got {show(v)}")
         return v
 
+    def section(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> dict | None:
+        return self._container(d, key, path, required, dict, "an object")
+
     def array(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> list | None:
-        v = d.get(key)
-        if v is None and not required:
-            return None
-        if v is None:
-            raise self.fail(path, "is missing")
-        if not isinstance(v, list):
-            raise self.fail(path, f"must be a list, got {show(v)}")
-        return v
+        return self._container(d, key, path, required, list, "a list")
 
     def number(self, d: Mapping[str, Any], key: str, path: str, *, lo: float | None = None,
                hi: float | None = None, lo_open: bool = False, required: bool = True,
