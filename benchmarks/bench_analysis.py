@@ -28,7 +28,7 @@ TARGET_S = 0.2
 
 def recorded_trace(plant: str = "elastic", duration_s: float = 10.0, seed: int = 1) -> Trace:
     axis = SimulatedAxis(load_plant(plant), TS, seed=seed)
-    trace, _ = run_experiment(axis, LIMITS, TuningOptions())
+    run_experiment(axis, LIMITS, TuningOptions())  # the experiment's samples are in axis.trace
     while len(axis.trace) * TS < duration_s:
         axis.apply(0.0)  # still labelled with the last phase: rest
     out = Trace()

@@ -374,7 +374,12 @@ def _synthetic_trace(rows: list[tuple]) -> bytes:
 
 def trace_inputs(base_lines: list[str]) -> st.SearchStrategy[tuple[bool, bytes]]:
     """(with the base result.json beside it, the CSV)."""
-    from commissioning.method.excitation import EXCITATION_PHASES, FRICTION_NEG, FRICTION_POS, NOISE
+    from commissioning.method.excitation import (
+        EXCITATION_PHASES,
+        FRICTION_NEG,
+        FRICTION_POS,
+        NOISE,
+    )
 
     cell = (st.text(max_size=8) | st.sampled_from(["", "nan", "inf", "-inf", "1e999", '"', "0x10", "1_0"])
             | st.floats(allow_nan=True, allow_infinity=True).map(repr))
@@ -446,7 +451,7 @@ class Campaign:
             valid = True
         except PlantError:
             valid = False
-        except Exception as exc:  # the reader itself failed: that is an internal error too
+        except Exception as exc:  # noqa: BLE001 - the reader itself failed: that is an internal error too
             return self.record("plant", CliOutcome(1, f"load_plant: {type(exc).__name__}: {exc}", True), d)
         if valid and self.plant_runs <= 0:
             self.accepted_not_run += 1

@@ -22,7 +22,13 @@ from sim.plant import dc_gain, frf, frf_extrema, time_constant
 
 from . import design as design_module
 from .alternatives import chirp, ideal, optimum, ours, prbs_welch, relay
-from .closed_loop import DisturbanceMetrics, StepMetrics, disturbance_response, step_response, true_margins
+from .closed_loop import (
+    DisturbanceMetrics,
+    StepMetrics,
+    disturbance_response,
+    step_response,
+    true_margins,
+)
 from .common import LIMITS, Outcome, method_grid
 from .plants import PLANTS, check
 
@@ -244,8 +250,8 @@ def section(rows: list[Row], cycle_rate: str | None, runtime_s: float, seed: int
         "",
         table(rows),
         "",
-        "Best per plant (the two ideals and the optimum left out, ties within 5 %; computed by "
-        "the run):",
+        ("Best per plant (the two ideals and the optimum left out, ties within 5 %; computed by "
+         "the run):"),
         "",
         *winners(rows),
         "",
