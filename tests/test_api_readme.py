@@ -29,4 +29,7 @@ def test_the_readme_example_is_short():
 
 def test_the_readme_example_passes(pytester: pytest.Pytester):
     pytester.makepyfile(test_readme_example=readme_example())
-    pytester.runpytest("-p", "sim.pytest_plugin", "-q").assert_outcomes(passed=1)
+    # in a process of its own, as a user's suite runs: an in-process run puts sys.modules back
+    # afterwards, dropping the numpy it imported first, and this process's next numpy import
+    # then fails ("cannot load module more than once per process")
+    pytester.runpytest_subprocess("-p", "sim.pytest_plugin", "-q").assert_outcomes(passed=1)

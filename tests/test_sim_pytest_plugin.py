@@ -1,7 +1,10 @@
 """The pytest plugin (``sim.pytest_plugin``) as a user's test suite sees it: run by pytester.
 
 The entry point ``pytest11`` is only registered by an install, so the inner runs load the
-plugin with ``-p sim.pytest_plugin``, as a checkout does.
+plugin with ``-p sim.pytest_plugin``, as a checkout does. Each inner run is a process of its own,
+as a user's suite is: an in-process run puts sys.modules back afterwards, dropping the numpy it
+imported first, and the next numpy import of this process then fails ("cannot load module more
+than once per process").
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def test_unknown_option_is_an_error(sim_drive_factory):
 
 def test_users_tests_get_a_simulated_drive(pytester: pytest.Pytester):
     pytester.makepyfile(test_users=USERS_TESTS)
-    result = pytester.runpytest("-p", "sim.pytest_plugin", "-q")
+    result = pytester.runpytest_subprocess("-p", "sim.pytest_plugin", "-q")
     result.assert_outcomes(passed=6)
 
 
@@ -67,4 +70,4 @@ import pytest
 def test_x():
     pass
 ''')
-    pytester.runpytest("-p", "sim.pytest_plugin", "--strict-markers", "-q").assert_outcomes(passed=1)
+    pytester.runpytest_subprocess("-p", "sim.pytest_plugin", "--strict-markers", "-q").assert_outcomes(passed=1)
