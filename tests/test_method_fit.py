@@ -46,6 +46,23 @@ def test_modes_no_pair_shows_are_compared_on_one_band():
     assert d.k == pytest.approx(1.0 / plant.Bm, rel=0.01)
 
 
+def test_a_damped_transmission_on_a_viscous_motor_is_fitted_from_its_dip():
+    """A heavily damped two-mass axis on a viscous motor (seed 2026, #16, its measured FRF in
+    tests/data): the coupled pole lies below the dip (72 rad/s, damping 0.9) and the rigid-body
+    pole is fast (695 rad/s); started from the peak (322 rad/s) the fit stopped at a pole of
+    197 rad/s, RMS 0.024: tp 7 % long, Jtot 6 % high, without a word."""
+    x = np.loadtxt(DATA / "frf_damped_two_mass.csv", delimiter=",")
+    plant = PlantParameters(Jm=7.859321e-4, JL=0.024531993, i=1.5, Kf=0.08645, Bm=0.49001269,
+                            te=2.0507e-4, K=143.67238, C=0.33228739)
+    d = design.design_from_frf(x[:, 0], x[:, 1] + 1j * x[:, 2], x[:, 3], 1e-3, 10.0, 200.0,
+                               unreliable=x[:, 4] > 0)
+    assert d.fit is not None and d.fit.rms_error < 0.01
+    assert d.tp == pytest.approx(plant.total_inertia / plant.Bm, rel=0.01)
+    assert d.k == pytest.approx(1.0 / plant.Bm, rel=0.01)
+    (dip, peak), = frf_extrema(plant, 0.5, 700)
+    assert d.pairs[0].omega_a == pytest.approx(dip, rel=0.02)
+
+
 def _campaign_outcome(params, seed):
     plant = PlantParameters(**params)
     axis = SimulatedAxis(plant, campaign.SAMPLE_TIME_S, seed=seed)

@@ -182,6 +182,18 @@ class RationalFit:
                    d["rms_error"], d["band_top_rad_s"], d.get("rms_error_plain", math.nan))
 
 
+#: The starts of :func:`rational_fit`, per pair: (the coupled pole at this factor of the peak,
+#: its damping ratio, the rigid-body pole's tp at this factor of the first-order one)
+FIT_STARTS = ((1.0, 0.1, 1.0), (0.8, 0.4, 1.0), (0.6, 0.8, 0.5))
+#: ... and, when the best of them leaves a weighted RMS log error above FIT_RETRY_RMS, these
+#: (None: the coupled pole at the dip): a heavily damped transmission on a viscous motor has its
+#: coupled pole below the dip and a fast rigid-body pole (a random two-mass axis: pole 72 rad/s,
+#: damping 0.9, beside a dip at 77 and a peak at 322; from the peak the fit stopped at a pole of
+#: 197 rad/s, RMS 0.024, tp 7 % long)
+FIT_RETRY_STARTS = ((None, 0.9, 0.1), (None, 0.6, 0.3))
+FIT_RETRY_RMS = 0.01
+
+
 def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, pairs,
                  k0: float, tp0: float, sample_time_s: float,
                  skip: np.ndarray | None = None, band_top_rad_s: float | None = None) -> RationalFit:
@@ -250,15 +262,21 @@ def rational_fit(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray, p
     hi = [np.inf, math.log(1e3), math.log(20 * sample_time_s)] + [math.log(w[-1]), math.log(2.0),
                                                                    math.log(w[-1]), math.log(2.0)] * n
     best = None
-    for pole_factor, zeta_pole, tp_factor in ((1.0, 0.1, 1.0), (0.8, 0.4, 1.0), (0.6, 0.8, 0.5)):
+    starts, retried = list(FIT_STARTS), False
+    while starts:
+        pole_factor, zeta_pole, tp_factor = starts.pop(0)
         x0 = [math.log(k0), math.log(tp0 * tp_factor), math.log(sample_time_s / 4)]
         for p in pairs:
-            x0 += [math.log(p.omega_a), math.log(0.1), math.log(p.omega_r * pole_factor),
-                   math.log(zeta_pole)]
+            pole = p.omega_a if pole_factor is None else p.omega_r * pole_factor
+            x0 += [math.log(p.omega_a), math.log(0.1), math.log(pole), math.log(zeta_pole)]
         x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         r = optimize.least_squares(residual, x0, jac=jacobian, bounds=(lo, hi), x_scale=1.0, max_nfev=400)
         if best is None or r.cost < best.cost:
             best = r
+        # (the weighted RMS error: the cost is half the sum of squares of every residual)
+        if not starts and n and not retried and \
+                math.sqrt(2.0 * best.cost / float(np.sum(weight ** 2))) > FIT_RETRY_RMS:
+            starts, retried = list(FIT_RETRY_STARTS), True
     k, tpp, te, modes = unpack(best.x)
     tp = tpp + sum(2 * m.zeta_pole / m.omega_pole - 2 * m.zeta_zero / m.omega_zero for m in modes)
     # the RMS of the complex log error, each point weighted by its certainty (as in the fit):
