@@ -29,9 +29,8 @@ the dip and peak within 2 % where the resonance rises at least 6 dB and both lie
 pi / (5 Ts); *verification* is the closed-loop step of the written gains, simulated.
 
 A figure outside its tolerance is *warned* when the result says so of that figure (see
-:func:`caveats`): the model kind ``inertia`` says k and tp are lower bounds (warned only when
-the true ones are not below them), a warning that names the figure with a caveat (a lower
-bound, not measured, may be off, does not fit). Any other is *silent*: issue 12's "0 silent
+:func:`caveats`): the model kind ``inertia`` says k and tp are not measured, a warning names
+the figure with a caveat (not measured, may be off, does not fit, ...). Any other is *silent*: issue 12's "0 silent
 wrong answers" counts those.
 """
 
@@ -206,9 +205,9 @@ CAVEAT = r"lower bounds?|upper bounds?|not measured|cannot be measured|may be of
 def caveats(result, plant: PlantParameters | None = None) -> dict[str, str]:
     """The figures the result warns may be off: figure -> the warning (or model kind) that says
     so. Strict: a clause of a warning (split at ';' and ':') must name the figure as a word and
-    carry a caveat (:data:`CAVEAT`). An inertia model names k and tp lower bounds; with the
-    plant given, that caveat holds only when the true k and tp are not below them (a lower
-    bound above the truth is itself a wrong answer)."""
+    carry a caveat (:data:`CAVEAT`). An inertia model says k and tp are not measured; with the
+    plant given, a model that still calls them lower bounds (results before that wording) warns
+    only where the truth is not below them (a false bound is itself a wrong answer)."""
     import re
 
     r = result.to_dict()
@@ -221,7 +220,7 @@ def caveats(result, plant: PlantParameters | None = None) -> dict[str, str]:
                 if fig not in out and re.search(rf"\b(?:{names})\b", clause):
                     out[fig] = text
     m = r["model"]
-    if m.get("kind") == "inertia":
+    if m.get("kind") == "inertia" and not any("k and tp are not measured" in w for w in r.get("warnings") or []):
         for fig, key, truth in (("k", "k", None if plant is None else 1.0 / plant.Bm),
                                 ("tp", "tp", None if plant is None else plant.total_inertia / plant.Bm)):
             if truth is None or truth >= m[key] * (1.0 - (K_TOL if fig == "k" else TP_TOL)):

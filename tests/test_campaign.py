@@ -110,6 +110,10 @@ def test_a_miss_is_warned_only_where_the_result_names_its_figure_with_a_caveat()
     assert set(campaign.caveats(_result("inertia", 500.0, 0.5, []), plant)) == {"k", "tp"}
     # ... and no caveat where the "lower bound" is above it (tp 2 s on a 1 s axis)
     assert campaign.caveats(_result("inertia", 2000.0, 2.0, []), plant) == {}
+    # the tool's own words: k and tp not measured (whatever the truth), Jtot not doubted
+    said = ("the viscous friction is too small for moves of 1.6 s to measure: tuned on the inertia "
+            "Jtot 0.001 kg m^2; k and tp are not measured (the model takes tp 2 s, and k from it)")
+    assert set(campaign.caveats(_result("inertia", 2000.0, 2.0, [said]), plant)) == {"k", "tp"}
     # a warning names the figure with a caveat; stating its value is none
     statement = "tuned on the inertia Jtot 0.001 kg m^2; k and tp are lower bounds"
     assert set(campaign.caveats(_result("first-order", 1000.0, 1.0, [statement]), plant)) == {"k", "tp"}

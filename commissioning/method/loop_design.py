@@ -98,8 +98,8 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
     if kind == MODEL_INERTIA:
         warnings.append(
             f"the viscous friction is too small for moves of {longest:.3g} s "
-            f"to measure (tp {d.tp:.3g} s or more): tuned on the inertia Jtot "
-            f"{inertia.jtot:.4g} kg m^2; k and tp are lower bounds")
+            f"to measure: tuned on the inertia Jtot {inertia.jtot:.4g} kg m^2; k and tp are "
+            f"not measured (the model takes tp {d.tp:.3g} s, and k from it)")
     warnings.extend(d.warnings)
     return d, kind, inertia, limits
 
