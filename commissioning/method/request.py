@@ -97,11 +97,15 @@ def resolve_step(given_rad_s: float | None, k: float, tp_s: float, kf_nm: float,
             f"{torque_nm:g} Nm torque limit: the axis can hold no speed")
     if given_rad_s is not None:
         if given_rad_s > torque_bound:
+            fit = min(TORQUE_FRACTION * torque_bound,
+                      _travel_bound(tp_s, jtot, torque_nm, TRAVEL_FRACTION * position_rad, speed_rad_s))
             raise IdentificationError(
                 f"a {given_rad_s:g} rad/s step is beyond what the axis can make: within the "
                 f"{torque_nm:g} Nm torque limit it holds at most {torque_bound:.4g} rad/s "
                 f"(k {k:.4g} rad/s/Nm, friction {kf_nm:.3g} Nm, load {load_nm:+.3g} Nm); give "
-                f"--max-step {TORQUE_FRACTION * torque_bound:.3g} or less")
+                f"--max-step {fit:.3g} or less (its verification travels about "
+                f"{step_travel_rad(fit, tp_s, jtot, torque_nm):.3g} rad of the {position_rad:g} rad "
+                "travel limit)")
         return StepRequest(float(given_rad_s), True, speed_rad_s, torque_bound,
                            _travel_bound(tp_s, jtot, torque_nm, position_rad, speed_rad_s),
                            "given by the operator")
