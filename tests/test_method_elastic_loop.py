@@ -21,8 +21,6 @@ What the numbers show (rad/s, motor / load):
   motor-side PI with biquads adds little damping to the load's own mode at the gain of eq. 13.
 """
 
-import functools
-
 import numpy as np
 import pytest
 
@@ -31,6 +29,7 @@ from commissioning.method import Limits, TuningOptions, response, run_procedure
 from sim.axis import SimulatedAxis
 from sim.physics import PlantSimulator
 from sim.plant import load_plant
+from tests.support.procedure import tuned as shared_run
 
 LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
 
@@ -42,12 +41,10 @@ def plant_of(name):
     return bp.plant, bp.sample_time_s
 
 
-@functools.cache
 def tuned(name, seed, paper_mode=False):
-    plant, ts = plant_of(name)
-    # the filter choice at eq. 13's gain (the stiff PI's filters: tests/test_method_stiffness.py)
-    return run_procedure(SimulatedAxis(plant, ts, seed=seed), LIMITS,
-                         TuningOptions(paper_mode=paper_mode, pi_rule="paper"))
+    # the filter choice at eq. 13's gain (the stiff PI's filters: tests/test_method_stiffness.py);
+    # the run once per session (test_method_procedure asserts on the same elastic runs)
+    return shared_run(name, seed, paper_mode=paper_mode, pi_rule="paper")
 
 
 def closed_loop(name, result, with_filters: bool, seed: int, n: int = 600):

@@ -10,6 +10,7 @@ records, so the coherence is 0.65-0.95 where every other point has 0.99+.
 """
 
 import copy
+import functools
 import math
 import re
 
@@ -87,13 +88,21 @@ def spoiled(trace, label, seed):
     return t
 
 
+@functools.cache
+def intact_record(name, seed):
+    """The experiment on a benchmark plant, and the check that its intact trace is tuned; once
+    for the records of both labels below (the same experiment: spoiling copies the trace)."""
+    bp = by_name(name)
+    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed), LIMITS)
+    analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)  # the intact trace is tuned
+    return bp, trace, info
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("label", ["excitation1+", "excitation2-"])
 @pytest.mark.parametrize("name", ["rigid", "light", "three-mass"])
 def test_a_record_with_a_noise_torque_is_refused(name, label, seed):
-    bp = by_name(name)
-    trace, info = run_experiment(SimulatedAxis(bp.plant, bp.sample_time_s, seed=seed), LIMITS)
-    analyze_trace(trace, bp.sample_time_s, LIMITS, TuningOptions(), info)  # the intact trace is tuned
+    bp, trace, info = intact_record(name, seed)
     bad = spoiled(trace, label, seed)
     with pytest.raises(IdentificationError, match=REFUSED):
         analyze_trace(bad, bp.sample_time_s, LIMITS, TuningOptions(), info)

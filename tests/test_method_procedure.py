@@ -1,7 +1,6 @@
 """The whole procedure on the simulated plants (preset noise, several seeds): the targets of
 issue 3, the supervisor, the load torque, faults and re-analysis from the trace alone."""
 
-import functools
 import json
 
 import numpy as np
@@ -26,18 +25,11 @@ from sim.plant import (
     load_plant,
     time_constant,
 )
+from tests.support.procedure import LIMITS, TS, progress_of, tuned
 
-TS = 1e-3
-LIMITS = Limits(torque_nm=10.0, speed_rad_s=300.0, position_rad=500.0, max_step_rad_s=200.0,
-                motor_inertia_kg_m2=2.8e-4)
 SEEDS = range(5)
-
-
-@functools.cache
-def tuned(plant: str, seed: int, paper_mode: bool = False, extra: tuple = (), pi_rule: str = "stiff") -> Result:
-    p = load_plant(dict(PRESETS[plant], **dict(extra)))
-    return run_procedure(SimulatedAxis(p, TS, seed=seed), LIMITS,
-                         TuningOptions(paper_mode=paper_mode, pi_rule=pi_rule))
+# tuned(plant, seed, ...): run_procedure on the preset at LIMITS (Table 1's, step 200 rad/s),
+# Ts = TS, run once per session (other modules assert on the same runs)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -285,9 +277,7 @@ def test_limit_trip_when_the_guard_cannot_keep_the_speed():
 
 
 def test_progress_callback():
-    seen = []
-    run_procedure(SimulatedAxis(load_plant("rigid"), TS, seed=0), LIMITS,
-                  progress=lambda phase, f: seen.append((phase, f)))
+    seen = progress_of("rigid", 0)  # the calls tuned("rigid", 0)'s run made to its callback
     phases = [p for p, _ in seen]
     assert phases[0] == "noise" and phases[-1] == "analysis"
     assert all(0.0 <= f <= 1.0 for _, f in seen)

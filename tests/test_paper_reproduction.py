@@ -4,25 +4,20 @@ Run with ``pytest -s tests/test_paper_reproduction.py`` to see the table. The tr
 from the plant model (sim.plant: eq. 2 exactly, 1/Bm, Jtot/Bm, extrema of the true FRF).
 """
 
-import functools
 import math
 
 import pytest
 
-from commissioning.method import Limits, TuningOptions, run_procedure
 from commissioning.method.excitation import three_traits
-from sim.axis import SimulatedAxis
 from sim.plant import dc_gain, frf_extrema, load_plant, time_constant
+from tests.support.procedure import LIMITS, TS, tuned
 
-TS = 1e-3
-LIMITS = Limits(10.0, 300.0, 500.0, 200.0, 2.8e-4)
 SEED = 1
 
 
-@functools.cache
 def run(plant, paper_mode, pi_rule="stiff"):
-    return run_procedure(SimulatedAxis(load_plant(plant), TS, seed=SEED), LIMITS,
-                         TuningOptions(paper_mode=paper_mode, pi_rule=pi_rule))
+    """The procedure on the preset at Table 1's limits (Ts = TS), seed SEED; once per session."""
+    return tuned(plant, SEED, paper_mode=paper_mode, pi_rule=pi_rule)
 
 
 def rows():
