@@ -300,12 +300,10 @@ def frf(plant: PlantParameters, omega_rad_s: np.ndarray) -> np.ndarray:
     """
     A, B, _, n = linear_model(plant)
     w = np.atleast_1d(np.asarray(omega_rad_s, dtype=float))
-    out = np.empty(w.shape, dtype=complex)
-    eye = np.eye(n)
-    for k, wk in enumerate(w):
-        x = np.linalg.solve(1j * wk * eye - A, B)
-        out[k] = x[1]
-    return out
+    # (j w I - A) x = B at every frequency at once (one LAPACK solve per frequency, as a loop would)
+    m = 1j * w.reshape(-1, 1, 1) * np.eye(n) - A
+    x = np.linalg.solve(m, np.broadcast_to(np.asarray(B, complex), (w.size, n))[..., None])
+    return x[:, 1, 0].reshape(w.shape)
 
 
 def dc_gain(plant: PlantParameters) -> float:
