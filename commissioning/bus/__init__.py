@@ -13,7 +13,7 @@
 Modules: :mod:`.network` (python-can bus, canopen network, traffic log), :mod:`.cia402`
 (state machine as data), :mod:`.pdo` (the DBC's frames compiled for the hot path),
 :mod:`.sdo` (SDO access), :mod:`.watch` (NMT, heartbeat, EMCY), :mod:`.identify` (the
-identity and the profile it chooses), :mod:`.cycle_time` (the cycle object), :mod:`.cyclic`
+identity, the profile it chooses and what it needs read), :mod:`.cycle_time` (the cycle object), :mod:`.cyclic`
 (one SYNC cycle and its check), :mod:`.power` (CiA 402 enable and safe stop),
 :mod:`.torque_axis` (the method's axis in CST), :mod:`.velocity_step` (the step in CSV),
 :mod:`.tuning` (the tuning writer), :mod:`.parameters` (parameter list, DCF), :mod:`.session`

@@ -1,5 +1,7 @@
 """Finding the drive (CiA 301): the first SDO answer at its node id, the identity 0x1018 and
-the drive profile it chooses; :class:`DriveInfo`, what the session's connect found."""
+the drive profile it chooses, then what the profile needs read of it (the heartbeat period, the
+objects its units rest on, the supported modes); :class:`DriveInfo`, what the session's connect
+found."""
 
 from __future__ import annotations
 
@@ -99,3 +101,32 @@ def choose_profile(identity: dict):
     if profile is None:
         return load_profile("cia402"), "default"
     return profile, "identity"
+
+
+def read_heartbeat_period_s(sdo: SdoAccess, profile) -> float | None:
+    """The drive's heartbeat producer time (the profile's object, 0x1017 in ms), s; None when
+    it produces none or the profile names no such object."""
+    ref = profile.heartbeat
+    ms = (sdo.read_ref(ref) or 0) if ref is not None else 0
+    return ms / 1000.0 if ms else None
+
+
+def read_units(sdo: SdoAccess, profile, overrides: dict):
+    """The profile's units on this drive (:func:`~commissioning.profiles.resolve_units`): the
+    objects they rest on read by SDO (those the drive has), with the operator's ``overrides``
+    (``rated_torque_nm``, ...); UsageError for a unit neither gives."""
+    from ..profiles import objects_to_read, resolve_units
+
+    values = {}
+    for ref in objects_to_read(profile):
+        value = sdo.read_ref(ref)
+        if value is not None:
+            values[ref.key] = value
+    return resolve_units(profile, values, **overrides)
+
+
+def read_supported_modes(sdo: SdoAccess) -> int | None:
+    """0x6502 as the drive answers it (:attr:`DriveInfo.supported_modes`); None where the
+    dictionary has none or the drive refuses it."""
+    modes = sdo.read_optional(0x6502) if sdo.has(0x6502) else None
+    return modes if isinstance(modes, int) else None

@@ -7,7 +7,8 @@ The session puts together the protocol's parts, each in its own module:
 * :mod:`.cyclic`: the process data of ``dbc/drive.dbc`` (:mod:`.pdo`) per SYNC cycle, and the
   one per-cycle check;
 * :mod:`.power`: CiA 402 enable into a cyclic mode and the safe stop;
-* :mod:`.identify`: the first answer, the identity 0x1018 and the profile it chooses;
+* :mod:`.identify`: the first answer, the identity 0x1018 and the profile it chooses, the
+  heartbeat period, the units' objects and the supported modes;
 * :mod:`.cycle_time`: the cycle object (0x1006, 0x60C2 or the profile's fixed cycle);
 * :mod:`.torque_axis`: the method's axis in cyclic synchronous torque;
 * :mod:`.velocity_step`: the closed-loop step in cyclic synchronous velocity;
@@ -40,7 +41,6 @@ raises the matching :mod:`commissioning.errors` exception.
 from __future__ import annotations
 
 import logging
-import time
 from pathlib import Path
 
 import can
@@ -58,7 +58,15 @@ from . import parameters
 from .cia402 import Mode, State
 from .cycle_time import cycle_spec, read_sample_time, write_sample_time
 from .cyclic import PACINGS, CollectorPause, CycleFailure, CyclicExchange, cycle_error
-from .identify import DriveInfo, choose_profile, read_identity, wait_for_node
+from .identify import (
+    DriveInfo,
+    choose_profile,
+    read_heartbeat_period_s,
+    read_identity,
+    read_supported_modes,
+    read_units,
+    wait_for_node,
+)
 from .limits import DriveLimits, TorqueCap, TravelCap, read_limits
 from .network import LoggingNetwork, TrafficLog, bus_channel_name, is_virtual
 from .pdo import process_data, write_dbc
@@ -312,8 +320,6 @@ class DriveSession:
             No object dictionary (the profile ships none and no EDS was given), a unit the
             drive does not give, or a PDO the profile maps that the dictionary cannot carry.
         """
-        from ..profiles import objects_to_read, resolve_units
-
         self._check_open()
         sdo = self.sdo
         deadline = wait_for_node(sdo, lambda: self.watch.seen, timeout_s)
@@ -328,18 +334,10 @@ class DriveSession:
             self.eds_path = Path(profile.eds)
             self._use_object_dictionary(self.node, self.eds_path)
         device_name = sdo.read_optional(0x1008, None, "") or ""
-        hb = profile.heartbeat
-        hb_ms = (sdo.read_ref(hb) or 0) if hb is not None else 0
-        self.heartbeat_period_s = hb_ms / 1000.0 if hb_ms else None
-        if not self.watch.seen and self.heartbeat_period_s:
-            self.watch.event.wait(min(max(deadline - time.monotonic(), 0.0), 2.5 * self.heartbeat_period_s))
+        self.heartbeat_period_s = read_heartbeat_period_s(sdo, profile)
+        self.watch.wait_first_heartbeat(self.heartbeat_period_s, deadline)
         nmt_state = self.watch.state_name
-        values = {}
-        for ref in objects_to_read(profile):
-            value = sdo.read_ref(ref)
-            if value is not None:
-                values[ref.key] = value
-        self.units = resolve_units(profile, values, **self._unit_overrides)
+        self.units = read_units(sdo, profile, self._unit_overrides)
         first = self.cyclic is None
         if first:
             self.pd = process_data(profile, self.node.object_dictionary, self.units, self.node_id)
@@ -359,10 +357,9 @@ class DriveSession:
             self.pdo_setup.apply()
             self.cyclic.subscribe(self.network)
         self._connected = True
-        modes = sdo.read_optional(0x6502) if sdo.has(0x6502) else None
         return DriveInfo(identity, str(device_name), nmt_state, state.value, self.limits, self.sample_time_s,
                          profile=profile.name, resolutions=self.units.resolutions(),
-                         supported_modes=modes if isinstance(modes, int) else None)
+                         supported_modes=read_supported_modes(sdo))
 
     def read_state(self) -> State:
         """The CiA 402 state, from the statusword 0x6041 read by SDO."""

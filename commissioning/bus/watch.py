@@ -104,6 +104,12 @@ class NodeWatch:
     def state_name(self) -> str:
         return nmt_state_name(self.state) if self.seen else "UNKNOWN"
 
+    def wait_first_heartbeat(self, period_s: float | None, deadline: float) -> None:
+        """Wait for a first heartbeat, up to 2.5 producer periods ``period_s`` and at most until
+        ``deadline`` (``time.monotonic()``); nothing when one came or the drive produces none."""
+        if not self.seen and period_s:
+            self.event.wait(min(max(deadline - time.monotonic(), 0.0), 2.5 * period_s))
+
     def age_s(self) -> float:
         """Time since the last heartbeat, s."""
         return time.monotonic() - self.last_time
