@@ -324,3 +324,27 @@ def test_no_filter_where_the_bare_loop_does_not_ring():
     assert len(d.pairs) == 1 and d.fit is not None and d.biquads == []
     assert d.filter_choice["without_filters_rad_s"] < NEGLIGIBLE_RINGING * 200.0
     assert d.filter_choice["tried"]  # the candidates were evaluated, not skipped
+
+
+def test_margins_meets_answers_as_the_full_margins_do():
+    """The stiff PI's search asks ``margins.meets`` (worked out only as far as needed) instead of
+    ``margins(...).meets``: on PI loops of the elastic plant and of a softer one (its pair
+    near the crossover) from far too soft to unstable, both say the same for every target set."""
+    from sim.plant import PlantParameters
+
+    ts = 1e-3
+    w = np.geomspace(1.0, 0.98 * math.pi / ts, 300)
+    z1 = np.exp(-1j * w * ts)
+    answers = set()
+    elastic = load_plant("elastic")
+    for name, plant in (("elastic", elastic), ("flexible", PlantParameters(**{**elastic.__dict__, "K": 20.0, "C": 0.06}))):
+        h = true_frf(plant, w) * np.exp(-1j * w * ts)
+        for kp in np.geomspace(0.01, 3.0, 25):
+            for ti in (0.002, 0.01, 0.05):
+                loop = kp * ((1.0 + ts / ti) - z1) / (1.0 - z1) * h
+                full = margins.margins(w, loop, ts)
+                for targets in margins.ROBUSTNESS.values():
+                    got = margins.meets(w, loop, targets, log_omega=np.log(w))
+                    assert got == full.meets(targets), (name, kp, ti, targets, full)
+                    answers.add(got)
+    assert answers == {True, False}  # both answers were exercised

@@ -112,28 +112,72 @@ def loop_gain(omega_rad_s: np.ndarray, h: np.ndarray, controller: np.ndarray, fi
     return controller * filters * h * np.exp(-1j * w * delay_s)
 
 
-def margins(omega_rad_s: np.ndarray, loop: np.ndarray, delay_s: float) -> Margins:
+def _crossings(y: np.ndarray, level: float, lw: np.ndarray) -> list[tuple[int, float, float]]:
+    """Where ``y`` crosses ``level`` either way: (index before, fraction, omega interpolated in
+    log omega ``lw``)."""
+    d = y - level
+    idx = np.flatnonzero(((d[:-1] > 0) & (d[1:] <= 0)) | ((d[:-1] < 0) & (d[1:] >= 0)))
+    out = []
+    for i in idx:
+        f = d[i] / (d[i] - d[i + 1])
+        out.append((int(i), float(f), math.exp(lw[i] + f * (lw[i + 1] - lw[i]))))
+    return out
+
+
+def _crossing_points(d: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Where each row of ``d`` (a signal less a level) changes sign either way: (row, index
+    before, fraction to the next sample) of every crossing."""
+    a, b = d[..., :-1], d[..., 1:]
+    rows, idx = np.nonzero(((a > 0) & (b <= 0)) | ((a < 0) & (b >= 0)))
+    da, db = d[rows, idx], d[rows, idx + 1]
+    return rows, idx, da / (da - db)
+
+
+def meets(omega_rad_s: np.ndarray, loop: np.ndarray, targets: MarginTargets,
+          log_omega: np.ndarray | None = None) -> bool:
+    """``margins(omega_rad_s, loop, delay).meets(targets)``, worked out only as far as the answer
+    needs (Ms first, then the phase margin, then the gain margins, each level's crossings at
+    once): the same answer, element by element the same arithmetic, for a search that asks it
+    thousands of times."""
+    ms = float(np.max(1.0 / np.abs(1.0 + loop)))
+    if not ms <= targets.sensitivity_peak:
+        return False
+    mag_db = 20.0 * np.log10(np.abs(loop))
+    ph = np.degrees(np.unwrap(np.angle(loop)))
+    _, i, f = _crossing_points((mag_db - 0.0)[None, :])
+    if not i.size:
+        return False  # no crossover
+    p = ph[i] + f * (ph[i + 1] - ph[i])
+    if np.any(np.abs((p % 360.0) - 180.0) < targets.phase_margin_deg):
+        return False
+    lo, hi = float(np.min(ph)), float(np.max(ph))
+    levels = np.array([-180.0 - 360.0 * n for n in range(math.floor((-180.0 - hi) / 360.0),
+                                                          math.ceil((-180.0 - lo) / 360.0) + 1)])
+    if levels.size:
+        _, i, f = _crossing_points(ph[None, :] - levels[:, None])
+        if np.any(-(mag_db[i] + f * (mag_db[i + 1] - mag_db[i])) < targets.gain_margin_db):
+            return False
+    return True
+
+
+def margins(omega_rad_s: np.ndarray, loop: np.ndarray, delay_s: float,
+            log_omega: np.ndarray | None = None) -> Margins:
     """Margins of a loop gain sampled on an increasing grid, interpolated in log omega.
 
     The phase is unwrapped from the lowest frequency. The gain margin is the smallest over every
     crossing of -180 deg (mod 360, either way: a resonance the loop's gain lifts near -180 deg
     counts), the phase margin the smallest over every crossing of 0 dB; ``crossover_rad_s`` is
     the first 0 dB crossing (the bandwidth), ``phase_crossover_rad_s`` where the gain margin is
-    smallest.
+    smallest. ``log_omega``: ``np.log(omega_rad_s)`` when the caller has it (a search calls this
+    thousands of times on one grid).
     """
     w = np.asarray(omega_rad_s, float)
     mag_db = 20.0 * np.log10(np.abs(loop))
     ph = np.degrees(np.unwrap(np.angle(loop)))
-    lw = np.log(w)
+    lw = np.log(w) if log_omega is None else log_omega
 
     def crossings(y, level):
-        d = y - level
-        idx = np.flatnonzero(((d[:-1] > 0) & (d[1:] <= 0)) | ((d[:-1] < 0) & (d[1:] >= 0)))
-        out = []
-        for i in idx:
-            f = d[i] / (d[i] - d[i + 1])
-            out.append((int(i), float(f), math.exp(lw[i] + f * (lw[i + 1] - lw[i]))))
-        return out
+        return _crossings(y, level, lw)
 
     pm, wc = math.inf, None
     for i, f, wx in crossings(mag_db, 0.0):

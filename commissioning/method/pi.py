@@ -196,15 +196,20 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     load_step = LoadStep(w, plant_loop, filters, sample_time_s)
     bound = np.zeros(w.size, bool) if gain_only is None else np.asarray(gain_only, bool)
     phased = ~bound
+    any_bound = bool(bound.any())
     gain_limit = 10.0 ** (-targets.gain_margin_db / 20.0)
     clearance_gain = 10.0 ** (CLEARANCE_UP_TO_DB / 20.0)
+    # what every evaluation uses, once: the same numbers, element by element
+    one_less_z1 = 1.0 - z1
+    w_phased, log_w_phased = w[phased], np.log(w[phased])
 
     def evaluate(kp, ti, final=False):
-        c = kp * ((1.0 + sample_time_s / ti) - z1) / (1.0 - z1)
+        c = kp * ((1.0 + sample_time_s / ti) - z1) / one_less_z1
         loop = c * g
-        mg = margins_module.margins(w[phased], loop[phased], sample_time_s)
-        ok = (mg.meets(targets) and (not bound.any() or float(np.max(np.abs(loop[bound]))) <= gain_limit)
-              and margins_module.phase_clearance_deg(loop[phased], clearance_gain) >= MIN_PHASE_CLEARANCE_DEG)
+        loop_phased = loop[phased]
+        mg = margins_module.margins(w_phased, loop_phased, sample_time_s, log_omega=log_w_phased)
+        ok = (mg.meets(targets) and (not any_bound or float(np.max(np.abs(loop[bound]))) <= gain_limit)
+              and margins_module.phase_clearance_deg(loop_phased, clearance_gain) >= MIN_PHASE_CLEARANCE_DEG)
         ripple = 0.0
         if (ok or final) and noise_rms_rad_s > 0:
             ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + c * np.asarray(plant_loop) * filters),
@@ -212,11 +217,26 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
             ok = ok and ripple <= max_torque_ripple_nm
         return ok, mg, ripple
 
+    def feasible(kp, ti):
+        """``evaluate(kp, ti)[0]``, with the margins worked out only as far as needed."""
+        c = kp * ((1.0 + sample_time_s / ti) - z1) / one_less_z1
+        loop = c * g
+        loop_phased = loop[phased]
+        if not (margins_module.meets(w_phased, loop_phased, targets, log_omega=log_w_phased)
+                and (not any_bound or float(np.max(np.abs(loop[bound]))) <= gain_limit)
+                and margins_module.phase_clearance_deg(loop_phased, clearance_gain) >= MIN_PHASE_CLEARANCE_DEG):
+            return False
+        if noise_rms_rad_s > 0:
+            ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + c * np.asarray(plant_loop) * filters),
+                                      noise_rms_rad_s, sample_time_s)
+            return ripple <= max_torque_ripple_nm
+        return True
+
     def best_kp(ti):
         kps = kp_reference * np.geomspace(*KP_SPAN, n_kp)
         last = None
         for i, kp in enumerate(kps):
-            if evaluate(kp, ti)[0]:
+            if feasible(kp, ti):
                 last = i
             elif last is not None:
                 break
@@ -226,7 +246,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         hi = kps[last + 1] if last + 1 < kps.size else kps[last]
         for _ in range(12):
             mid = math.sqrt(lo * hi)
-            if evaluate(mid, ti)[0]:
+            if feasible(mid, ti):
                 lo = mid
             else:
                 hi = mid
