@@ -7,11 +7,14 @@ runs in a :class:`PlotWorker`, a separate process (``python -m commissioning.plo
 imports matplotlib while the experiment runs and draws while the tool goes on (the
 verification step, the other files), so neither matplotlib's import nor the drawing is on the
 run's critical path; :meth:`PlotWorker.finish` waits for every figure before the run returns.
+The worker runs at a lower priority (:data:`WORKER_NICENESS`): on a machine with few cores, or
+a loaded one, its import and drawing take the CPU the run's cycles and analysis do not want.
 When the worker cannot start or dies, the figures are drawn in the tool's process instead.
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -22,6 +25,10 @@ from typing import Any
 import numpy as np
 
 from .axis import Trace
+
+#: How much nicer than the tool the plot worker runs (``os.nice``): it yields the cores to the
+#: run, whose critical path it is not on.
+WORKER_NICENESS = 10
 
 
 def db(h: np.ndarray) -> np.ndarray:
@@ -264,6 +271,10 @@ class PlotWorker:
 def _serve() -> None:
     """The worker: figures from stdin (pickled ``(kind, path, data)``) until it closes; then
     on stdout, pickled, ``{path: None or "ErrorType: message"}``."""
+    try:
+        os.nice(WORKER_NICENESS)
+    except (AttributeError, OSError):  # no nice on this system: at the tool's priority
+        pass
     _pyplot()  # matplotlib's import while the tool's process still runs its experiment
     results: dict[str, str | None] = {}
     stdin = sys.stdin.buffer

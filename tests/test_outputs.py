@@ -10,6 +10,7 @@ import configparser
 import csv
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -256,6 +257,25 @@ def test_plot_worker_draws_the_figures_in_its_own_process(tmp_path):
     assert {"traces.png", "bode.png"} <= {p.name for p in written}
     assert _png(tmp_path / "traces.png") and _png(tmp_path / "bode.png")
     assert set(worker.drawn_by_worker) == {tmp_path / "traces.png", tmp_path / "bode.png"}
+
+
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="process priorities are a POSIX thing")
+def test_the_plot_worker_yields_the_cores_to_the_run():
+    """The worker lowers its own priority (os.nice) before it imports matplotlib: its work is
+    not on the run's critical path, the cycles and the analysis are."""
+    import time
+
+    from commissioning.plots import WORKER_NICENESS
+
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    worker = outputs.PlotWorker()
+    try:
+        deadline = time.monotonic() + 10.0
+        while os.getpriority(os.PRIO_PROCESS, worker._proc.pid) == mine and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert os.getpriority(os.PRIO_PROCESS, worker._proc.pid) == min(mine + WORKER_NICENESS, 19)
+    finally:
+        worker.close()
 
 
 def test_a_dead_plot_worker_still_gives_every_figure(tmp_path):
