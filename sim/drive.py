@@ -445,7 +445,8 @@ class SimulatedDrive(ProcessDataExchange):
         a bus master can clock the drive itself.
         """
         with self._lock:
-            if self.simulator.sample_time_s != self.sample_time_s:
+            ts = self.sample_time_s  # the cycle objects cannot change while the lock is held
+            if self.simulator.sample_time_s != ts:
                 self._change_cycle_time()
             tau = self._torque_demand()
             self.torque_demand_nm = tau
@@ -453,7 +454,7 @@ class SimulatedDrive(ProcessDataExchange):
             self.cycles += 1
             if self.clock is None:
                 self._last_cycle = time.monotonic()
-            self.time_s += self.sample_time_s
+            self.time_s += ts
             if self.state in (DeviceState.OPERATION_ENABLED, DeviceState.QUICK_STOP_ACTIVE):
                 self._check_limits()
             if self.state is DeviceState.QUICK_STOP_ACTIVE and self.simulator.stuck:

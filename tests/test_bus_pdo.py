@@ -176,3 +176,31 @@ def test_cantools_decodes_a_bus_log_with_the_dbc_the_session_wrote(rig, tmp_path
     assert out.returncode == 0, out.stderr
     assert "Torque_set_point_fine: 0.25 Nm" in out.stdout
     assert "Statusword" in out.stdout and "Position_actual_value" in out.stdout
+
+
+def test_a_cyclic_frame_reaches_a_virtual_receiver_as_a_plain_message_would():
+    """The exchange's frames copy themselves cheaply for python-can's virtual bus: the receiver
+    gets what python-can's own Message copy would give, and a later change of the frame's data
+    (the next cycle's pack) does not reach the copy already sent."""
+    import copy
+    import uuid
+
+    import can
+
+    from commissioning.bus.cyclic import CyclicFrame
+
+    fields = {"arbitration_id": 0x201, "is_extended_id": False, "data": bytearray(b"\x0f\x00\x0a\x10\x27"),
+              "channel": "ch", "timestamp": 12.5}
+    ours, theirs = copy.deepcopy(CyclicFrame(**fields)), copy.deepcopy(can.Message(**fields))
+    assert ours.equals(theirs) and type(ours) is can.Message
+    channel = f"frame-{uuid.uuid4().hex[:8]}"
+    sender, receiver = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    try:
+        frame = CyclicFrame(arbitration_id=0x201, is_extended_id=False, data=bytearray(b"\x01\x02"))
+        sender.send(frame)
+        frame.data[0] = 9
+        got = receiver.recv(1.0)
+        assert (got.arbitration_id, bytes(got.data), got.is_rx) == (0x201, b"\x01\x02", True)
+    finally:
+        sender.shutdown()
+        receiver.shutdown()

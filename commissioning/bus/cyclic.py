@@ -75,6 +75,24 @@ class CollectorPause:
                 gc.enable()
 
 
+class CyclicFrame(can.Message):
+    """A frame the exchange sends every cycle (an RPDO, SYNC): a python-can Message whose deep
+    copy is a new Message of its fields with a copy of its data. python-can's virtual bus copies
+    every frame it sends for each receiver with ``copy.deepcopy``; Message's own goes through
+    the generic machinery for the data and the channel (about 4 us a frame here, two a cycle),
+    this one only copies the bytes (the channel is a name or None, never mutated)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> can.Message:
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
+                           data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                           bitrate_switch=self.bitrate_switch,
+                           error_state_indicator=self.error_state_indicator, check=False)
+
+
 class NoTpdo(Exception):
     """The TPDOs of a cycle did not come in time."""
 
@@ -152,7 +170,7 @@ class CyclicExchange:
         self._rx_role: dict[str, tuple[list, int]] = {}
         for codec in pd.rpdos:
             values = [0] * len(codec.entries)
-            msg = can.Message(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
+            msg = CyclicFrame(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
             self._rx.append((msg, codec.struct.pack_into, values))
             for i, role in enumerate(codec.roles):
                 if role is not None:
@@ -161,7 +179,7 @@ class CyclicExchange:
         #: others only in cycles that ask for all (velocity mode, enabling, stopping).
         self._rx_every = [f for f, c in zip(self._rx, pd.rpdos)
                           if c.has("controlword") or c.has("mode") or c.has("torque")]
-        self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
+        self.sync = CyclicFrame(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
         self.rpdo1 = self._rx[0][0]
         self.torque_scale = pd.frame_of("torque").scale("torque")
         #: False for a drive without a target velocity in its RPDOs (no velocity step then).
