@@ -1,32 +1,38 @@
-"""Cycle rate of ``commission --simulate`` against a bare python-can lockstep loop, and the
-wall time of whole runs against their machine time.
+"""Cycle rate of a simulated lockstep run against a bare python-can lockstep loop, and the wall
+time of whole runs against their machine time (issue 15's targets; the definitions are in
+benchmarks/README.md, section "Cycle rate").
 
-All is timed in the same benchmark run, on the same machine, and reported as ratios:
+Three figures, each printed with what it counts:
 
-- bare: python-can only, two ``virtual`` buses on one channel, the "drive" in a thread that
-  answers every SYNC with TPDO1 and TPDO2; the master sends RPDO1 and SYNC and waits for both
-  TPDOs (the shape of a lockstep cycle, without canopen, cantools or physics);
-- the cycle loop: the tool's own torque axis (``DriveSession.torque_axis``: canopen, the
-  compiled PDOs, the per-cycle check) against the simulated drive in lockstep (canopen
-  ``LocalNode``, its PDO engine, the CiA 402 state machine, the plant physics), the cycles
-  alone;
-- the whole run: ``commission run --simulate --yes`` in a subprocess per preset (the built-in
-  simulated drive in lockstep, the whole procedure, the write, the verification step, the
-  figures), cycles counted from its outputs (trace.csv and verification.csv), divided by the
-  wall time of the whole process (start-up and imports included); and that wall time against
-  the experiment's machine time (its cycles times Ts).
+(a) the experiment: a whole simulated run (``commission(plant=P, write=True, out=...)``, the
+    library call ``commission run --simulate --yes`` makes) in this process; its rate is the
+    experiment's cycles (trace.csv's rows) divided by the wall time from the experiment's first
+    cycle to its last (the procedure's computations between its phases included), against the
+    bare python-can lockstep loop of the same number of cycles, in the same process, run
+    alternately with it :data:`REPEATS` times; the best of each is the figure (the machine is
+    shared: the least disturbed run of each);
+(b) the run: the same runs, from the call (the virtual bus and the simulated drive opened) to
+    result.json written (after the verification step; the figures may still be drawing in their
+    worker process), all the cycles it ran (the experiment's and the verification's) per wall
+    second against the same bare loop; and its wall time against the experiment's machine time
+    (cycles x Ts): the target is at most 0.25;
+(c) the process: ``commission run --simulate --plant P --yes`` as a subprocess, from its start
+    to its exit (Python's start-up, the imports, the figures and everything else included).
 
-The machine is shared, and a loaded one slows a loop of thread hand-overs by a factor of up to
-three from one second to the next: the bare loop and the cycle loop run alternately
-:data:`REPEATS` times and the best of each (the least disturbed) is the figure; the whole runs
-are compared with the best bare loop too.
+The bare loop: two ``virtual`` buses on one channel, the "drive" in a thread that answers every
+SYNC with TPDO1 and TPDO2; the master sends RPDO1 and SYNC and waits for both TPDOs. No
+canopen, no cantools, no physics: the floor python-can's own traffic sets. Two thread hand-overs
+a cycle (master to drive thread, drive thread to master), as in the tool's run: there the drive
+answers in the master's thread (``sim.process_data.SenderThreadDelivery``) and canopen's Notifier
+thread hands the TPDOs to the master.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
-import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -37,14 +43,15 @@ from pathlib import Path
 
 import can
 
-BARE_CYCLES = 3000
-LOOP_CYCLES = 3000
 REPEATS = 4
 COMMISSION_TIMEOUT_S = 150.0
 PRESETS = ("rigid", "elastic")
+#: The targets of issue 15.
+RATE_TARGET = 0.5
+WALL_TARGET = 0.25
 
 
-def bare_lockstep_rate(cycles: int = BARE_CYCLES) -> float:
+def bare_lockstep_rate(cycles: int) -> float:
     """Cycles/s of RPDO + SYNC out, TPDO1 + TPDO2 back, drive in a thread (python-can only)."""
     channel = f"bench-{uuid.uuid4().hex[:8]}"
     master = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -83,29 +90,6 @@ def bare_lockstep_rate(cycles: int = BARE_CYCLES) -> float:
         drive.shutdown()
 
 
-def cycle_loop_rate(cycles: int = LOOP_CYCLES, preset: str = "elastic") -> float:
-    """Cycles/s of the tool's torque axis against the simulated drive in lockstep (cycles only)."""
-    from commissioning.bus.session import DriveSession
-    from sim.drive import SimulatedDrive
-    from sim.plant import load_plant
-
-    channel = f"bench-{uuid.uuid4().hex[:8]}"
-    with SimulatedDrive(load_plant(preset), channel, interface="virtual", seed=1):
-        bus = can.Bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="lockstep") as session:
-                session.connect()
-                axis = session.torque_axis()
-                t0 = time.perf_counter()
-                for k in range(cycles):
-                    axis.apply(0.2 * math.sin(0.01 * k))
-                rate = cycles / (time.perf_counter() - t0)
-                session.safe_stop()
-        finally:
-            bus.shutdown()
-    return rate
-
-
 def _rows(path: Path) -> int:
     if not path.exists():
         return 0
@@ -113,82 +97,119 @@ def _rows(path: Path) -> int:
         return max(0, sum(1 for _ in csv.reader(fh)) - 1)
 
 
-def commission_run(preset: str = "elastic") -> dict:
-    """A whole ``commission run --simulate --yes --plant PRESET``: cycles, experiment cycles,
-    wall s, how it ended.
+def simulated_run(preset: str) -> dict:
+    """One whole simulated run in this process (see (a) and (b) of the module docstring)."""
+    from commissioning import commission
 
-    A run that ends with an error after the experiment (a failed verification, exit 9) still
-    ran its cycles: it is counted, and the ending is reported with the rate.
-    """
+    dates: dict[str, float] = {}
+
+    def progress(phase: str, fraction: float) -> None:
+        now = time.perf_counter()
+        dates.setdefault("first", now)  # the first report comes with the first cycle's phase
+        if phase == "analysis":
+            dates.setdefault("analysis", now)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        cpu0 = time.process_time()
+        t0, epoch0 = time.perf_counter(), time.time()
+        result = commission(plant=preset, write=True, out=out, progress=progress)
+        returned = time.perf_counter() - t0
+        cpu = time.process_time() - cpu0
+        to_result = (out / "result.json").stat().st_mtime - epoch0
+        experiment = _rows(out / "trace.csv")
+        cycles = experiment + _rows(out / "verification.csv")
+    return {"preset": preset, "experiment_cycles": experiment, "cycles": cycles,
+            "experiment_wall_s": dates["analysis"] - dates["first"], "to_result_s": to_result,
+            "returned_s": returned, "cpu_s": cpu, "machine_s": experiment * result.sample_time_s}
+
+
+def commission_process(preset: str) -> dict:
+    """(c): ``commission run --simulate --plant PRESET --yes`` as a process: wall s, CPU s
+    (its plot worker's included), cycles, how it ended."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
         cmd = [sys.executable, "-m", "commissioning.cli", "run", "--simulate", "--plant", preset,
                "--yes", "--out", str(out)]
         env = dict(os.environ, MPLBACKEND="Agg")
-        cpu0 = _children_cpu_s()
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMMISSION_TIMEOUT_S,
                               env=env, check=False)
         wall = time.perf_counter() - t0
-        cpu = _children_cpu_s() - cpu0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         ending = "exit 0"
         if proc.returncode != 0:
             last = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-1:] or ["?"]
             ending = f"exit {proc.returncode}: {last[0].split(' (outputs in')[0][:160]}"
         experiment = _rows(out / "trace.csv")
         cycles = experiment + _rows(out / "verification.csv")
-        figures = sorted(p.name for p in out.glob("*.png")) if out.exists() else []
-    if cycles == 0:
-        raise RuntimeError(f"commission wrote no trace ({ending})")
-    return {"preset": preset, "cycles": cycles, "experiment_cycles": experiment, "wall_s": wall,
-            "cpu_s": cpu, "ending": ending, "figures": figures}
+    return {"preset": preset, "wall_s": wall, "cpu_s": r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime,
+            "experiment_cycles": experiment, "cycles": cycles, "ending": ending}
 
 
-def _children_cpu_s() -> float:
-    """CPU time (user + system) of the ended child processes so far, theirs included, s."""
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+def _load() -> str:
+    return "load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()) if hasattr(os, "getloadavg") else "load ?"
 
 
-def measure(sample_time_s: float = 1e-3) -> str:
-    """Lines for the README (a list): the rates and their ratios, the wall time per preset, or
-    why one was not measured."""
-    bares, loops = [], []
-    try:
-        for _ in range(REPEATS):
-            bares.append(bare_lockstep_rate())
-            loops.append(cycle_loop_rate())
-    except (can.CanError, OSError, TimeoutError) as exc:  # reported in the README line
-        return f"- not measured (the loops failed: {type(exc).__name__}: {exc})"
-    runs = []
-    for preset in PRESETS:
-        try:
-            runs.append(commission_run(preset))
-        except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
-            runs.append({"preset": preset, "error": f"{type(exc).__name__}: {exc}"})
-    bare, loop = max(bares), max(loops)
-    lines = [f"bare python-can lockstep loop {bare:,.0f} cycles/s, the tool's cycle loop against the "
-             f"simulated drive {loop:,.0f} cycles/s (best of {REPEATS} alternating runs of "
-             f"{LOOP_CYCLES}; all: {', '.join(f'{x:,.0f}' for x in bares)} and "
-             f"{', '.join(f'{x:,.0f}' for x in loops)}): ratio {loop / bare:.2f}."]
-    for r in runs:
-        if "error" in r:
-            lines.append(f"`commission run --simulate --plant {r['preset']}` not measured ({r['error']})")
-            continue
-        rate = r["cycles"] / r["wall_s"]
-        machine = r["experiment_cycles"] * sample_time_s
+def measure(presets=PRESETS, repeats: int = REPEATS, process: bool = True) -> str:
+    """The report's lines: per preset (a), (b), (c) and the targets, and the machine's load."""
+    lines = [f"Machine: {os.cpu_count()} cores, {_load()} at the start."]
+    for preset in presets:
+        runs, bares = [], []
+        for _ in range(repeats):  # alternately: the run, then the bare loop of its cycles
+            runs.append(simulated_run(preset))
+            bares.append(bare_lockstep_rate(runs[-1]["experiment_cycles"]))
+        bare = max(bares)
+        rates = [r["experiment_cycles"] / r["experiment_wall_s"] for r in runs]
+        run_rates = [r["cycles"] / r["to_result_s"] for r in runs]
+        walls = [r["to_result_s"] / r["machine_s"] for r in runs]
+        r0 = runs[0]
+
+        def each(key: str, runs: list = runs) -> str:
+            return ", ".join(f"{r[key]:.2f}" for r in runs)
+
+        a, b, w = max(rates) / bare, max(run_rates) / bare, min(walls)
         lines.append(
-            f"`commission run --simulate --plant {r['preset']} --yes` {r['cycles']} cycles in "
-            f"{r['wall_s']:.2f} s, the whole process ({r['ending']}; figures "
-            f"{', '.join(r['figures']) or 'none'}): {rate:,.0f} cycles/s, ratio {rate / bare:.2f} "
-            f"to the bare loop; wall time {r['wall_s'] / machine:.2f} of the experiment's "
-            f"{machine:.2f} s of machine time; CPU {r['cpu_s']:.2f} s (the plot worker's included).")
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    lines.append(f"Machine: {os.cpu_count()} cores, load average {load:.1f} at the end.")
-    return "\n".join(f"- {line}" for line in lines)
+            f"{preset}: bare python-can lockstep loop of {r0['experiment_cycles']} cycles "
+            f"{bare:,.0f} cycles/s (best of {repeats}: {', '.join(f'{x:,.0f}' for x in bares)}).")
+        lines.append(
+            f"  (a) experiment {r0['experiment_cycles']} cycles at "
+            f"{', '.join(f'{x:,.0f}' for x in rates)} cycles/s (wall "
+            f"{each('experiment_wall_s')} s): best / bare {a:.2f} "
+            f"(target >= {RATE_TARGET}: {'met' if a >= RATE_TARGET else 'NOT met'}).")
+        lines.append(
+            f"  (b) run, bus open to result.json: {r0['cycles']} cycles in "
+            f"{each('to_result_s')} s (returned after the figures: "
+            f"{each('returned_s')} s; CPU of this process "
+            f"{each('cpu_s')} s): best rate / bare {b:.2f}; wall / "
+            f"machine time ({r0['machine_s']:.2f} s) {', '.join(f'{x:.2f}' for x in walls)}, best "
+            f"{w:.2f} (target <= {WALL_TARGET}: {'met' if w <= WALL_TARGET else 'NOT met'}).")
+        if process:
+            try:
+                p = commission_process(preset)
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                lines.append(f"  (c) process not measured ({type(exc).__name__}: {exc})")
+            else:
+                lines.append(
+                    f"  (c) process `commission run --simulate --plant {preset} --yes` ({p['ending']}): "
+                    f"{p['cycles']} cycles in {p['wall_s']:.2f} s (CPU {p['cpu_s']:.2f} s, the plot "
+                    f"worker's included): rate / bare {p['cycles'] / p['wall_s'] / bare:.2f}; wall / "
+                    f"machine time {p['wall_s'] / (p['experiment_cycles'] * r0['machine_s'] / r0['experiment_cycles']):.2f}.")
+    lines.append(f"Machine: {_load()} at the end.")
+    return "\n".join(f"- {line}" if not line.startswith("  ") else f"  - {line.strip()}" for line in lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--presets", default=",".join(PRESETS), help="plants, comma-separated")
+    parser.add_argument("--repeats", type=int, default=REPEATS, help="runs and bare loops per plant")
+    parser.add_argument("--no-process", action="store_true", help="skip (c), the commission subprocess")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    print(measure(tuple(p for p in args.presets.split(",") if p), max(1, args.repeats), not args.no_process))
+    return 0
 
 
 if __name__ == "__main__":
-    print(measure())
+    sys.exit(main())
