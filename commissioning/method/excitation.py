@@ -4,8 +4,8 @@ Each move is planned frictionless on an assumed inertia 2 Jm: accelerate with +A
 coast at zero torque for t_tot - 2 t_a, decelerate with -A for t_a, so that a trapezoidal speed
 with peak ``speed_rad_s`` covers ``position_rad`` (the paper's eq. 2).
 
-The default mode ends every move at rest (:func:`brake_torque`): after the law a proportional
-brake within A brings the axis to rest. Friction and viscous drag take speed during the coast,
+The default mode ends every move at rest (:func:`brake_torque`): an axis still moving
+:data:`BRAKE_AFTER_S` after the law is brought to rest by a proportional brake within A. Friction and viscous drag take speed during the coast,
 so the planned deceleration drives the axis back; a nearly pure inertia with Coulomb friction
 then coasted backwards at up to 20 rad/s at zero torque, its record cut while still moving
 (Jtot 4-7 % off). The law itself is the plan's (its deceleration, on a damped axis already at
@@ -120,6 +120,11 @@ def law_samples(level: LevelPlan, sample_time_s: float, sign: float = 1.0) -> np
 #: two-mass motor is Jm alone at high frequency, so its loop gain per cycle is at most
 #: 1 / BRAKE_CYCLES, whatever the load).
 BRAKE_CYCLES = 4.0
+#: The brake acts only on an axis still moving this long after the law, s: one that friction and
+#: viscous drag stop by themselves is left to them (braked at once, two campaign hoists, a
+#: frictional rigid one and a two-mass one, came out with tp 4 % and 60 % off: the brake's
+#: full-torque pulses at low speed, where the friction compensation is least sure)
+BRAKE_AFTER_S = 0.3
 
 
 def brake_torque(velocity_rad_s: float, amplitude_nm: float, motor_inertia_kg_m2: float,

@@ -73,15 +73,16 @@ class _Runner:
 
     def wait_rest(self, phase: str, brake_nm: float = 0.0) -> bool:
         """Zero torque (the holding torque) until |speed| stayed below the threshold for the
-        rest window; with ``brake_nm`` the proportional brake within it
-        (:func:`.excitation.brake_torque`) while the axis moves."""
+        rest window; with ``brake_nm``, once :data:`.excitation.BRAKE_AFTER_S` has passed, the
+        proportional brake within it (:func:`.excitation.brake_torque`) while the axis moves."""
         need = max(1, int(round(self.options.rest_window_s / self.ts)))
         limit = int(round(self.options.max_rest_s / self.ts))
+        after = int(round(excitation.BRAKE_AFTER_S / self.ts))
         jm = self.limits.motor_inertia_kg_m2
         quiet = 0
-        for _ in range(limit):
+        for k in range(limit):
             brake = excitation.brake_torque(self.velocity, brake_nm, jm, self.ts, self.threshold) \
-                if brake_nm else 0.0
+                if brake_nm and k >= after else 0.0
             self.cycle(self.hold_nm + brake)
             quiet = quiet + 1 if abs(self.velocity) <= self.threshold else 0
             if quiet >= need:
