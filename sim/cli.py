@@ -24,6 +24,7 @@ import threading
 import can
 import click
 
+from commissioning.bus.timing import realtime_priority
 from commissioning.errors import UsageError
 from commissioning.profiles import load_profile, shipped_profiles
 
@@ -81,6 +82,7 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         signal.signal(sig, lambda *_: stop.set())
     try:
         SimulatedDrive.check_arguments(**drive_kwargs)
+        realtime_priority()  # a bad COMMISSION_REALTIME_PRIORITY is a usage error, not a bus one
     except ValueError as exc:
         click.echo(f"sim-drive: {exc}", err=True)
         sys.exit(EXIT_USAGE)

@@ -27,6 +27,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from ..errors import UsageError
+
 logger = logging.getLogger(__name__)
 
 #: A SYNC this much of a cycle after its date is late (the drive ticked without it).
@@ -38,12 +40,32 @@ LATE_SYNC_FRACTION = 0.5
 #: CPU-bound process on the same cores does not delay the cycle. The kernel's real-time
 #: throttling (95 % of each second by default) still leaves the rest of the machine its share.
 REALTIME_PRIORITY = 10
+#: Environment variable that sets that priority for ``commission`` and ``sim-drive`` alike:
+#: 1..99, or ``off`` (also ``0``) to leave the threads at normal priority. Off suits a machine
+#: where the cycle's threads take most of a core anyway (an emulated one: two processes at
+#: SCHED_FIFO there starve the rest, their own heartbeat and SDO threads among it).
+PRIORITY_ENV = "COMMISSION_REALTIME_PRIORITY"
+_OFF = ("off", "0", "no", "false")
+
+
+def realtime_priority() -> int | None:
+    """The SCHED_FIFO priority of the realtime cycle's threads: :data:`PRIORITY_ENV`, else
+    :data:`REALTIME_PRIORITY`; None for off. :class:`~commissioning.errors.UsageError` (one
+    line) for a value that is neither."""
+    raw = os.environ.get(PRIORITY_ENV, "").strip().lower()
+    if not raw:
+        return REALTIME_PRIORITY
+    if raw in _OFF:
+        return None
+    if raw.isdigit() and 1 <= int(raw) <= 99:
+        return int(raw)
+    raise UsageError(f"{PRIORITY_ENV}={os.environ[PRIORITY_ENV]!r}: give off or a SCHED_FIFO priority 1-99")
 #: The interpreter's switch interval while the realtime cycle's threads are raised, s.
 REALTIME_SWITCH_INTERVAL_S = 2e-4
 
 
 class ThreadPriority:
-    """Threads raised to SCHED_FIFO :data:`REALTIME_PRIORITY` for a while, then put back.
+    """Threads raised to SCHED_FIFO :func:`realtime_priority` for a while, then put back.
 
     :meth:`raise_threads` (given threads) and :meth:`raise_process` (every thread of the
     process: they share one interpreter lock, so one left at normal priority and preempted while
@@ -51,14 +73,15 @@ class ThreadPriority:
     it (threads started meanwhile inherit it: the periodic SYNC's, which ends with the grid).
     :meth:`restore` puts them back. A thread at SCHED_FIFO already is left to whoever raised it
     (the simulated drive raises its own). ``state`` says what the cycle ran at (for result.json's
-    timing): ``"SCHED_FIFO 10"``, or ``"normal (...)"`` with the reason when it could not be
-    raised (not Linux, not permitted).
+    timing): ``"SCHED_FIFO 10"``, or ``"normal (...)"`` with the reason when it was not raised
+    (turned off by :data:`PRIORITY_ENV`, not Linux, not permitted).
     """
 
     def __init__(self) -> None:
         self._saved: dict[int, tuple[int, os.sched_param]] = {}
         self._switch_interval_s: float | None = None
-        self.state = "normal"
+        self.priority = realtime_priority()
+        self.state = "normal" if self.priority is not None else f"normal ({PRIORITY_ENV}=off)"
 
     def raise_threads(self, threads: Iterable[threading.Thread | None]) -> None:
         """Raise each thread (None: the caller's) that is not raised yet; never raises."""
@@ -74,6 +97,8 @@ class ThreadPriority:
             sys.setswitchinterval(min(self._switch_interval_s, REALTIME_SWITCH_INTERVAL_S))
 
     def _raise(self, tids: Iterable[int | None]) -> None:
+        if self.priority is None:  # off: the state says so already
+            return
         if not hasattr(os, "sched_setscheduler"):
             self.state = "normal (no real-time scheduling on this system)"
             return
@@ -84,13 +109,13 @@ class ThreadPriority:
                 saved = (os.sched_getscheduler(tid), os.sched_getparam(tid))
                 if saved[0] == os.SCHED_FIFO:  # raised already (by whom raised it: it puts it back)
                     continue
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
             except OSError as e:  # EPERM without the right, ESRCH for a thread that ended
                 if not self._saved:
                     self.state = f"normal (SCHED_FIFO not permitted: {e.strerror or e})"
                 continue
             self._saved[tid] = saved
-            self.state = f"SCHED_FIFO {REALTIME_PRIORITY}"
+            self.state = f"SCHED_FIFO {self.priority}"
 
     def restore(self) -> None:
         """Every raised thread back to its own policy (one that ended meanwhile is skipped)."""
