@@ -31,7 +31,7 @@ import can
 
 import logging
 
-from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError
+from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError, IdentificationError
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
 from .pdo import TPDO_ROLES, ProcessData
@@ -44,6 +44,13 @@ PACINGS = ("lockstep", "realtime")
 
 #: In realtime, the TPDOs of a cycle not in this many cycles after its SYNC are lost.
 LOST_TPDO_CYCLES = 3
+#: Realtime: once this many cycles have run, more than :data:`HOPELESS_SHARE` of them late or
+#: lost means the master and the bus do not keep this cycle: the session stops then
+#: (:class:`CycleFailure` "timing") rather than record an experiment the identification would
+#: refuse at its end (it takes 1 % late and 0.2 % lost). Seen under emulation: at 1-8 ms half
+#: to nearly all the cycles late or lost from the start, the kernel's SYNC at 14 ms for 8 ms.
+HOPELESS_AFTER_CYCLES = 250
+HOPELESS_SHARE = 0.5
 #: With a periodic SYNC: how long after its SYNC a drive's TPDO set comes at the earliest, in
 #: cycles (the grid's origin is the earliest answer less this; a set answers the last SYNC of
 #: the grid before it).
@@ -80,7 +87,8 @@ class NoTpdo(Exception):
 
 
 class CycleFailure(Exception):
-    """A cycle's check failed; ``kind`` is "timeout", "bus" or "state" (see :func:`cycle_error`).
+    """A cycle's check failed; ``kind`` is "timeout", "bus", "state", "heartbeat" or "timing"
+    (see :func:`cycle_error`).
 
     ``snapshot`` holds what the drive last reported (statusword, mode display, EMCY, NMT state,
     missing TPDOs, heartbeat age), taken before the safe stop changes it.
@@ -146,6 +154,8 @@ class CyclicExchange:
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
         self.heartbeat_timeout_s = 0.0
+        #: Realtime cycles run and those of them late or lost, for :data:`HOPELESS_SHARE`.
+        self.judged = self.flagged = 0
 
         # RPDOs: one message and one list of raw values each; a role is (frame, position)
         self._rx = []
@@ -529,11 +539,17 @@ class CyclicExchange:
             raise CycleFailure("state", self.snapshot())
         if self.heartbeat_timeout_s and watch.age_s() > self.heartbeat_timeout_s:
             raise CycleFailure("heartbeat", self.snapshot())
+        if self.pacing == "realtime":
+            self.judged += 1
+            self.flagged += self.lost or self.rpdo_late or self.sync_late
+            if self.judged >= HOPELESS_AFTER_CYCLES and self.flagged > HOPELESS_SHARE * self.judged:
+                raise CycleFailure("timing", self.snapshot())
 
     def snapshot(self) -> dict:
         return {"statusword": self.statusword, "mode_display": self.mode_display, "emcy": self.watch.emcy,
                 "nmt_state": self.watch.state, "missing": self.missing(), "sync": self.stats["sync"],
-                "heartbeat_age_s": self.watch.age_s()}
+                "heartbeat_age_s": self.watch.age_s(), "judged": self.judged, "flagged": self.flagged,
+                "timing": self.timing.summary(self.pacing, self.sample_time_s)}
 
 
 def cycle_error(failure: CycleFailure, node_id: int, stop_note: str, *, timeout_s: float,
@@ -566,6 +582,13 @@ def cycle_error(failure: CycleFailure, node_id: int, stop_note: str, *, timeout_
         return CommunicationTimeoutError(
             f"{' and '.join(s['missing']) or 'TPDO'} of node {node_id} missing {timeout_s * 1e3:g} ms "
             f"after SYNC {s['sync']}; {stop_note}")
+    if failure.kind == "timing":
+        p = s["timing"]["sync_period_ms"]
+        period = f"; SYNC period p50 {p['p50']:.3g} ms, p99 {p['p99']:.3g} ms" if p["p50"] is not None else ""
+        return IdentificationError(
+            f"the bus timing does not keep the cycle of {s['timing']['sample_time_ms']:g} ms: {s['flagged']} of "
+            f"the first {s['judged']} cycles late or lost{period} (the record would be refused): a slower "
+            f"cycle or a less loaded master; {stop_note}")
     if failure.kind == "heartbeat":
         return DriveNotFoundError(
             f"heartbeat of node {node_id} lost (none for {s['heartbeat_age_s']:.2f} s, expected every "
