@@ -254,3 +254,62 @@ def test_the_cycle_threads_run_at_real_time_priority_and_the_collector_waits(cha
                 assert s.timing["priority"] == state
         finally:
             bus.shutdown()
+
+
+def test_the_real_time_priority_can_be_turned_off_and_a_bad_value_is_refused(channel, monkeypatch):
+    """COMMISSION_REALTIME_PRIORITY=off (an emulated machine, where SCHED_FIFO starves the rest)
+    leaves the cycle's threads at their policy, and result.json's timing says why; a value that
+    is neither off nor 1-99 is a usage error before anything is sent."""
+    import os
+    import threading
+
+    from commissioning.bus.timing import PRIORITY_ENV
+    from commissioning.errors import UsageError
+
+    me = threading.get_native_id()
+    policy = os.sched_getscheduler(me)
+    monkeypatch.setenv(PRIORITY_ENV, "off")
+    with _drive(channel, sync_watchdog_s=None):
+        bus = open_bus(interface="virtual", channel=channel)
+        try:
+            with DriveSession(bus, pacing="realtime") as s:
+                s.connect()
+                axis = s.torque_axis()
+                for _ in range(20):
+                    axis.apply(0.1)
+                    assert os.sched_getscheduler(me) == policy
+                s.safe_stop()
+                assert s.timing["priority"] == f"normal ({PRIORITY_ENV}=off)"
+        finally:
+            bus.shutdown()
+    monkeypatch.setenv(PRIORITY_ENV, "high")
+    with pytest.raises(UsageError, match=f"{PRIORITY_ENV}='high': give off or a SCHED_FIFO priority 1-99"):
+        SimulatedDrive(load_plant("rigid"), channel, interface="virtual")
+
+
+def test_a_cycle_the_master_does_not_keep_is_refused_early_and_the_drive_left_disabled(channel):
+    """More than half of the first cycles late (each SYNC 0.8 of a cycle after its date, as an
+    overloaded master sends it): the session stops after HOPELESS_AFTER_CYCLES cycles with the
+    timing refusal (exit 8) naming the counts, rather than record an experiment the
+    identification refuses at its end; the drive is at zero torque and disabled. Cycles a little
+    late (0.3 of a cycle) are not flagged and do not stop it."""
+    from commissioning.bus.cyclic import HOPELESS_AFTER_CYCLES
+
+    with _connected(channel, sync_watchdog_s=None) as (drive, s, axis):
+        cyclic = s.cyclic
+        for _ in range(HOPELESS_AFTER_CYCLES + 10):
+            _until(cyclic._next_sync + 0.3e-3)
+            axis.apply(0.1)
+        assert cyclic.flagged < HOPELESS_AFTER_CYCLES // 10
+        judged = cyclic.judged
+        with pytest.raises(IdentificationError) as err:
+            for _ in range(2 * HOPELESS_AFTER_CYCLES):
+                _until(cyclic._next_sync + 0.8e-3)
+                axis.apply(0.1)
+        assert cyclic.judged - judged > HOPELESS_AFTER_CYCLES // 2  # not before half were late
+        assert cyclic.flagged > cyclic.judged / 2
+        assert err.value.exit_code == 8
+        assert f"{cyclic.flagged} of the first {cyclic.judged} cycles late or lost" in str(err.value)
+        assert "the bus timing does not keep the cycle of 1 ms" in str(err.value)
+        time.sleep(0.05)
+        assert drive.state is not DeviceState.OPERATION_ENABLED and drive.torque_demand_nm == 0.0
