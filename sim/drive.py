@@ -101,7 +101,7 @@ class SimulatedDrive(ProcessDataExchange):
         memory only (they still survive an NMT reset node).
     sample_time_s : float or None
         Cycle time at power-on (and at every reset node), s, one of the supported cycles
-        (250 us .. 4 ms), over a stored one; None: the stored cycle object, else the file's,
+        (250 us .. 8 ms), over a stored one; None: the stored cycle object, else the file's,
         else 1 ms.
     sync_watchdog_s : float or None
         Communication watchdog, s: in OPERATION ENABLED, no SYNC (no :meth:`cycle`) for
