@@ -16,7 +16,10 @@ The channel is vcan0, or $VCAN_CHANNEL.
 from __future__ import annotations
 
 import os
+import signal
 import socket
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +74,42 @@ def requires_vcan(vcan_channel: str) -> str:
     if reason:
         pytest.skip(reason)
     return vcan_channel
+
+
+
+class Processes:
+    """The background processes of one test (sim-drive, candump): :meth:`start` one, its stdout
+    and stderr into a log file; :meth:`stop` it (SIGINT, on which sim-drive and candump stop
+    cleanly; SIGKILL after 20 s). Those still running when the test ends are stopped then."""
+
+    def __init__(self) -> None:
+        self._running: list[subprocess.Popen] = []
+
+    def start(self, cmd: list[str], log: Path, cwd: Path | None = None, env: dict | None = None) -> subprocess.Popen:
+        with log.open("w") as out:
+            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=cwd, env=env)
+        self._running.append(proc)
+        return proc
+
+    def stop(self, proc: subprocess.Popen) -> None:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if proc in self._running:
+            self._running.remove(proc)
+
+    def stop_all(self) -> None:
+        for proc in reversed(self._running[:]):
+            self.stop(proc)
+
+
+@pytest.fixture
+def processes():
+    """:class:`Processes` of the test; whatever still runs at its end is stopped."""
+    procs = Processes()
+    yield procs
+    procs.stop_all()

@@ -17,15 +17,15 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from tests.vcan.buslog import check_bus_log
 
 VCAN_CHANNEL = os.environ.get("VCAN_CHANNEL", "vcan0")
 
@@ -35,20 +35,6 @@ ZEROERR = HERE.parent / "data" / "eds" / "ZeroErr_eDriver_V1.5.eds"
 KT_NM_PER_A = 1.0  # sim-drive's default torque constant
 COMMON = ["--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1", "--pacing", "lockstep",
           "--sample-time", "0.001", "--motor-inertia", "2.8e-4", "--position-limit", "500"]
-
-
-def _start(cmd, log: Path, cwd: Path | None = None) -> subprocess.Popen:
-    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=cwd)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def _keep(path: Path, prefix: str) -> None:
@@ -78,7 +64,7 @@ def _akd_eds(path: Path) -> Path:
 
 
 @pytest.mark.parametrize("case", ["zeroerr-cia402", "akd"])
-def test_a_profile_over_vcan0(tmp_path, case):
+def test_a_profile_over_vcan0(tmp_path, processes, case):
     if shutil.which("candump") is None:
         pytest.skip("candump (can-utils) is not installed")
     run_dir = tmp_path / case
@@ -94,10 +80,10 @@ def test_a_profile_over_vcan0(tmp_path, case):
         # the file has no 0x608F, 0x6072, nor a value of 0x6080: the operator gives them
         tool_args = ["--eds", str(eds), "--profile", "cia402", "--increments-per-rev", "65536",
                      "--torque-limit", "10", "--speed-limit", "300", "--dry-run"]
-    drive = _start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
+    drive = processes.start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
                     "--plant", "elastic", "--store", str(run_dir / "store.json"), *drive_args],
                    run_dir / "sim-drive.txt")
-    dump = _start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
+    dump = processes.start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
     try:
         time.sleep(3.0)  # python starts slowly under emulation; commission also waits for the heartbeat
         assert drive.poll() is None, (run_dir / "sim-drive.txt").read_text()
@@ -129,24 +115,16 @@ def test_a_profile_over_vcan0(tmp_path, case):
             assert got["0x1600:00"] == 1 and got["0x1600:01"] == 0x60400010
             assert got["0x6041:00"] & 0x6F != 0x27
     finally:
-        _stop(dump)
-        _stop(drive)
+        processes.stop(dump)
+        processes.stop(drive)
         for name in ("commission.txt", "sim-drive.txt"):
             _keep(run_dir / name, case)
-
-    import cantools
 
     dbc = out / "process-data.dbc"  # generated from the mapping the tool set up
     logs = sorted(run_dir.glob("candump-*.log"))
     assert logs, "candump -l wrote no log"
     _keep(logs[0], case)
     _keep(dbc, case)
-    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(dbc)],
-                             stdin=logs[0].open(), capture_output=True, text=True, timeout=300, check=False)
-    assert decoded.returncode == 0, decoded.stderr
-    db = cantools.database.load_file(str(dbc), strict=True)
-    seen = {m.name for m in db.messages if re.search(rf"^{re.escape(m.name)}\($", decoded.stdout, re.MULTILINE)}
     # the cyclic frames of the experiment were captured and decode with the generated DBC
-    cyclic = {0x80, 0x181, 0x201, 0x281} | ({0x301} if case == "akd" else set())  # RPDO2: 0x60FF, 0x60B2
-    assert cyclic <= {m.frame_id for m in db.messages}
-    assert {m.name for m in db.messages if m.frame_id in cyclic} <= seen
+    cyclic = (0x80, 0x181, 0x201, 0x281) + ((0x301,) if case == "akd" else ())  # RPDO2: 0x60FF, 0x60B2
+    check_bus_log(logs[0], dbc, cyclic)
