@@ -66,6 +66,10 @@ def check_nesting(data: Any, where: str, limit: int = MAX_NESTING) -> None:
         stack.extend((c, depth + 1) for c in children)
 
 
+#: How a failure names the kinds :meth:`Fields.items` takes.
+_KIND_NAMES = {dict: "an object", str: "a string"}
+
+
 class Fields:
     """Typed access to the fields of one file, each failure naming the field's dotted path."""
 
@@ -92,6 +96,18 @@ class Fields:
 
     def array(self, d: Mapping[str, Any], key: str, path: str, required: bool = True) -> list | None:
         return self._container(d, key, path, required, list, "a list")
+
+    def items(self, d: Mapping[str, Any], key: str, path: str, kind: type = dict,
+              required: bool = True) -> list[tuple[str, Any]]:
+        """``(path[n], item)`` for the items of the list ``d[key]``, each a ``kind`` (dict: an
+        object, str: a string); [] when absent and not ``required``."""
+        out = []
+        for n, v in enumerate(self.array(d, key, path, required) or []):
+            item_path = f"{path}[{n}]"
+            if not isinstance(v, kind):
+                raise self.fail(item_path, f"must be {_KIND_NAMES[kind]}, got {show(v)}")
+            out.append((item_path, v))
+        return out
 
     def number(self, d: Mapping[str, Any], key: str, path: str, *, lo: float | None = None,
                hi: float | None = None, lo_open: bool = False, required: bool = True,

@@ -122,10 +122,7 @@ def _biquads(f: Fields, d: Mapping[str, Any], key: str = "biquads", where: str =
     if slots is not None and len(quads) > slots:
         raise f.fail(where, f"has {len(quads)} filters; the drive has {slots} slots (its profile's)")
     out = []
-    for n, bq in enumerate(quads):
-        path = f"{where}[{n}]"
-        if not isinstance(bq, dict):
-            raise f.fail(path, f"must be an object, got {show(bq)}")
+    for path, bq in f.items(d, key, where, required=False):
         c = tuple(f.number(bq, k, f"{path}.{k}", lo=-MAX_BIQUAD_COEFFICIENT, hi=MAX_BIQUAD_COEFFICIENT)
                   for k in ("b0", "b1", "b2", "a1", "a2"))
         b0, b1, b2, a1, a2 = c
@@ -224,10 +221,8 @@ def _model(f: Fields, d: Mapping[str, Any]):
     p = "model.rational_fit"
     vals = {k: f.number(fit, k, f"{p}.{k}", lo=0.0, lo_open=k != "te") for k in ("k", "tp", "tp_pole", "te")}
     modes = []
-    for n, m in enumerate(f.array(fit, "modes", f"{p}.modes")):
-        if not isinstance(m, dict):
-            raise f.fail(f"{p}.modes[{n}]", f"must be an object, got {show(m)}")
-        modes.append(ResonanceMode(**{k: f.number(m, k, f"{p}.modes[{n}].{k}", lo=0.0, lo_open=True)
+    for path, m in f.items(fit, "modes", f"{p}.modes"):
+        modes.append(ResonanceMode(**{k: f.number(m, k, f"{path}.{k}", lo=0.0, lo_open=True)
                              for k in ("omega_zero", "zeta_zero", "omega_pole", "zeta_pole")}))
     rms = f.number(fit, "rms_error", f"{p}.rms_error", lo=0.0, required=False)
     top = f.number(fit, "band_top_rad_s", f"{p}.band_top_rad_s", lo=0.0, lo_open=True, required=False)
@@ -243,19 +238,15 @@ def _shown(f: Fields, d: Mapping[str, Any]) -> None:
             f.number(fr, k, f"friction.{k}", required=False)
     ex = f.section(d, "excitation", "excitation", required=False)
     if ex is not None:
-        for n, lv in enumerate(f.array(ex, "levels", "excitation.levels", required=False) or []):
-            if not isinstance(lv, dict):
-                raise f.fail(f"excitation.levels[{n}]", f"must be an object, got {show(lv)}")
+        for path, lv in f.items(ex, "levels", "excitation.levels", required=False):
             for k in ("amplitude_nm", "accel_bound_rad_s2", "t_tot", "alpha", "t_a"):
-                f.number(lv, k, f"excitation.levels[{n}].{k}")
-    for n, r in enumerate(f.array(d, "resonances", "resonances", required=False) or []):
-        if not isinstance(r, dict):
-            raise f.fail(f"resonances[{n}]", f"must be an object, got {show(r)}")
+                f.number(lv, k, f"{path}.{k}")
+    for path, r in f.items(d, "resonances", "resonances", required=False):
         for k in ("omega_a", "omega_r", "R", "F"):
-            f.number(r, k, f"resonances[{n}].{k}", lo=0.0, lo_open=k.startswith("omega"))
+            f.number(r, k, f"{path}.{k}", lo=0.0, lo_open=k.startswith("omega"))
         if "omega_pole" in r:
             for k in ("omega_zero", "zeta_zero", "omega_pole", "zeta_pole"):
-                f.number(r, k, f"resonances[{n}].{k}")
+                f.number(r, k, f"{path}.{k}")
     fl = f.section(d, "filters", "filters", required=False)
     if fl is not None:
         for k in ("without_filters_rad_s", "with_filters_rad_s"):
@@ -264,9 +255,7 @@ def _shown(f: Fields, d: Mapping[str, Any]) -> None:
     if pk is not None:
         for k in ("torque_nm", "speed_rad_s", "travel_rad"):
             f.number(pk, k, f"peaks.{k}", required=False)
-    for n, w in enumerate(f.array(d, "warnings", "warnings", required=False) or []):
-        if not isinstance(w, str):
-            raise f.fail(f"warnings[{n}]", f"must be a string, got {show(w)}")
+    f.items(d, "warnings", "warnings", kind=str, required=False)
     drv = f.section(d, "drive", "drive", required=False)
     if drv is not None:
         ident = f.section(drv, "identity", "drive.identity", required=False) or {}
