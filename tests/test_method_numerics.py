@@ -348,3 +348,21 @@ def test_margins_meets_answers_as_the_full_margins_do():
                     assert got == full.meets(targets), (name, kp, ti, targets, full)
                     answers.add(got)
     assert answers == {True, False}  # both answers were exercised
+
+
+def test_a_model_is_discretised_once_and_its_plants_step_apart():
+    """The set-point filter's search predicts forty-odd steps on one model: the discretisation
+    (a matrix exponential) is made once and shared, read-only; each plant keeps its own state."""
+    num, den = [31.0], [0.0175, 1.0]
+    a = response.StateSpacePlant(num, den, 1e-3)
+    b = response.StateSpacePlant(np.array(num), np.array(den), 1e-3)
+    assert a.ad is b.ad and a.bd is b.bd
+    with pytest.raises(ValueError):
+        a.ad[0, 0] = 1.0
+    first = a.run([1.0] * 50)
+    assert b.x.tolist() == [0.0] * (b.n + 1)  # untouched by a's steps
+    assert np.array_equal(b.run([1.0] * 50), first)
+    # a fresh discretisation of the same model gives the same numbers
+    fresh = response.StateSpacePlant._discretise(num, den, 1e-3)
+    assert np.array_equal(fresh[0], a.ad) and np.array_equal(fresh[1], a.bd)
+    assert response.StateSpacePlant(num, den, 2e-3).ad is not a.ad  # another Ts, another one

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -101,7 +102,26 @@ class StateSpacePlant:
     discretisation); the output is the mean speed over the cycle, as the drive measures it
     (the angle's change over the cycle divided by Ts)."""
 
+    #: The discretisations made so far, by (num, den, Ts): a design predicts many steps on one
+    #: model (the set-point filter's search: 40-odd), each a matrix exponential. Read-only.
+    _made: ClassVar[dict[tuple, tuple[np.ndarray, np.ndarray, int]]] = {}
+    _MADE_MAX = 64
+
     def __init__(self, num_s: Sequence[float], den_s: Sequence[float], sample_time_s: float):
+        key = (tuple(np.asarray(num_s, float).ravel()), tuple(np.asarray(den_s, float).ravel()),
+               float(sample_time_s))
+        made = StateSpacePlant._made.get(key)
+        if made is None:
+            made = self._discretise(num_s, den_s, sample_time_s)
+            if len(StateSpacePlant._made) >= self._MADE_MAX:
+                StateSpacePlant._made.clear()
+            StateSpacePlant._made[key] = made
+        self.ad, self.bd, self.n = made
+        self.ts = float(sample_time_s)
+        self.x = np.zeros(self.n + 1)
+
+    @staticmethod
+    def _discretise(num_s, den_s, sample_time_s: float) -> tuple[np.ndarray, np.ndarray, int]:
         from scipy import signal
 
         a, b, c, _ = signal.tf2ss(num_s, den_s)
@@ -113,8 +133,9 @@ class StateSpacePlant:
         ba = np.concatenate([b[:, 0], [0.0]])
         ad, bd, _, _, _ = signal.cont2discrete((aa, ba[:, None], np.eye(n + 1), np.zeros((n + 1, 1))),
                                                sample_time_s, "zoh")
-        self.ad, self.bd, self.ts, self.n = ad, bd[:, 0], float(sample_time_s), n
-        self.x = np.zeros(n + 1)
+        bd = bd[:, 0].copy()
+        ad.flags.writeable = bd.flags.writeable = False
+        return ad, bd, n
 
     def step(self, tau: float) -> float:
         angle0 = self.x[self.n]
