@@ -132,23 +132,19 @@ def run(plants, seeds, verbose=True) -> list[dict]:
     return rows
 
 
-#: :func:`drop_bound`'s lead biquads (zero, pole) rad/s, as multiples of the Nyquist frequency
-LEADS = [(z, z * r) for z in (0.06, 0.13, 0.22, 0.32, 0.48) for r in (1.5, 2.0, 3.0, 5.0) if z * r < 0.9]
-
-
-def lead_biquad(zero_rad_s: float, pole_rad_s: float, sample_time_s: float) -> tuple:
-    """(s/zero + 1)/(s/pole + 1), unit static gain, bilinear at Ts: (b0, b1, b2, a1, a2)."""
-    from scipy import signal
-
-    b, a = signal.bilinear([1.0 / zero_rad_s, 1.0], [1.0 / pole_rad_s, 1.0], 1.0 / sample_time_s)
-    return (b[0] / a[0], b[1] / a[0], 0.0, a[1] / a[0], 0.0)
+#: :func:`drop_bound`'s leads (:func:`commissioning.method.resonance.lead_biquad`, the tool's
+#: form): (double zero, double pole) as multiples of the Nyquist frequency, finer than the tool's
+#: :func:`commissioning.method.design.lead_candidates`
+LEADS = [(z, z * r) for z in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
+         for r in (1.3, 1.6, 2.0, 2.5, 3.0) if z * r <= 0.95]
 
 
 def drop_bound(bp) -> dict:
     """The smallest peak drop (measured speed per Nm of a load-torque step,
     :class:`commissioning.method.pi.LoadStep`) on the true sampled plant of any PI keeping
     GM 10 dB, PM 45 deg, Ms 1.6 (:func:`commissioning.method.pi.stiff_pi`, no guard band, a
-    grid twice as fine), of any such PI behind one lead biquad of :data:`LEADS`, and eq. 13's."""
+    grid twice as fine), of any such PI behind one lead of :data:`LEADS` (no resonance filter),
+    and eq. 13's."""
     from commissioning.method import margins, pi, resonance
     from sim.plant import time_constant
 
@@ -168,7 +164,7 @@ def drop_bound(bp) -> dict:
 
     nyq = math.pi / ts
     pi_only = best([])
-    lead = min(best([lead_biquad(z * nyq, p * nyq, ts)]) for z, p in LEADS)
+    lead = min(best([resonance.lead_biquad(z * nyq, p * nyq, ts)]) for z, p in LEADS)
     return dict(plant=bp.name, paper=paper, pi=pi_only, lead=min(lead, pi_only))
 
 

@@ -72,9 +72,60 @@ def test_the_margins_hold_on_the_true_plant(name):
     # (0.4-0.7 of eq. 13's on rigid, elastic, light; 0.87 on flexible, whose dip sits at the
     # mechanical pole) and a larger integral gain
     paper = tuned_paper(name)
-    share = 0.75 if name in ("rigid", "elastic", "light") else 0.95
-    assert true_drop(name, r) < share * true_drop(name, paper)
+    share = {"rigid": 0.4, "light": 0.4, "elastic": 0.75}.get(name, 0.95)
+    assert true_drop(name, r) <= share * true_drop(name, paper)
     assert r.pi.kp / r.pi.ti > 1.5 * paper.pi.kp / paper.pi.ti
+
+
+@pytest.mark.parametrize("name", ["rigid", "light"])
+def test_the_lead_is_designed_with_the_pi(name):
+    """Issue 13's drop target, 1/2.5 of eq. 13's, on the true plant (above) takes the phase lead
+    the design chose with the PI; the same PI without it, as a drive that cannot place the lead
+    would run it, keeps neither the margins nor that drop."""
+    import dataclasses
+
+    r = tuned(name, 1)
+    assert [b.kind for b in r.biquads] == ["lead"]
+    bare = dataclasses.replace(r, biquads=[])
+    mg = true_margins(name, bare)
+    assert not (mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6), mg
+
+
+def test_the_lead_biquad():
+    """A double zero and double pole: unit static gain, the phase lead 2 asin((r - 1)/(r + 1)),
+    r = pole/zero, at sqrt(zero pole) (the bilinear transform pre-warped there), the continuous
+    filter's gain r^2 far above the pole."""
+    ts = 1e-3
+    bq = resonance.lead_biquad(1000.0, 2000.0, ts)
+    assert resonance.biquad_stable(bq)
+    at = resonance.cascade_response([bq], np.array([1e-3, math.sqrt(2e6)]), ts)
+    assert abs(at[0]) == pytest.approx(1.0, abs=1e-9)
+    r = 2.0
+    assert math.degrees(np.angle(at[1])) == pytest.approx(math.degrees(2 * math.asin((r - 1) / (r + 1))), abs=1e-6)
+    num, den = np.array(bq.num_s), np.array(bq.den_s)
+    assert num[0] / den[0] == pytest.approx(4.0) and num[2] / den[2] == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        resonance.lead_biquad(2000.0, 1000.0, ts)
+
+
+@pytest.mark.parametrize("profile, forward", [("copley", 1), ("epos4", 0)])
+def test_a_drive_with_fewer_slots_gets_a_design_for_them(profile, forward):
+    """The elastic preset's design takes a notch and a lead (two forward filters, above); a drive
+    whose profile has one forward slot (Copley) or none (EPOS4) gets the PI and filters its
+    slots hold, designed for them: nothing left out of the drive's parameters, and the margins
+    on the true plant. (Placed after the design, the lead was left out and the PI designed
+    behind it kept: true GM, PM or Ms lost.)"""
+    from commissioning.profiles import ProfileSlots, load_profile
+
+    bp = by_name("elastic")
+    slots = ProfileSlots(load_profile(profile), 1.0)
+    assert slots.count("forward") == forward
+    r = run_procedure(SimulatedAxis(bp.plant, bp.sample_time_s, seed=1), LIMITS, TuningOptions(),
+                      filter_slots=slots)
+    assert r.pi.rule == "stiff" and len(r.biquads) <= forward
+    assert not [w for w in r.warnings if w.startswith("filter not placed (forward)")], r.warnings
+    mg = true_margins("elastic", r)
+    assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg
 
 
 def test_robustness_trades_speed_for_margins():

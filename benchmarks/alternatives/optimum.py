@@ -5,7 +5,7 @@ The same objective as the tool's default (:func:`commissioning.method.design.sti
 smallest peak speed drop under a load-torque step keeping GM 10 dB, PM 45 deg, Ms 1.6, here
 with no guard band and a grid twice as fine), on the exact response of the sampled axis
 (:func:`benchmarks.closed_loop.sampled_frf`, one cycle of delay); the filter candidates sit on
-the true coupled modes; the set-point filter
+the true coupled modes, then the tool's phase leads (:func:`commissioning.method.design.lead_candidates`); the set-point filter
 (:func:`commissioning.method.setpoint.design_setpoint_filter`) on the true transfer functions of
 motor and load. What a tool that knew the plant exactly would write.
 """
@@ -88,6 +88,20 @@ def run(bp, limits: BenchLimits = LIMITS, seed: int = 0) -> Outcome:
                 best, pick = r, bq
         if pick is not None:
             chosen.append(pick)
+    # then the tool's phase leads (design.lead_candidates): screened on the tool's grid, the best
+    # two on this one; kept when the PI behind it drops less
+    screened = []
+    for bq in design.lead_candidates(ts):
+        r = pi.stiff_pi(w, loop0, resonance.cascade_response(chosen + [bq], w, ts), ts, targets, kp_ref, ti_ref)
+        if r is not None:
+            screened.append((r.peak_drop_rad_s_per_nm, len(screened), bq))
+    lead = None
+    for _, _, bq in sorted(screened)[:2]:
+        r = solve(chosen + [bq])
+        if r is not None and (best is None or r.peak_drop_rad_s_per_nm < best.peak_drop_rad_s_per_nm):
+            best, lead = r, bq
+    if lead is not None:
+        chosen.append(lead)
     coef = [(q.b0, q.b1, q.b2, q.a1, q.a2) for q in chosen]
     num, den = true_transfer(bp.plant, 1)
     spd = setpoint.design_setpoint_filter(num, den, best.kp, best.ti, coef, limits.torque_nm, ts,

@@ -68,6 +68,23 @@ ENVELOPE_FACTOR = 1.3
 # torque by this fraction, or leave it no larger and raise the integral gain by this one
 MIN_DROP_GAIN = 0.01
 MIN_STIFFNESS_GAIN = 0.05
+# the stiff design's phase lead (:func:`.resonance.lead_biquad`), chosen with the PI for a free
+# forward slot when there is a rational fit (the predictions need the loop above the crossover,
+# te included; the first-order model takes the plant as P/B, which would cancel the lead): its
+# double zero at these fractions of the Nyquist frequency, its double pole LEAD_RATIOS times
+# higher, at most LEAD_MAX_POLE of Nyquist. The drop's peak comes within a few cycles, where the
+# cycle's delay, the zero-order hold and te cost the loop its phase: on the true rigid plant the
+# best PI drops 0.40 of eq. 13's, the best PI behind a lead of zero 0.35 Nyquist, pole 0.7, 0.33
+LEAD_ZEROS = (0.15, 0.25, 0.35, 0.45)
+LEAD_RATIOS = (1.6, 2.0, 2.5)
+LEAD_MAX_POLE = 0.9
+# the leads are screened with a coarser grid of the stiff PI (Ti, Kp points; :func:`.pi.stiff_pi`),
+# the LEAD_FINALISTS best then solved on the full grid
+LEAD_SCREEN_GRID = (10, 20)
+LEAD_FINALISTS = 1
+# the forward filter slots the design fills when it is not told the drive's (the simulated
+# drive's four, docs/drive-interface.md)
+FORWARD_SLOTS = 4
 
 
 @dataclass(frozen=True)
@@ -269,31 +286,59 @@ def upper_envelope(omega_rad_s: np.ndarray, loop: np.ndarray, from_rad_s: float,
     return out
 
 
+def lead_candidates(sample_time_s: float) -> list[resonance.Biquad]:
+    """The leads :func:`stiff_design` tries (:data:`LEAD_ZEROS`, :data:`LEAD_RATIOS`,
+    :data:`LEAD_MAX_POLE`)."""
+    nyquist = math.pi / sample_time_s
+    return [resonance.lead_biquad(z * nyquist, z * r * nyquist, sample_time_s)
+            for z in LEAD_ZEROS for r in LEAD_RATIOS if z * r <= LEAD_MAX_POLE]
+
+
+def _lead_corners(bq: resonance.Biquad) -> dict:
+    """A lead's double zero and double pole, rad/s (:func:`.resonance.lead_biquad`)."""
+    return dict(zero_rad_s=bq.num_s[1] / (2.0 * bq.num_s[0]), pole_rad_s=bq.den_s[1] / 2.0)
+
+
 def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.RationalFit | None,
                  sample_time_s: float, kp_reference: float, ti_reference_s: float,
                  request: StiffRequest, margin_loop: np.ndarray | None = None,
                  gain_only: np.ndarray | None = None,
-                 paired_modes: int | None = None) -> tuple[pi.StiffPI | None, list, dict]:
+                 paired_modes: int | None = None,
+                 place_forward: Callable[[list], list | None] | None = None
+                 ) -> tuple[pi.StiffPI | None, list, dict]:
     """PI and filters chosen together for the smallest speed drop under a load-torque step: the
     stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
-    biquad (:data:`POLE_SHIFT_FACTORS`) kept when the stiff PI with it drops at least
-    :data:`MIN_DROP_GAIN` less, or no more and integrates :data:`MIN_STIFFNESS_GAIN` faster.
-    ``margin_loop``, ``gain_only``: the loop the margins are judged on (default
+    biquad (:data:`POLE_SHIFT_FACTORS`), then (with a fit) a phase lead (:func:`lead_candidates`),
+    each kept when the stiff PI with it drops at least :data:`MIN_DROP_GAIN` less, or no more
+    and integrates :data:`MIN_STIFFNESS_GAIN` faster. The PI is solved again for every set of
+    filters, on the loop the drive will run: ``place_forward`` (the filters as the drive's
+    forward slots realise them, None when they cannot take them all: the drive profile's) or,
+    without it, at most :data:`FORWARD_SLOTS` filters as designed; a set the slots cannot take
+    is not a candidate, so a drive with fewer slots gets the design its slots can hold.
+    ``margin_loop`` / ``gain_only``: the loop the margins are judged on (default
     ``plant_loop``) and where only its gain is (:func:`.pi.stiff_pi`). ``paired_modes``: only
     the fit's first so many modes, those of the dip/peak pairs found (the result's resonances),
     take a filter; a mode the fit added without a pair (it models the FRF's shape, e.g. near
     45 rad/s on the rigid preset) takes none, so no filter is written that answers no resonance
     the result names (None: every mode).
-    Returns ``(stiff PI or None, biquads, report)``."""
+    Returns ``(stiff PI or None, biquads as designed, report)``."""
     w = np.asarray(omega_rad_s, float)
     targets = request.targets.tightened(*STIFF_GUARD)
 
-    def solve(bqs):
-        return pi.stiff_pi(w, plant_loop, resonance.cascade_response(bqs, w, sample_time_s),
+    def runnable(bqs):
+        if place_forward is None:
+            return list(bqs) if len(bqs) <= FORWARD_SLOTS else None
+        return place_forward(list(bqs)) if bqs else []
+
+    def solve(bqs, grid=(pi.N_TI, pi.N_KP)):
+        run = runnable(bqs)
+        if run is None:
+            return None
+        return pi.stiff_pi(w, plant_loop, resonance.cascade_response(run, w, sample_time_s),
                            sample_time_s, targets, kp_reference, ti_reference_s,
                            request.noise_rms_rad_s, request.max_torque_ripple_nm,
-                           margin_loop=margin_loop, gain_only=gain_only)
+                           margin_loop=margin_loop, gain_only=gain_only, n_ti=grid[0], n_kp=grid[1])
 
     def drop(r):
         return None if r is None else r.peak_drop_rad_s_per_nm
@@ -327,15 +372,35 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                 best, improvement = r, (bq, factor)
         if improvement is not None:
             chosen[j], factors[j] = improvement
+    biquads = [b for b in chosen if b is not None]
+    lead = None
+    if fit is not None:  # the lead: screened on a coarse grid, the finalists solved in full
+        screened = []
+        for bq in lead_candidates(sample_time_s):
+            r = solve(biquads + [bq], LEAD_SCREEN_GRID)
+            tried.append(dict(mode=None, lead=_lead_corners(bq), screened=True,
+                              peak_drop_rad_s_per_nm=drop(r)))
+            if r is not None:
+                screened.append((r.peak_drop_rad_s_per_nm, len(screened), bq))
+        for _, _, bq in sorted(screened)[:LEAD_FINALISTS]:
+            r = solve(biquads + [bq])
+            tried.append(dict(mode=None, lead=_lead_corners(bq), peak_drop_rad_s_per_nm=drop(r),
+                              integral_gain=None if r is None else r.integral_gain))
+            if r is not None and (best is None or stiffer(r, best)):
+                best, lead = r, bq
+    if lead is not None:
+        biquads.append(lead)
     report = dict(rule=("the smallest peak speed drop under a load-torque step keeping the margins "
                         f"on the measured loop (asked GM {request.targets.gain_margin_db:g} dB, PM "
                         f"{request.targets.phase_margin_deg:g} deg, Ms {request.targets.sensitivity_peak:g}; "
                         f"designed to GM {targets.gain_margin_db:g}, PM {targets.phase_margin_deg:g}, "
                         f"Ms {targets.sensitivity_peak:g}); per resonance none, a notch or a pole-shift "
-                        f"biquad, kept if it drops {MIN_DROP_GAIN:.0%} less, or no more and integrates "
-                        f"{MIN_STIFFNESS_GAIN:.0%} faster"),
-                  factors=factors, tried=tried)
-    return best, [b for b in chosen if b is not None], report
+                        "biquad, then with a fitted model a phase lead, each kept if the PI solved "
+                        f"with it drops {MIN_DROP_GAIN:.0%} less, or no more and integrates "
+                        f"{MIN_STIFFNESS_GAIN:.0%} faster; the PI solved for the drive's forward slots"),
+                  factors=factors, tried=tried,
+                  lead=None if lead is None else _lead_corners(lead))
+    return best, biquads, report
 
 
 def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray,
@@ -345,7 +410,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
                     input_power: np.ndarray | None = None,
                     unreliable: np.ndarray | None = None,
                     stiff: StiffRequest | None = None,
-                    reliability: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+                    reliability: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+                    place_forward: Callable[[list], list | None] | None = None
                     ) -> Design:
     """Filters, first-order model (eq. 10) and PI (eqs. 11-13) from an FRF.
 
@@ -378,6 +444,10 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         Not in paper mode: the PI and filters by :func:`stiff_design` instead of eq. 13 and
         :func:`choose_filters` (the eq. 13 design stays when no PI keeps the margins, with a
         warning).
+    place_forward : callable, optional
+        With ``stiff``: the filters as the drive's forward slots run them once placed, None when
+        the slots cannot take them all (the drive profile's, :func:`stiff_design`); the design
+        is made for those slots. None: at most :data:`FORWARD_SLOTS`, as designed.
 
     Raises
     ------
@@ -419,7 +489,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.band_top_rad_s = 2.0 * wp_raw
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
         if stiff is not None and not paper_mode:
-            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability)
+            _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability,
+                         place_forward)
         return d
     top = min([p.omega_a for p in d.pairs] + [wp_raw]) / 8.0
     try:
@@ -461,7 +532,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
     d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
     d.biquads = []
     if stiff is not None:
-        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability)
+        _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability,
+                         place_forward)
     elif d.fit is not None:
         d.biquads, d.filter_choice = choose_filters(d.fit, d.kp, d.ti, torque_limit_nm,
                                                     sample_time_s, max_step_rad_s, w, h)
@@ -515,7 +587,7 @@ def _rational_fit(w, h, sigma_db, pairs, k0, tp0, sample_time_s, unreliable):
 
 
 def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: StiffRequest,
-                 unreliable=None, reliability=None) -> None:
+                 unreliable=None, reliability=None, place_forward=None) -> None:
     """PI and filters of :func:`stiff_design` into ``d`` (eq. 13 and no filters kept, with a
     warning, when no PI keeps the margins). The ``unreliable`` grid points are left out, and
     with ``reliability`` (see :func:`design_from_frf`) the spectral zeros above the grid; above
@@ -538,7 +610,7 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
     kp_paper, ti_paper = d.kp, d.ti
     best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request,
                                          margin_loop=margin_loop, gain_only=gain_only,
-                                         paired_modes=len(d.pairs))
+                                         paired_modes=len(d.pairs), place_forward=place_forward)
     report["frf_trusted_to_rad_s"] = trusted_to  # None: up to 0.98 Nyquist
     d.filter_choice = report
     if best is None:

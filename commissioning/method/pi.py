@@ -66,6 +66,10 @@ OBJECTIVE = "drop"
 #: the drop is flat in Ti near its optimum: of the PIs within this fraction of the smallest drop,
 #: the one with the largest integral gain (the load torque's error integrated away soonest)
 DROP_TOLERANCE = 0.03
+#: ... among those whose crossover is at least this share of the largest of them: on the heavy
+#: preset (seed 1) the largest integral gain near the optimum took a longer Ti and a crossover
+#: of 77 % of the brute-force optimum's
+CROSSOVER_SHARE = 0.95
 #: wherever the loop's gain is between 1 and :data:`CLEARANCE_UP_TO_DB`, its phase keeps this
 #: far from -180 deg (:func:`.margins.phase_clearance_deg`): a random three-mass plant got a
 #: loop whose measured phase touched -179.9 deg at a gain of 6.6 below its first mode, the
@@ -177,8 +181,9 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     :data:`TI_MAX_TP` times ``ti_reference_s``, at least :data:`TI_MAX_CYCLES` cycles) the
     largest Kp (:data:`KP_SPAN` times ``kp_reference``) of the first feasible run upwards,
     refined by bisection (the drop falls with Kp at a given Ti, the margins bound it); then Ti
-    refined around the best; of the PIs within :data:`DROP_TOLERANCE` of the smallest drop, the
-    largest integral gain. None when no PI of the grid keeps the targets. ``n_ti``,
+    refined around the best; of the PIs within :data:`DROP_TOLERANCE` of the smallest drop whose
+    crossover is within :data:`CROSSOVER_SHARE` of the largest of theirs, the largest integral
+    gain. None when no PI of the grid keeps the targets. ``n_ti``,
     ``n_kp``: the grid's sizes.
 
     Why the drop and not the integral gain: the peak of the speed drop comes within a few
@@ -254,9 +259,11 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         if ti >= ti_lo:
             search(ti)
     best = min(found)
-    if objective == "drop":  # a flat optimum: the largest integral gain near it
+    if objective == "drop":  # a flat optimum: the largest integral gain near it, crossing over late
         near = [f for f in found if f[0] <= (1.0 + DROP_TOLERANCE) * best[0]]
-        best = max(near, key=lambda f: f[1] / f[2])
+        crossover = {f: evaluate(f[1], f[2])[1].crossover_rad_s or 0.0 for f in near}
+        fastest = max(crossover.values())
+        best = max((f for f in near if crossover[f] >= CROSSOVER_SHARE * fastest), key=lambda f: f[1] / f[2])
     _, kp, ti = best
     _, mg, ripple = evaluate(kp, ti, final=True)
     return StiffPI(float(kp), float(ti), mg, float(ripple), load_step.peak_drop(kp, ti))

@@ -177,7 +177,7 @@ class Biquad:
     (direct form II transposed, docs/drive-interface.md).
     """
 
-    kind: str  # "notch" or "peak"
+    kind: str  # eqs. 6-9: "notch" or "peak"; the default's "notch", "pole-shift", "lead"
     omega_rad_s: float
     num_s: tuple[float, float, float]
     den_s: tuple[float, float, float]
@@ -268,3 +268,25 @@ def pole_replacement_biquad(omega_pole: float, zeta_pole: float, factor: float,
     return Biquad("notch" if factor == 1.0 else "pole-shift", w0, tuple(float(x) for x in num),
                   tuple(float(x) for x in den), float(b[0]), float(b[1]), float(b[2]),
                   float(a[1]), float(a[2]))
+
+
+def lead_biquad(omega_zero: float, omega_pole: float, sample_time_s: float) -> Biquad:
+    """A phase lead: a double real zero at ``omega_zero`` and a double real pole at
+    ``omega_pole`` (> ``omega_zero``), unit static gain,
+
+        B(s) = (s/omega_zero + 1)^2 / (s/omega_pole + 1)^2,
+
+    i.e. a second-order section with Q 0.5 above and below (a drive's frequency/Q slot takes
+    it, as it does a notch). Its phase peaks at sqrt(omega_zero omega_pole), where the bilinear
+    transform is pre-warped, with 2 asin((r - 1)/(r + 1)) for r = omega_pole/omega_zero; its gain
+    far above the pole is r^2."""
+    if not 0 < omega_zero < omega_pole:
+        raise ValueError(f"a lead needs 0 < zero < pole, got {omega_zero} and {omega_pole} rad/s")
+    wz, wp = float(omega_zero), float(omega_pole)
+    g = (wp / wz) ** 2
+    num = (g, g * 2.0 * wz, g * wz * wz)
+    den = (1.0, 2.0 * wp, wp * wp)
+    w0 = math.sqrt(wz * wp)
+    b, a = bilinear_prewarped(num, den, w0, sample_time_s)
+    return Biquad("lead", w0, tuple(float(x) for x in num), tuple(float(x) for x in den),
+                  float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2]))
