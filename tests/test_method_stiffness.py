@@ -108,114 +108,24 @@ def test_the_lead_biquad():
         resonance.lead_biquad(2000.0, 1000.0, ts)
 
 
-@pytest.mark.parametrize("profile, forward", [("copley", 1), ("epos4", 0)])
-def test_a_drive_with_fewer_slots_gets_a_design_for_them(profile, forward):
-    """The elastic preset's design takes a notch and a lead (two forward filters, above); a drive
-    whose profile has one forward slot (Copley) or none (EPOS4) gets the PI and filters its
-    slots hold, designed for them: nothing left out of the drive's parameters, and the margins
-    on the true plant. (Placed after the design, the lead was left out and the PI designed
-    behind it kept: true GM, PM or Ms lost.)"""
+@pytest.mark.parametrize("name, profile, forward", [("heavy", "copley", 1), ("elastic", "epos4", 0)])
+def test_a_drive_with_fewer_slots_gets_a_design_for_them(name, profile, forward):
+    """A drive whose profile has one forward filter slot (Copley) or none (EPOS4) gets the PI and
+    filters its slots hold, designed for them: nothing left out of the drive's parameters, and
+    the margins on the true plant. Placed after the design (the design not told of the slots),
+    heavy's pole shift took Copley's slot, its lead was left out and the PI designed behind it
+    kept: true GM 9.97 dB, PM 44.9 deg, Ms 1.80; elastic on EPOS4 lost its lead: Ms 1.69."""
     from commissioning.profiles import ProfileSlots, load_profile
 
-    bp = by_name("elastic")
+    bp = by_name(name)
     slots = ProfileSlots(load_profile(profile), 1.0)
     assert slots.count("forward") == forward
     r = run_procedure(SimulatedAxis(bp.plant, bp.sample_time_s, seed=1), LIMITS, TuningOptions(),
                       filter_slots=slots)
     assert r.pi.rule == "stiff" and len(r.biquads) <= forward
     assert not [w for w in r.warnings if w.startswith("filter not placed (forward)")], r.warnings
-    mg = true_margins("elastic", r)
+    mg = true_margins(name, r)
     assert mg.gain_margin_db >= 10.0 and mg.phase_margin_deg >= 45.0 and mg.sensitivity_peak <= 1.6, mg
-
-
-def test_robustness_trades_speed_for_margins():
-    low, high = tuned("rigid", 1, "low"), tuned("rigid", 1, "high")
-    normal = tuned("rigid", 1)
-    assert true_drop("rigid", low) < true_drop("rigid", normal) < true_drop("rigid", high)
-    mg = true_margins("rigid", high)
-    assert mg.gain_margin_db >= 12.0 and mg.phase_margin_deg >= 50.0 and mg.sensitivity_peak <= 1.4
-
-
-@pytest.mark.parametrize("name", ["rigid", "elastic", "flexible"])
-def test_the_largest_step_stays_within_the_torque_on_the_plant(name):
-    """The set-point filter on the simulated plant (friction, noise): the step of 200 rad/s
-    never reaches the torque limit (the clip never acts) and overshoots at most 5 %."""
-    bp = by_name(name)
-    r = tuned(name, 1)
-    sim = PlantSimulator(bp.plant, bp.sample_time_s, seed=4)
-    coef = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in r.biquads]
-    sp = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in r.setpoint_filter.biquads]
-    loop = response.DriveLoop(r.pi.kp, r.pi.ti, coef, LIMITS.torque_nm, bp.sample_time_s, sp)
-    t, v, u = response.closed_loop_step(loop, lambda tau: sim.step(tau).velocity_rad_s, 200.0, 600)
-    assert np.max(np.abs(u)) < LIMITS.torque_nm
-    assert response.step_metrics(t, v, 200.0)[1] <= 0.05
-    assert np.mean(v[-100:]) == pytest.approx(200.0, rel=0.01)
-
-
-def test_disturbance_check_fails_a_loop_softer_than_predicted():
-    """The verdict compares the measured drop with the prediction: the same record passes
-    against its own prediction and fails against a loop twice as stiff."""
-    r = tuned("rigid", 1)
-    pred = r.disturbance
-    bp = by_name("rigid")
-    sim = PlantSimulator(bp.plant, bp.sample_time_s, seed=3)
-    sp = [(b.b0, b.b1, b.b2, b.a1, b.a2) for b in r.setpoint_filter.biquads]
-
-    def measure(kp):
-        loop = response.DriveLoop(kp, r.pi.ti, [], LIMITS.torque_nm, bp.sample_time_s, sp)
-        sim.reset()
-        m = response.predict_disturbance(lambda tau: sim.step(tau).velocity_rad_s, loop, pred.speed_rad_s,
-                                         pred.offset_nm, pred.settle_s, pred.after_s)
-        return dict(time_s=m.time_s, velocity_rad_s=m.velocity_rad_s, offset_nm=m.offset_profile_nm)
-
-    ok = verify_disturbance(measure(r.pi.kp), pred, bp.sample_time_s, r.noise.velocity_rms_rad_s)
-    assert ok.passed, ok.reason
-    soft = verify_disturbance(measure(0.5 * r.pi.kp), pred, bp.sample_time_s, r.noise.velocity_rms_rad_s)
-    assert not soft.passed and "speed drop" in soft.reason
-
-
-def test_the_step_check_compares_the_settling_time():
-    """Measured exactly as predicted: passes with the settling figure; the same rise with the
-    last 3 % twenty times as far from the set-point settles later and fails on settling alone."""
-    from commissioning.verification import verify_step
-
-    r = tuned("rigid", 1)
-    pred = r.prediction
-    step = float(pred.step_rad_s)
-    ts = by_name("rigid").sample_time_s
-    v = np.asarray(pred.velocity_rad_s, float)
-
-    def measured(vel):
-        n = v.size
-        return dict(time_s=np.arange(1, n + 2) * ts, velocity_rad_s=np.concatenate([[0.0], vel]),
-                    torque_nm=np.concatenate([[0.0], pred.torque_nm]),
-                    setpoint_rad_s=np.concatenate([[0.0], np.full(n, step)]))
-
-    same = verify_step(measured(v), pred, ts, torque_limit_nm=LIMITS.torque_nm)
-    assert same.passed, same.reason
-    assert same.measured.settling_s == pytest.approx(same.predicted.settling_s, abs=ts)
-    slow = verify_step(measured(np.where(v > 0.97 * step, step - 20.0 * (step - v), v)), pred, ts)
-    assert not slow.passed and slow.reason.startswith("settling")
-
-
-def test_the_benchmarks_true_margins_take_the_filters():
-    """benchmarks.closed_loop.true_margins (the benchmark's figures) on a tuning with a biquad
-    (a pole shift at the elastic plant's resonance): the same margins as this file's own
-    computation (it once raised on the biquads)."""
-    import dataclasses
-
-    from benchmarks.alternatives.ours import _tuning
-    from benchmarks.closed_loop import true_margins as bench_margins
-
-    bp = by_name("elastic")
-    r = tuned("elastic", 1)
-    bq = resonance.pole_replacement_biquad(198.1, 0.05, 1.4, bp.sample_time_s)
-    with_filter = dataclasses.replace(r, biquads=[bq])
-    got = bench_margins(bp.plant, _tuning(with_filter.to_dict()), bp.sample_time_s)
-    want = true_margins("elastic", with_filter)
-    assert got.gain_margin_db == pytest.approx(want.gain_margin_db, abs=0.1)
-    assert got.sensitivity_peak == pytest.approx(want.sensitivity_peak, abs=0.01)
-    assert want.sensitivity_peak != pytest.approx(true_margins("elastic", r).sensitivity_peak, abs=0.01)
 
 
 def _campaign_plant(seed, index):

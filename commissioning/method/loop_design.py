@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,12 +32,14 @@ def _inertia_band_top(w: np.ndarray, d: design.Design, tp_measurable_s: float) -
 
 
 def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, noise: Noise, fr: Friction,
-                options: TuningOptions, warnings: list[str]
+                options: TuningOptions, warnings: list[str],
+                place_forward: Callable[[list], list | None] | None = None
                 ) -> tuple[design.Design, str, frf.InertiaReference, Limits]:
     """(iii)-(iv) Resonances, filters, the first-order model and the PI (eq. 13, or the stiff PI
     on the measured loop) from the FRF, for the operator's step or (not given) the one the axis
     can make; the model's kind (first-order, or the inertia alone), the inertia reference and the
-    limits with the step designed for."""
+    limits with the step designed for. ``place_forward``: the drive's forward slots, for the stiff
+    PI to be designed for the filters they run (:func:`.design.design_from_frf`)."""
     w, est, h_cont, sigma = m.grid_rad_s, m.estimate, m.continuous, m.sigma_db
     stiff = None
     if not options.paper_mode and options.pi_rule == "stiff":
@@ -60,7 +63,7 @@ def design_loop(m: FrfMeasurement, ts: float, limits: Limits, plan: Excitation, 
         of a move), only the inertia Jtot = tp/k."""
         d = design.design_from_frf(w, h_cont, sigma, ts, limits.torque_nm, step_rad_s,
                                    options.paper_mode, m.evaluate_continuous, unreliable=unreliable,
-                                   stiff=stiff, reliability=reliability)
+                                   stiff=stiff, reliability=reliability, place_forward=place_forward)
         inertia = frf.inertia_reference(w, h_cont, sigma * math.log(10.0) / 20.0, reliable,
                                         _inertia_band_top(w, d, tp_measurable))
         # the reliable points must agree that the viscous part is small (Re(1/H) = Bm): a

@@ -10,6 +10,7 @@ trace), :mod:`.loop_design` (iii-iv), :mod:`.model_checks` (the model and its ch
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Protocol
 
 import numpy as np
@@ -86,6 +87,14 @@ def analyze_trace(trace: Trace, sample_time_s: float, limits: Limits, options: T
         raise
 
 
+def _forward_run(filter_slots: FilterSlots, ts: float, biquads: list) -> list | None:
+    """The filters as the drive's forward slots run them, None when the slots cannot take them
+    all: the stiff PI is designed for these (a PI designed behind a filter the slots then leave
+    out loses its margins)."""
+    run, record = filter_slots.place("forward", list(biquads), ts)
+    return None if record.get("not_placed") else run
+
+
 def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options: TuningOptions,
                   experiment_info: dict[str, Any] | None, filter_slots: FilterSlots | None = None) -> Result:
     """:func:`analyze_trace`, filling ``res`` phase by phase (a refusal keeps what is there)."""
@@ -99,7 +108,8 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
     res.frf = m.record()
     given_step = limits.max_step_rad_s
     scratch = list(warnings)
-    d, kind, inertia, designed = design_loop(m, ts, limits, plan, noise, fr, options, scratch)
+    place_forward = None if filter_slots is None else functools.partial(_forward_run, filter_slots, ts)
+    d, kind, inertia, designed = design_loop(m, ts, limits, plan, noise, fr, options, scratch, place_forward)
     # default mode: when the model passes its checks, the breakaways again on it; then the
     # FRF and the design again with them when they moved (a model the checks refuse is no
     # ground for a friction: refitted on one with tp 15 times too long, a disturbed record
@@ -121,7 +131,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
         res.friction = fr = refined
         m = measure_frf(segs, ts, noise, fr, options, [])  # (its warnings are the first pass's)
         res.frf = m.record()
-        d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings)
+        d, kind, inertia, limits = design_loop(m, ts, limits, plan, noise, fr, options, warnings, place_forward)
     res.limits = limits
     placement: dict[str, Any] = {}
     if filter_slots is not None:  # the loop the drive will run: its slots' filters only
