@@ -106,8 +106,8 @@ def test_written_gains_and_filters_read_back_in_drive_units_give_the_designed_lo
         else:
             assert run == pytest.approx((1.0, 0.0, 0.0, 0.0, 0.0), abs=1e-6)  # an empty slot
     designed = [p for p in placed.values() if p["form"] == "frequency_q"]
-    for p, bq in zip(designed, result.biquads):  # AKD: the designed notch's frequency, in Hz
-        assert p["values"]["fp"] == pytest.approx(bq.omega_rad_s / (2 * math.pi), rel=1e-9)
+    for p, bq in zip(designed, result.biquads):  # AKD: the designed filter's poles, in Hz
+        assert p["values"]["fp"] == pytest.approx(math.sqrt(bq.den_s[2] / bq.den_s[0]) / (2 * math.pi), rel=1e-9)
     # the set-point filter: into the command slot where there is one, else named as not placed
     command = placement.get("command", {"placed": [], "not_placed": []})
     sp = result.setpoint_filter
