@@ -137,11 +137,13 @@ def test_elastic_end_to_end(elastic_run):
     assert OUTPUT_FILES <= {p.name for p in out.iterdir()}
     _assert_written(result, tuning)
     _assert_safe(tuning)
-    # the default's stiff PI: a notch lets it drop less under a load torque, and the set-point
-    # filter (a lag and a notch on the load's closed-loop mode) keeps the largest step within
-    # the torque; both written and read back by a separate client
+    # the default's stiff PI: a phase lead designed with it lets it drop less under a load
+    # torque (a notch on the resonance where that helps too), and the set-point filter (a lag
+    # and a notch on the load's closed-loop mode) keeps the largest step within the torque;
+    # both written and read back by a separate client
     assert result["pi"]["rule"] == "stiff"
-    assert [b["kind"] for b in result["biquads"]] == ["notch"]
+    kinds = [b["kind"] for b in result["biquads"]]
+    assert kinds[-1] == "lead" and set(kinds[:-1]) <= {"notch", "pole-shift"}, kinds
     assert [b["kind"] for b in result["setpoint_filter"]["biquads"]] == ["setpoint-lag", "setpoint-notch"]
     assert result["margins"]["gain_margin_db"] >= 10 and result["margins"]["sensitivity_peak"] <= 1.6
     assert "Set-point filter lag" in r.stdout
