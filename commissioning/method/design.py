@@ -70,8 +70,9 @@ ENVELOPE_FACTOR = 1.3
 MIN_DROP_GAIN = 0.01
 MIN_STIFFNESS_GAIN = 0.05
 # the stiff design's phase lead (:func:`.resonance.lead_biquad`), chosen with the PI for a free
-# forward slot when there is a rational fit (the predictions need the loop above the crossover,
-# te included; the first-order model takes the plant as P/B, which would cancel the lead): its
+# forward slot when there is a rational fit, or k/(tp s + 1)/(te s + 1) fits (Design.lag_fit: the
+# predictions need the loop above the crossover, te included; the first-order model takes the
+# plant as P/B, which would cancel the lead): its
 # double zero at these fractions of the Nyquist frequency, its double pole LEAD_RATIOS times
 # higher, at most LEAD_MAX_POLE of Nyquist. The drop's peak comes within a few cycles, where the
 # cycle's delay, the zero-order hold and te cost the loop its phase: on the true rigid plant the
@@ -119,6 +120,9 @@ class Design:
     filter_choice: dict = field(default_factory=dict)
     pi_rule: str = "paper"  # "paper": eq. 13; "stiff": pi.stiff_pi
     stiff: pi.StiffPI | None = None  # the stiff PI's figures on the measured loop
+    # the stiff PI without a rational fit: k/(tp s + 1)/(te s + 1) fitted to the FRF, the loop
+    # above the crossover for the phase lead and its predictions (None: no lead)
+    lag_fit: model.RationalFit | None = None
     warnings: list = field(default_factory=list)
 
 
@@ -305,12 +309,13 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                  request: StiffRequest, margin_loop: np.ndarray | None = None,
                  gain_only: np.ndarray | None = None,
                  paired_modes: int | None = None,
-                 place_forward: Callable[[list], list | None] | None = None
-                 ) -> tuple[pi.StiffPI | None, list, dict]:
+                 place_forward: Callable[[list], list | None] | None = None,
+                 try_lead: bool | None = None) -> tuple[pi.StiffPI | None, list, dict]:
     """PI and filters chosen together for the smallest speed drop under a load-torque step: the
     stiff PI (:func:`.pi.stiff_pi`, margins :attr:`StiffRequest.targets` tightened by
     :data:`STIFF_GUARD`) without filters, then for each fitted resonance a notch or pole-shift
-    biquad (:data:`POLE_SHIFT_FACTORS`), then (with a fit) a phase lead (:func:`lead_candidates`),
+    biquad (:data:`POLE_SHIFT_FACTORS`), then a phase lead (:func:`lead_candidates`; ``try_lead``:
+    whether to try one, by default when there is a ``fit``: the predictions need the loop's lag),
     each kept when the stiff PI with it drops at least :data:`MIN_DROP_GAIN` less, or no more
     and integrates :data:`MIN_STIFFNESS_GAIN` faster. The PI is solved again for every set of
     filters, on the loop the drive will run: ``place_forward`` (the filters as the drive's
@@ -375,7 +380,7 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
             chosen[j], factors[j] = improvement
     biquads = [b for b in chosen if b is not None]
     lead = None
-    if fit is not None:  # the lead: screened on a coarse grid, the finalists solved in full
+    if fit is not None if try_lead is None else try_lead:  # screened coarse, the finalists in full
         screened = []
         for bq in lead_candidates(sample_time_s):
             r = solve(biquads + [bq], LEAD_SCREEN_GRID)
@@ -396,7 +401,7 @@ def stiff_design(omega_rad_s: np.ndarray, plant_loop: np.ndarray, fit: model.Rat
                         f"{request.targets.phase_margin_deg:g} deg, Ms {request.targets.sensitivity_peak:g}; "
                         f"designed to GM {targets.gain_margin_db:g}, PM {targets.phase_margin_deg:g}, "
                         f"Ms {targets.sensitivity_peak:g}); per resonance none, a notch or a pole-shift "
-                        "biquad, then with a fitted model a phase lead, each kept if the PI solved "
+                        "biquad, then with a fitted model (or its lag te) a phase lead, each kept if the PI solved "
                         f"with it drops {MIN_DROP_GAIN:.0%} less, or no more and integrates "
                         f"{MIN_STIFFNESS_GAIN:.0%} faster; the PI solved for the drive's forward slots"),
                   factors=factors, tried=tried,
@@ -490,6 +495,8 @@ def design_from_frf(omega_rad_s: np.ndarray, h: np.ndarray, sigma_db: np.ndarray
         d.band_top_rad_s = 2.0 * wp_raw
         d.kp, d.ti = pi.pi_gains(d.tp, torque_limit_nm, max_step_rad_s)
         if stiff is not None and not paper_mode:
+            lag = _rational_fit(w, h, sigma_db, [], d.k_raw, d.tp_raw, sample_time_s, unreliable)
+            d.lag_fit = lag if lag is not None and _fits(lag) else None
             _apply_stiff(d, w, h, sample_time_s, evaluate_given, stiff, unreliable, reliability,
                          place_forward)
         return d
@@ -596,7 +603,7 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
     if unreliable is not None:
         keep = ~np.asarray(unreliable, bool)
         w, h = np.asarray(w)[keep], np.asarray(h)[keep]
-    wm, loop0 = measured_loop(w, h, sample_time_s, evaluate, d.fit, d.k, d.tp)
+    wm, loop0 = measured_loop(w, h, sample_time_s, evaluate, d.fit or d.lag_fit, d.k, d.tp)
     margin_loop = gain_only = None
     trusted_to = None
     if reliability is not None:
@@ -611,7 +618,8 @@ def _apply_stiff(d: Design, w, h, sample_time_s: float, evaluate, request: Stiff
     kp_paper, ti_paper = d.kp, d.ti
     best, biquads, report = stiff_design(wm, loop0, d.fit, sample_time_s, kp_paper, ti_paper, request,
                                          margin_loop=margin_loop, gain_only=gain_only,
-                                         paired_modes=len(d.pairs), place_forward=place_forward)
+                                         paired_modes=len(d.pairs), place_forward=place_forward,
+                                         try_lead=d.fit is not None or d.lag_fit is not None)
     report["frf_trusted_to_rad_s"] = trusted_to  # None: up to 0.98 Nyquist
     d.filter_choice = report
     if best is None:

@@ -20,6 +20,7 @@ from .model_checks import (
     TP_MEASURABLE_FRACTION,
     extrema_on_fit,
 )
+from .predictions import lagged_polynomials
 from .sections import Excitation, Friction, Model, Noise, PiGains
 
 
@@ -153,6 +154,8 @@ def setpoint_filter(d: design.Design, model: Model, gains: PiGains, ts: float,
         return None
     if d.fit is not None:
         num, den = d.fit.polynomials()
+    elif d.lag_fit is not None:  # the stiff design's lag te, which its phase lead works on
+        num, den = lagged_polynomials(model.k, model.tp, d.lag_fit)
     else:
         num, den = [model.k], [model.tp, 1.0]
     coef = [(bq.b0, bq.b1, bq.b2, bq.a1, bq.a2) for bq in d.biquads]

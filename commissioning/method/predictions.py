@@ -31,11 +31,20 @@ def setpoint_settling_s(coefficients: list, ts: float, band: float = 0.02, longe
     return 0.0 if outside.size == 0 else float(min(outside[-1] + 1, n) * ts)
 
 
+def lagged_polynomials(k: float, tp_s: float, lag_fit) -> tuple[list, np.ndarray]:
+    """``(num, den)`` of the model k/(tp s + 1) with the lag te of ``lag_fit`` (the stiff
+    design's k/(tp s + 1)/(te s + 1), :attr:`.design.Design.lag_fit`): the loop above the
+    crossover that its phase lead works on, the model's own k and tp kept."""
+    return [float(k)], np.polymul([float(tp_s), 1.0], [float(lag_fit.te), 1.0])
+
+
 def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits: Limits,
                  options: TuningOptions, spd: setpoint.SetpointDesign | None = None,
-                 fr: Friction | None = None) -> response.StepPrediction:
+                 fr: Friction | None = None, lag_fit=None) -> response.StepPrediction:
     """The closed-loop step of the drive's discrete loop on the model (the rational fit with
-    its resonances and the filters when there is one), through the set-point filter if any.
+    its resonances and the filters when there is one; else ``lag_fit``, the stiff design's
+    k/(tp s + 1)/(te s + 1) behind its phase lead, :attr:`.design.Design.lag_fit`), through the
+    set-point filter if any.
 
     Default mode: with the identified friction and load torque in front of the model
     (``fr``, :class:`.response.CoulombFriction`), as the axis will run it: a slow set-point
@@ -56,8 +65,9 @@ def predict_step(model: Model, gains: PiGains, biquads: list, ts: float, limits:
         # 0.2 s window: the prediction, and then the verification, never saw 63.2 % of the step)
         window = max(window or max(0.2, 10.0 * ti), 10.0 * spd.lag_s,
                      SETPOINT_SETTLINGS * setpoint_settling_s(sp_coef, ts))
-    if model.rational_fit is not None:
-        num, den = model.rational_fit.polynomials()
+    if model.rational_fit is not None or lag_fit is not None:
+        num, den = (model.rational_fit.polynomials() if model.rational_fit is not None
+                    else lagged_polynomials(model.k, model.tp, lag_fit))
         return response.predict_step_on_model(num, den, kp, ti, coef, limits.torque_nm, ts,
                                               limits.max_step_rad_s, duration_s=window,
                                               setpoint_biquads=sp_coef, friction=friction)
@@ -110,8 +120,9 @@ def predict_load_step(d: design.Design, model: Model, gains: PiGains, spd: setpo
     if not magnitude >= 0.01 * limits.torque_nm:
         return None
     loop = response.DriveLoop(gains.kp, gains.ti, coef, limits.torque_nm, ts, sp_coef)
-    if d.fit is not None:
-        plant = response.StateSpacePlant(*d.fit.polynomials(), ts)
+    if d.fit is not None or d.lag_fit is not None:  # the lag fit: the stiff design's, its lead in the loop
+        plant = response.StateSpacePlant(*(d.fit.polynomials() if d.fit is not None
+                                            else lagged_polynomials(k, tp, d.lag_fit)), ts)
         plant_step = plant.step
     else:
         first = response.FirstOrderPlant(k, tp, ts)

@@ -166,7 +166,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
             for miss in rec.get("not_placed", []):
                 warnings.append(f"filter not placed ({where}): {miss['reason']}; left out of the "
                                 "drive's parameters and of the prediction")
-    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr)
+    res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr, d.lag_fit)
     if given_step is None:  # the default step: what the axis can do within the travel, too
         for _ in range(3):
             travel = float(np.sum(np.abs(prediction.velocity_rad_s)) * ts)
@@ -175,7 +175,7 @@ def _analyze_into(res: Result, trace: Trace, ts: float, limits: Limits, options:
                 break
             limits = dataclasses.replace(limits, max_step_rad_s=limits.max_step_rad_s * 0.98 * room / travel)
             res.limits = limits
-            res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr)
+            res.prediction = prediction = predict_step(model, gains, d.biquads, ts, limits, options, spd, fr, d.lag_fit)
     if not options.paper_mode:  # paper mode's first-order model is the designer's intent only
         res.disturbance = predict_load_step(d, model, gains, spd, fr, limits, ts, float(prediction.time_s[-1]))
     res.request = step_request(given_step, model, fr, limits, prediction, ts)
