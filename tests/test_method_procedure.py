@@ -36,7 +36,8 @@ SEEDS = range(5)
 def test_rigid_targets(seed):
     r = tuned("rigid", seed)
     p = load_plant("rigid")
-    assert r.resonances == [] and r.biquads == []
+    # no resonance, no filter for one: at most the stiff PI's phase lead
+    assert r.resonances == [] and all(b.kind == "lead" for b in r.biquads)
     assert r.model.k == pytest.approx(dc_gain(p), rel=0.003)
     assert r.model.tp == pytest.approx(time_constant(p), rel=0.005)
     assert r.friction.kf == pytest.approx(p.Kf, rel=0.02)
