@@ -63,11 +63,13 @@ EXIT_BUS = 4
 @click.option("--clock", type=click.Choice(CLOCKS), default="lockstep", show_default=True,
               help="lockstep: one cycle per SYNC; realtime: the drive's own timer every Ts, "
                    "locked to the SYNC (a late RPDO or SYNC holds the old torque).")
+@click.option("--sync-watchdog", type=click.FloatRange(min=0), default=1.0, show_default=True,
+              help="In OPERATION ENABLED, no SYNC for this long faults the drive (EMCY 0x8130), s; 0: off.")
 @click.option("--debug", is_flag=True, help="Show tracebacks.")
 def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_name: str,
         seed: int | None, store: str | None, eds: str | None, profile_name: str | None,
         rated_torque: float, increments_per_rev: int, torque_constant: float, clock: str,
-        debug: bool) -> None:
+        sync_watchdog: float, debug: bool) -> None:
     try:
         plant = load_plant(plant_name)
         profile = load_profile(profile_name) if profile_name else None  # None: by the file's identity
@@ -88,7 +90,8 @@ def cli(interface: str, channel: str, bitrate: int | None, node_id: int, plant_n
         sys.exit(EXIT_USAGE)
     try:
         drive = SimulatedDrive(plant, channel, interface=interface, node_id=node_id, seed=seed,
-                               store_path=store, clock=clock, **drive_kwargs, **bus_kwargs)
+                               store_path=store, clock=clock, sync_watchdog_s=sync_watchdog or None,
+                               **drive_kwargs, **bus_kwargs)
     except (can.CanError, OSError, ValueError) as exc:
         if debug:
             raise

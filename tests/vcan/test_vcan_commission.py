@@ -30,6 +30,9 @@ VCAN_CHANNEL = os.environ.get("VCAN_CHANNEL", "vcan0")
 pytestmark = pytest.mark.vcan
 HERE = Path(__file__).parent
 PASS_THROUGH = [1.0, 0.0, 0.0, 0.0, 0.0]
+#: sim-drive on vcan0; its SYNC watchdog at 5 s, not 1: the guest stalls for up to 1.2 s under
+#: a loaded host (the akd case's drive faulted on it, EMCY 0x8130, at a host load average of 16)
+DRIVE_BUS = ["--interface", "socketcan", "--channel", VCAN_CHANNEL, "--sync-watchdog", "5"]
 COMMON = ["--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
           "--motor-inertia", "2.8e-4", "--position-limit", "500", "--yes"]
 
@@ -96,7 +99,7 @@ def test_lockstep_commissioning_over_vcan0(tmp_path, processes):
         pytest.skip("candump (can-utils) is not installed")
     run_dir = tmp_path / "elastic-lockstep"
     run_dir.mkdir()
-    drive = processes.start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
+    drive = processes.start(["sim-drive", *DRIVE_BUS, "--node-id", "1",
                              "--plant", "elastic", "--store", str(run_dir / "store.json")],
                             run_dir / "sim-drive.txt")
     dump = processes.start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
@@ -131,7 +134,7 @@ def test_realtime_over_vcan0_at_the_finest_cycle_that_holds(tmp_path, processes)
     run_dir = tmp_path / "rigid-realtime"
     run_dir.mkdir()
     env = {**os.environ, "COMMISSION_REALTIME_PRIORITY": REALTIME_PRIORITY_IN_VM}
-    drive = processes.start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
+    drive = processes.start(["sim-drive", *DRIVE_BUS, "--node-id", "1",
                              "--plant", "rigid", "--store", str(run_dir / "store.json"), "--clock", "realtime"],
                             run_dir / "sim-drive.txt", env=env)
     tried: list[dict] = []

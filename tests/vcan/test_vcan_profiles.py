@@ -33,6 +33,8 @@ pytestmark = pytest.mark.vcan
 HERE = Path(__file__).parent
 ZEROERR = HERE.parent / "data" / "eds" / "ZeroErr_eDriver_V1.5.eds"
 KT_NM_PER_A = 1.0  # sim-drive's default torque constant
+#: sim-drive on vcan0; its SYNC watchdog at 5 s, not 1 (see test_vcan_commission.py)
+DRIVE_BUS = ["--interface", "socketcan", "--channel", VCAN_CHANNEL, "--sync-watchdog", "5"]
 COMMON = ["--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1", "--pacing", "lockstep",
           "--sample-time", "0.001", "--motor-inertia", "2.8e-4", "--position-limit", "500"]
 
@@ -80,7 +82,7 @@ def test_a_profile_over_vcan0(tmp_path, processes, case):
         # the file has no 0x608F, 0x6072, nor a value of 0x6080: the operator gives them
         tool_args = ["--eds", str(eds), "--profile", "cia402", "--increments-per-rev", "65536",
                      "--torque-limit", "10", "--speed-limit", "300", "--dry-run"]
-    drive = processes.start(["sim-drive", "--interface", "socketcan", "--channel", VCAN_CHANNEL, "--node-id", "1",
+    drive = processes.start(["sim-drive", *DRIVE_BUS, "--node-id", "1",
                     "--plant", "elastic", "--store", str(run_dir / "store.json"), *drive_args],
                    run_dir / "sim-drive.txt")
     dump = processes.start(["candump", "-l", VCAN_CHANNEL], run_dir / "candump.txt", cwd=run_dir)
