@@ -31,7 +31,7 @@ import can
 
 import logging
 
-from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError
+from ..errors import BusError, CommunicationTimeoutError, DriveFaultError, DriveNotFoundError, IdentificationError
 from . import cia402
 from .cia402 import SW_OPERATION_ENABLED, SW_OPERATION_ENABLED_MASK, Mode
 from .pdo import TPDO_ROLES, ProcessData
@@ -44,6 +44,13 @@ PACINGS = ("lockstep", "realtime")
 
 #: In realtime, the TPDOs of a cycle not in this many cycles after its SYNC are lost.
 LOST_TPDO_CYCLES = 3
+#: Realtime: once this many cycles have run, more than :data:`HOPELESS_SHARE` of them late or
+#: lost means the master and the bus do not keep this cycle: the session stops then
+#: (:class:`CycleFailure` "timing") rather than record an experiment the identification would
+#: refuse at its end (it takes 1 % late and 0.2 % lost). Seen under emulation: at 1-8 ms half
+#: to nearly all the cycles late or lost from the start, the kernel's SYNC at 14 ms for 8 ms.
+HOPELESS_AFTER_CYCLES = 250
+HOPELESS_SHARE = 0.5
 #: With a periodic SYNC: how long after its SYNC a drive's TPDO set comes at the earliest, in
 #: cycles (the grid's origin is the earliest answer less this; a set answers the last SYNC of
 #: the grid before it).
@@ -75,12 +82,31 @@ class CollectorPause:
                 gc.enable()
 
 
+class CyclicFrame(can.Message):
+    """A frame the exchange sends every cycle (an RPDO, SYNC): a python-can Message whose deep
+    copy is a new Message of its fields with a copy of its data. python-can's virtual bus copies
+    every frame it sends for each receiver with ``copy.deepcopy``; Message's own goes through
+    the generic machinery for the data and the channel (about 4 us a frame here, two a cycle),
+    this one only copies the bytes (the channel is a name or None, never mutated)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> can.Message:
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
+                           data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                           bitrate_switch=self.bitrate_switch,
+                           error_state_indicator=self.error_state_indicator, check=False)
+
+
 class NoTpdo(Exception):
     """The TPDOs of a cycle did not come in time."""
 
 
 class CycleFailure(Exception):
-    """A cycle's check failed; ``kind`` is "timeout", "bus" or "state" (see :func:`cycle_error`).
+    """A cycle's check failed; ``kind`` is "timeout", "bus", "state", "heartbeat" or "timing"
+    (see :func:`cycle_error`).
 
     ``snapshot`` holds what the drive last reported (statusword, mode display, EMCY, NMT state,
     missing TPDOs, heartbeat age), taken before the safe stop changes it.
@@ -146,13 +172,15 @@ class CyclicExchange:
         self._next_sync = None
         #: Heartbeat supervision while cyclic, s (0: not monitored).
         self.heartbeat_timeout_s = 0.0
+        #: Realtime cycles run and those of them late or lost, for :data:`HOPELESS_SHARE`.
+        self.judged = self.flagged = 0
 
         # RPDOs: one message and one list of raw values each; a role is (frame, position)
         self._rx = []
         self._rx_role: dict[str, tuple[list, int]] = {}
         for codec in pd.rpdos:
             values = [0] * len(codec.entries)
-            msg = can.Message(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
+            msg = CyclicFrame(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
             self._rx.append((msg, codec.struct.pack_into, values))
             for i, role in enumerate(codec.roles):
                 if role is not None:
@@ -161,7 +189,7 @@ class CyclicExchange:
         #: others only in cycles that ask for all (velocity mode, enabling, stopping).
         self._rx_every = [f for f, c in zip(self._rx, pd.rpdos)
                           if c.has("controlword") or c.has("mode") or c.has("torque")]
-        self.sync = can.Message(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
+        self.sync = CyclicFrame(arbitration_id=pd.sync_cob_id, is_extended_id=False, data=bytearray())
         self.rpdo1 = self._rx[0][0]
         self.torque_scale = pd.frame_of("torque").scale("torque")
         #: False for a drive without a target velocity in its RPDOs (no velocity step then).
@@ -529,11 +557,17 @@ class CyclicExchange:
             raise CycleFailure("state", self.snapshot())
         if self.heartbeat_timeout_s and watch.age_s() > self.heartbeat_timeout_s:
             raise CycleFailure("heartbeat", self.snapshot())
+        if self.pacing == "realtime":
+            self.judged += 1
+            self.flagged += self.lost or self.rpdo_late or self.sync_late
+            if self.judged >= HOPELESS_AFTER_CYCLES and self.flagged > HOPELESS_SHARE * self.judged:
+                raise CycleFailure("timing", self.snapshot())
 
     def snapshot(self) -> dict:
         return {"statusword": self.statusword, "mode_display": self.mode_display, "emcy": self.watch.emcy,
                 "nmt_state": self.watch.state, "missing": self.missing(), "sync": self.stats["sync"],
-                "heartbeat_age_s": self.watch.age_s()}
+                "heartbeat_age_s": self.watch.age_s(), "judged": self.judged, "flagged": self.flagged,
+                "timing": self.timing.summary(self.pacing, self.sample_time_s)}
 
 
 def cycle_error(failure: CycleFailure, node_id: int, stop_note: str, *, timeout_s: float,
@@ -566,6 +600,13 @@ def cycle_error(failure: CycleFailure, node_id: int, stop_note: str, *, timeout_
         return CommunicationTimeoutError(
             f"{' and '.join(s['missing']) or 'TPDO'} of node {node_id} missing {timeout_s * 1e3:g} ms "
             f"after SYNC {s['sync']}; {stop_note}")
+    if failure.kind == "timing":
+        p = s["timing"]["sync_period_ms"]
+        period = f"; SYNC period p50 {p['p50']:.3g} ms, p99 {p['p99']:.3g} ms" if p["p50"] is not None else ""
+        return IdentificationError(
+            f"the bus timing does not keep the cycle of {s['timing']['sample_time_ms']:g} ms: {s['flagged']} of "
+            f"the first {s['judged']} cycles late or lost{period} (the record would be refused): a slower "
+            f"cycle or a less loaded master; {stop_note}")
     if failure.kind == "heartbeat":
         return DriveNotFoundError(
             f"heartbeat of node {node_id} lost (none for {s['heartbeat_age_s']:.2f} s, expected every "

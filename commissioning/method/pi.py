@@ -66,6 +66,10 @@ OBJECTIVE = "drop"
 #: the drop is flat in Ti near its optimum: of the PIs within this fraction of the smallest drop,
 #: the one with the largest integral gain (the load torque's error integrated away soonest)
 DROP_TOLERANCE = 0.03
+#: ... among those whose crossover is at least this share of the largest of them: on the heavy
+#: preset (seed 1) the largest integral gain near the optimum took a longer Ti and a crossover
+#: of 77 % of the brute-force optimum's
+CROSSOVER_SHARE = 0.95
 #: wherever the loop's gain is between 1 and :data:`CLEARANCE_UP_TO_DB`, its phase keeps this
 #: far from -180 deg (:func:`.margins.phase_clearance_deg`): a random three-mass plant got a
 #: loop whose measured phase touched -179.9 deg at a gain of 6.6 below its first mode, the
@@ -177,8 +181,9 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     :data:`TI_MAX_TP` times ``ti_reference_s``, at least :data:`TI_MAX_CYCLES` cycles) the
     largest Kp (:data:`KP_SPAN` times ``kp_reference``) of the first feasible run upwards,
     refined by bisection (the drop falls with Kp at a given Ti, the margins bound it); then Ti
-    refined around the best; of the PIs within :data:`DROP_TOLERANCE` of the smallest drop, the
-    largest integral gain. None when no PI of the grid keeps the targets. ``n_ti``,
+    refined around the best; of the PIs within :data:`DROP_TOLERANCE` of the smallest drop whose
+    crossover is within :data:`CROSSOVER_SHARE` of the largest of theirs, the largest integral
+    gain. None when no PI of the grid keeps the targets. ``n_ti``,
     ``n_kp``: the grid's sizes.
 
     Why the drop and not the integral gain: the peak of the speed drop comes within a few
@@ -196,15 +201,20 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
     load_step = LoadStep(w, plant_loop, filters, sample_time_s)
     bound = np.zeros(w.size, bool) if gain_only is None else np.asarray(gain_only, bool)
     phased = ~bound
+    any_bound = bool(bound.any())
     gain_limit = 10.0 ** (-targets.gain_margin_db / 20.0)
     clearance_gain = 10.0 ** (CLEARANCE_UP_TO_DB / 20.0)
+    # what every evaluation uses, once: the same numbers, element by element
+    one_less_z1 = 1.0 - z1
+    w_phased, log_w_phased = w[phased], np.log(w[phased])
 
     def evaluate(kp, ti, final=False):
-        c = kp * ((1.0 + sample_time_s / ti) - z1) / (1.0 - z1)
+        c = kp * ((1.0 + sample_time_s / ti) - z1) / one_less_z1
         loop = c * g
-        mg = margins_module.margins(w[phased], loop[phased], sample_time_s)
-        ok = (mg.meets(targets) and (not bound.any() or float(np.max(np.abs(loop[bound]))) <= gain_limit)
-              and margins_module.phase_clearance_deg(loop[phased], clearance_gain) >= MIN_PHASE_CLEARANCE_DEG)
+        loop_phased = loop[phased]
+        mg = margins_module.margins(w_phased, loop_phased, sample_time_s, log_omega=log_w_phased)
+        ok = (mg.meets(targets) and (not any_bound or float(np.max(np.abs(loop[bound]))) <= gain_limit)
+              and margins_module.phase_clearance_deg(loop_phased, clearance_gain) >= MIN_PHASE_CLEARANCE_DEG)
         ripple = 0.0
         if (ok or final) and noise_rms_rad_s > 0:
             ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + c * np.asarray(plant_loop) * filters),
@@ -212,11 +222,26 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
             ok = ok and ripple <= max_torque_ripple_nm
         return ok, mg, ripple
 
+    def feasible(kp, ti):
+        """``evaluate(kp, ti)[0]``, with the margins worked out only as far as needed."""
+        c = kp * ((1.0 + sample_time_s / ti) - z1) / one_less_z1
+        loop = c * g
+        loop_phased = loop[phased]
+        if not (margins_module.meets(w_phased, loop_phased, targets, log_omega=log_w_phased)
+                and (not any_bound or float(np.max(np.abs(loop[bound]))) <= gain_limit)
+                and margins_module.phase_clearance_deg(loop_phased, clearance_gain) >= MIN_PHASE_CLEARANCE_DEG):
+            return False
+        if noise_rms_rad_s > 0:
+            ripple = noise_torque_rms(w, c * filters, 1.0 / (1.0 + c * np.asarray(plant_loop) * filters),
+                                      noise_rms_rad_s, sample_time_s)
+            return ripple <= max_torque_ripple_nm
+        return True
+
     def best_kp(ti):
         kps = kp_reference * np.geomspace(*KP_SPAN, n_kp)
         last = None
         for i, kp in enumerate(kps):
-            if evaluate(kp, ti)[0]:
+            if feasible(kp, ti):
                 last = i
             elif last is not None:
                 break
@@ -226,7 +251,7 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         hi = kps[last + 1] if last + 1 < kps.size else kps[last]
         for _ in range(12):
             mid = math.sqrt(lo * hi)
-            if evaluate(mid, ti)[0]:
+            if feasible(mid, ti):
                 lo = mid
             else:
                 hi = mid
@@ -254,9 +279,11 @@ def stiff_pi(omega_rad_s: np.ndarray, plant_loop: np.ndarray, filters: np.ndarra
         if ti >= ti_lo:
             search(ti)
     best = min(found)
-    if objective == "drop":  # a flat optimum: the largest integral gain near it
+    if objective == "drop":  # a flat optimum: the largest integral gain near it, crossing over late
         near = [f for f in found if f[0] <= (1.0 + DROP_TOLERANCE) * best[0]]
-        best = max(near, key=lambda f: f[1] / f[2])
+        crossover = {f: evaluate(f[1], f[2])[1].crossover_rad_s or 0.0 for f in near}
+        fastest = max(crossover.values())
+        best = max((f for f in near if crossover[f] >= CROSSOVER_SHARE * fastest), key=lambda f: f[1] / f[2])
     _, kp, ti = best
     _, mg, ripple = evaluate(kp, ti, final=True)
     return StiffPI(float(kp), float(ti), mg, float(ripple), load_step.peak_drop(kp, ti))
