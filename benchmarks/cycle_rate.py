@@ -156,10 +156,20 @@ def measure(presets=PRESETS, repeats: int = REPEATS, process: bool = True) -> st
     """The report's lines: per preset (a), (b), (c) and the targets, and the machine's load."""
     lines = [f"Machine: {os.cpu_count()} cores, {_load()} at the start."]
     for preset in presets:
-        runs, bares = [], []
+        from commissioning.errors import CommissioningError
+
+        runs, bares, failed = [], [], []
         for _ in range(repeats):  # alternately: the run, then the bare loop of its cycles
-            runs.append(simulated_run(preset))
+            try:
+                runs.append(simulated_run(preset))
+            except CommissioningError as exc:  # a loaded machine can stall a run past a timeout
+                failed.append(str(exc).split(" (data so far")[0][:140])
+                continue
             bares.append(bare_lockstep_rate(runs[-1]["experiment_cycles"]))
+        if failed:
+            lines.append(f"{preset}: {len(failed)} of {repeats} runs failed, left out: {'; '.join(failed)}")
+        if not runs:
+            continue
         bare = max(bares)
         rates = [r["experiment_cycles"] / r["experiment_wall_s"] for r in runs]
         run_rates = [r["cycles"] / r["to_result_s"] for r in runs]
