@@ -26,11 +26,16 @@ def _patient(patient_session):
     """Every case runs the tool with the patient session (conftest.py)."""
 
 
-@pytest.mark.slow  # about 20 s: the friction phase searches up to the torque limit
 def test_stiction_above_the_torque_limit(rig_factory):
-    """It never moves: identification failed (exit 8), said so, nothing written."""
+    """It never moves: identification failed (exit 8), said so, nothing written.
+
+    The friction staircase climbs to the torque limit either way; a coarse one (200 steps
+    instead of 20000, through the config's [tuning], as in test_cli_end_to_end) reaches it in
+    400 bus cycles instead of 40000: the same refusal on the same torques."""
     rig = rig_factory(dict(PRESETS["rigid"], Kf=12.0))
-    line = one_line_error(rig.commission("--yes"), 8)
+    cfg = rig.tmp_path / "coarse.toml"
+    cfg.write_text("[tuning]\nn-steps = 200\n")
+    line = one_line_error(rig.commission("--config", cfg, "--yes"), 8)
     assert "never moved" in line and "stiction" in line
     assert_trace_within(read_partial_trace(rig.out), **DRIVE_LIMITS)
     rig.assert_untouched(rig.assert_safe())
