@@ -82,8 +82,11 @@ def test_no_bus_imports_in_the_method():
 
 
 def test_importing_the_method_loads_no_bus_nor_simulator():
-    """Also what the method imports indirectly: a fresh interpreter, then sys.modules."""
-    code = ("import sys, commissioning.method\n"
+    """Also what the method imports indirectly: a fresh interpreter imports every module of the
+    method (its package imports them lazily, PEP 562), then sys.modules."""
+    code = ("import importlib, pkgutil, sys, commissioning.method as m\n"
+            "for info in pkgutil.iter_modules(m.__path__):\n"
+            "    importlib.import_module(f'commissioning.method.{info.name}')\n"
             "print('\\n'.join(sorted(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[1]).stdout.split()
