@@ -49,7 +49,11 @@ def test_commission_writes_and_verifies_quietly(sim_drive, tmp_path, capsys):
     assert {"noise", "friction+", "excitation1+", "analysis"} <= set(seen)
     tuning = _tuning(sim_drive)
     assert (tuning["kp"], tuning["ti"]) == (result.pi.kp, result.pi.ti)
-    assert tuning["biquads"] == [PASS_THROUGH] * 4  # rigid: no filter
+    # the drive holds the result's filters in its slots, the rest pass through; rigid: no
+    # resonance, so no filter but the stiff PI's phase lead
+    held = [[q.b0, q.b1, q.b2, q.a1, q.a2] for q in result.biquads]
+    assert tuning["biquads"] == held + [PASS_THROUGH] * (4 - len(held))
+    assert {q.kind for q in result.biquads} <= {"lead"}
     on_disk = json.loads((tmp_path / "out" / "result.json").read_text())
     assert on_disk["pi"] == result.to_dict()["pi"] and on_disk["verification"]["passed"] is True
     # the same analysis offline, from the folder: the same gains
