@@ -77,8 +77,9 @@ def test_noise_ten_times_the_preset(rig_factory):
 @pytest.mark.slow
 def test_resonance_above_the_frequency_grid(rig_factory):
     """K = 5000 Nm/rad: dip and peak (~850/1200 rad/s) beyond pi/(5 Ts) = 628 rad/s. No
-    resonance is claimed inside the grid: the rigid-body model and no biquad (a mode the fit adds
-    without a dip/peak pair takes no filter: it took a notch near 575 rad/s), or a clear refusal.
+    resonance is claimed inside the grid: the rigid-body model and no biquad but the stiff PI's
+    phase lead (a mode the fit adds without a dip/peak pair takes no filter: it took a notch near
+    575 rad/s), or a clear refusal.
     The loop must keep the margins on the true plant, computed here from the plant's parameters,
     not from the tool's figures."""
     plant = dict(PRESETS["elastic"], K=5000.0)
@@ -87,7 +88,7 @@ def test_resonance_above_the_frequency_grid(rig_factory):
     assert_trace_within(read_partial_trace(rig.out), **DRIVE_LIMITS)
     if result.exit_code == 0:
         data = json.loads((rig.out / "result.json").read_text())
-        assert data["resonances"] == [] and data["biquads"] == []
+        assert data["resonances"] == [] and {q["kind"] for q in data["biquads"]} <= {"lead"}
         assert abs(data["model"]["k"] / 31.25 - 1) < 0.1
         ts = data["sample_time_s"]
         w = np.geomspace(0.1, 0.98 * math.pi / ts, 3000)
