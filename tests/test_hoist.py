@@ -159,3 +159,21 @@ def test_a_creeping_viscous_hoist_is_held_promptly():
     x = np.asarray(trace.position_rad)[[ph == "hold" for ph in trace.phase]]
     assert np.max(np.abs(x - x[0])) <= hold["bound"]["travel_rad"]
     assert {"noise", "excitation2-"} <= set(trace.phase)
+
+
+#: A soft-spring two-mass hoist of the campaign's class (seed 2026, #132: K 0.2 Nm/rad, load
+#: -1.1 Nm, 3.9 x its Coulomb friction): the motor swinging on the spring ran against the fall,
+#: pushed by the scan's torque, to 302 rad/s of the 300 rad/s limit before the hold refused
+SOFT_SPRING_HOIST = dict(Jm=0.0002687500891638167, JL=0.00011388699416832718, Kf=0.2803696607964805,
+                         Bm=6.605287523964467e-05, i=1.5, te=0.0001501900037409647, K=0.20314252228118948,
+                         C=0.00010509554806760411, noise=0.003458340278600034, tau_load=-1.1047024166754136)
+
+
+def test_a_hoist_swinging_on_a_soft_spring_keeps_the_speed_limit():
+    p = load_plant(SOFT_SPRING_HOIST)
+    axis = SimulatedAxis(p, 1e-3, seed=2026132)
+    limits = Limits(10.0, 300.0, 500.0, None, p.Jm)
+    trace, info = run_experiment(axis, limits, TuningOptions())
+    assert np.max(np.abs(trace.velocity_rad_s)) <= limits.speed_rad_s
+    assert np.max(np.abs(np.asarray(trace.position_rad) - trace.position_rad[0])) <= limits.position_rad
+    assert "hold" in info and {"noise", "excitation2-"} <= set(trace.phase)

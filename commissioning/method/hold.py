@@ -70,6 +70,11 @@ CREEP_RATE_SHARE = 0.01
 #: the supervisor's brakes have only the rest of it along the load (a two-mass hoist held at 0.56
 #: of the limit passed the speed limit on its spring's swing, braking with 0.44 of it)
 HOLD_MAX_SHARE = 0.5
+#: The speed, with its growth over :data:`LATENCY_CYCLES`, reaching this share of the speed limit
+#: either way gets the whole torque limit against the motion at once, whatever the phase: the
+#: catch and the scans are sized for the load, not for the limit (a soft-spring hoist, K 0.2
+#: Nm/rad, ran against its fall at 302 rad/s of a 300 rad/s limit, pushed by the scan's 1.7 Nm)
+SPEED_GUARD_SHARE = 0.8
 #: Settled again at most this many times when the axis slips in the standstill after the hold.
 MAX_SETTLES = 3
 #: Longest hold phase, s of machine time.
@@ -220,6 +225,9 @@ class Holder:
         return (self.x[k] - self.x[k - 1]) * self.s / self.ts
 
     def _cycle(self, u: float) -> None:
+        guard = self._speed_guard()
+        if guard:
+            u = guard * self.tau_bar
         u = max(-self.tau_bar, min(self.tau_bar, u))
         _, x = self.step_fn(-self.s * u)
         self.x.append(float(x))
@@ -244,6 +252,17 @@ class Holder:
             raise IdentificationError(
                 f"holding the load: travel {travel:.4g} rad, speed {abs(self._speed(-1)):.4g} rad/s beyond "
                 f"the limits ({self.travel_limit:g} rad, {self.speed_limit:g} rad/s)")
+
+    def _speed_guard(self) -> float:
+        """+1 (the whole torque against the fall) or -1 (along it) when the speed, grown at its
+        last acceleration over the latency, reaches :data:`SPEED_GUARD_SHARE` of the speed
+        limit either way (a motor swinging on a soft spring runs against the fall too); else 0."""
+        v = self._speed(-1)
+        a = (v - self._speed(-2)) / self.ts if len(self.x) >= 3 else 0.0
+        ahead = v + a * LATENCY_CYCLES * self.ts
+        if max(abs(v), abs(ahead)) < SPEED_GUARD_SHARE * self.speed_limit:
+            return 0.0
+        return math.copysign(1.0, v if v != 0.0 else ahead)
 
     # --- the phases --------------------------------------------------------------------
     def run(self) -> HoldRecord:
