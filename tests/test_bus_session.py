@@ -86,6 +86,19 @@ class SdoClient:
                 if attempt == 4:
                     raise
 
+    def write(self, index: int, sub: int, value: int) -> None:
+        """Write, then read until two reads agree on ``value``: a write may be confirmed by an
+        answer to the session's traffic (canopen checks only the command byte) and be taken for
+        done before the drive has it; written again if the drive does not hold it."""
+        for _ in range(5):
+            try:
+                self.node.sdo[index][sub].raw = value
+            except (canopen.sdo.SdoCommunicationError, canopen.sdo.SdoAbortedError):
+                continue
+            if _settled(self, index, sub) == value:
+                return
+        raise AssertionError(f"0x{index:04X}:{sub} = {value} was not taken by the drive")
+
     def close(self):
         self.network.disconnect()
 
@@ -416,7 +429,8 @@ def test_limit_travel_for_the_session(session, drive, sdo):
     assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 200000, here + 200000)
     session.restore_limits()
     assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (0, 0)  # off again, as it was
-    sdo.node.sdo[0x607D][1].raw, sdo.node.sdo[0x607D][2].raw = here - 50000, here + 300000
+    sdo.write(0x607D, 1, here - 50000)
+    sdo.write(0x607D, 2, here + 300000)
     session.limit_travel(2.0)  # never wider than the drive's own
     assert (_settled(sdo, 0x607D, 1), _settled(sdo, 0x607D, 2)) == (here - 50000, here + 200000)
     axis = session.torque_axis()  # pushed past 0.5 rad the wrong way, the drive itself trips
