@@ -47,7 +47,7 @@ LOST_TPDO_CYCLES = 3
 #: Realtime: once this many cycles have run, more than :data:`HOPELESS_SHARE` of them late or
 #: lost means the master and the bus do not keep this cycle: the session stops then
 #: (:class:`CycleFailure` "timing") rather than record an experiment the identification would
-#: refuse at its end (it takes 1 % late and 0.2 % lost). Seen under emulation: at 1-8 ms half
+#: refuse at its end (it takes 0.3 % late and 0.2 % lost). Seen under emulation: at 1-8 ms half
 #: to nearly all the cycles late or lost from the start, the kernel's SYNC at 14 ms for 8 ms.
 HOPELESS_AFTER_CYCLES = 250
 HOPELESS_SHARE = 0.5

@@ -14,7 +14,10 @@ from ..errors import IdentificationError
 MAX_LOST_SHARE = 0.002
 #: Largest share of the late cycles (the drive held the previous torque, which the trace
 #: records, or ticked once more unrecorded) the identification takes; more and it refuses.
-MAX_LATE_SHARE = 0.01
+#: It was 1 %: realtime at 1 ms against the drive on its own clock, elastic preset, took 21 and 24
+#: late cycles of about 3500 (0.6-0.7 %) and gave k +0.63 % and +0.72 % with no refusal (the
+#: target is 0.3 %); 3-15 late (up to 0.46 %) had given k within 0.1 %.
+MAX_LATE_SHARE = 0.003
 
 
 def flagged_cycles(trace: Trace, warnings: list[str]) -> Trace:
