@@ -51,7 +51,7 @@ def _wait_tpdo(cyclic, timeout_s=0.5):
 def test_own_clock_ticks_without_sync_and_the_watchdog_counts_syncs(channel):
     """The drive's physics run on its timer; no SYNC for longer than the watchdog faults it
     although it keeps ticking (EMCY 0x8130, zero torque)."""
-    with _connected(channel, sync_watchdog_s=0.3) as (drive, s, axis):
+    with _connected(channel, sync_watchdog_s=0.3) as (drive, _, axis):
         for _ in range(20):
             axis.apply(0.5)
         before = drive.cycles
@@ -94,7 +94,7 @@ def test_realtime_records_timing_and_flags_late_syncs(channel, periodic_sync):
     """Against the drive on its own clock: the SYNC dates and counters are recorded; the trace
     flags as late exactly the cycles whose SYNC was late (the drive ticked once more with the old
     torque, unrecorded) or whose RPDO missed its SYNC (recorded: the torque the drive held)."""
-    with _connected(channel, periodic_sync, sync_watchdog_s=None) as (drive, s, axis):
+    with _connected(channel, periodic_sync, sync_watchdog_s=None) as (_, s, axis):
         commands = [0.2 * (k % 7) for k in range(300)]
         late, held, rows = [], [], []
         for k, tau in enumerate(commands):
@@ -232,28 +232,21 @@ def test_the_cycle_threads_run_at_real_time_priority_and_the_collector_waits(cha
     me = threading.get_native_id()
     policy = os.sched_getscheduler(me)
     assert policy != os.SCHED_FIFO and gc.isenabled()
-    with _drive(channel, sync_watchdog_s=None):
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime") as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(20):
-                    axis.apply(0.1)
-                state = s.cyclic.priority.state
-                assert not gc.isenabled()
-                if state.startswith("SCHED_FIFO"):
-                    assert os.sched_getscheduler(me) == os.SCHED_FIFO
-                    assert os.sched_getparam(me).sched_priority == REALTIME_PRIORITY
-                    sync_thread = s.cyclic._sync_task.thread
-                    assert os.sched_getscheduler(sync_thread.native_id) == os.SCHED_FIFO
-                else:  # not permitted here: said so, nothing changed
-                    assert state.startswith("normal (") and os.sched_getscheduler(me) == policy
-                s.safe_stop()
-                assert os.sched_getscheduler(me) == policy and gc.isenabled()
-                assert s.timing["priority"] == state
-        finally:
-            bus.shutdown()
+    with _connected(channel, True, sync_watchdog_s=None) as (_, s, axis):
+        for _ in range(20):
+            axis.apply(0.1)
+        state = s.cyclic.priority.state
+        assert not gc.isenabled()
+        if state.startswith("SCHED_FIFO"):
+            assert os.sched_getscheduler(me) == os.SCHED_FIFO
+            assert os.sched_getparam(me).sched_priority == REALTIME_PRIORITY
+            sync_thread = s.cyclic._sync_task.thread
+            assert os.sched_getscheduler(sync_thread.native_id) == os.SCHED_FIFO
+        else:  # not permitted here: said so, nothing changed
+            assert state.startswith("normal (") and os.sched_getscheduler(me) == policy
+        s.safe_stop()
+        assert os.sched_getscheduler(me) == policy and gc.isenabled()
+        assert s.timing["priority"] == state
 
 
 def test_the_real_time_priority_can_be_turned_off_and_a_bad_value_is_refused(channel, monkeypatch):
@@ -269,19 +262,12 @@ def test_the_real_time_priority_can_be_turned_off_and_a_bad_value_is_refused(cha
     me = threading.get_native_id()
     policy = os.sched_getscheduler(me)
     monkeypatch.setenv(PRIORITY_ENV, "off")
-    with _drive(channel, sync_watchdog_s=None):
-        bus = open_bus(interface="virtual", channel=channel)
-        try:
-            with DriveSession(bus, pacing="realtime") as s:
-                s.connect()
-                axis = s.torque_axis()
-                for _ in range(20):
-                    axis.apply(0.1)
-                    assert os.sched_getscheduler(me) == policy
-                s.safe_stop()
-                assert s.timing["priority"] == f"normal ({PRIORITY_ENV}=off)"
-        finally:
-            bus.shutdown()
+    with _connected(channel, True, sync_watchdog_s=None) as (_, s, axis):
+        for _ in range(20):
+            axis.apply(0.1)
+            assert os.sched_getscheduler(me) == policy
+        s.safe_stop()
+        assert s.timing["priority"] == f"normal ({PRIORITY_ENV}=off)"
     monkeypatch.setenv(PRIORITY_ENV, "high")
     with pytest.raises(UsageError, match=f"{PRIORITY_ENV}='high': give off or a SCHED_FIFO priority 1-99"):
         SimulatedDrive(load_plant("rigid"), channel, interface="virtual")
